@@ -1,0 +1,254 @@
+//! Images that cross the plugin boundary as they are (row-major, tightly packed), an image
+//! pyramid, and reading/writing PNG/JPEG files.
+use std::path::Path;
+
+use abi_stable::{std_types::RVec, StableAbi};
+
+/// A row-major image of `T` pixels.
+#[repr(C)]
+#[derive(StableAbi, Clone, Debug, PartialEq)]
+pub struct Image<T> {
+    width: u32,
+    height: u32,
+    data: RVec<T>,
+}
+
+/// 8-bit intensity.
+pub type GrayImage = Image<u8>;
+/// 8-bit sRGB colour.
+pub type RgbImage = Image<[u8; 3]>;
+/// Depth in metres along the optical axis; 0 marks "no measurement".
+pub type DepthImage = Image<f32>;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ImageError {
+    #[error("image size {width}×{height} needs {expected} pixels, got {actual}")]
+    SizeMismatch { width: u32, height: u32, expected: usize, actual: usize },
+    #[error("cannot read image {path}: {message}")]
+    Read { path: String, message: String },
+    #[error("cannot write image {path}: {message}")]
+    Write { path: String, message: String },
+}
+
+impl<T: Clone> Image<T> {
+    pub fn filled(width: u32, height: u32, value: T) -> Self {
+        Image { width, height, data: RVec::from(vec![value; width as usize * height as usize]) }
+    }
+}
+
+impl<T> Image<T> {
+    pub fn from_vec(width: u32, height: u32, data: Vec<T>) -> Result<Self, ImageError> {
+        let expected = width as usize * height as usize;
+        if data.len() != expected {
+            return Err(ImageError::SizeMismatch { width, height, expected, actual: data.len() });
+        }
+        Ok(Image { width, height, data: RVec::from(data) })
+    }
+
+    pub fn width(&self) -> u32 {
+        self.width
+    }
+
+    pub fn height(&self) -> u32 {
+        self.height
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.data.is_empty()
+    }
+
+    pub fn data(&self) -> &[T] {
+        &self.data
+    }
+
+    pub fn data_mut(&mut self) -> &mut [T] {
+        &mut self.data
+    }
+
+    pub fn into_vec(self) -> Vec<T> {
+        self.data.into_vec()
+    }
+
+    fn index(&self, x: u32, y: u32) -> usize {
+        y as usize * self.width as usize + x as usize
+    }
+
+    pub fn get(&self, x: u32, y: u32) -> Option<&T> {
+        (x < self.width && y < self.height).then(|| &self.data[self.index(x, y)])
+    }
+
+    pub fn set(&mut self, x: u32, y: u32, value: T) {
+        if x < self.width && y < self.height {
+            let i = self.index(x, y);
+            self.data[i] = value;
+        }
+    }
+
+    pub fn row(&self, y: u32) -> &[T] {
+        let start = self.index(0, y);
+        &self.data[start..start + self.width as usize]
+    }
+
+    pub fn map<U>(&self, f: impl Fn(&T) -> U) -> Image<U> {
+        Image { width: self.width, height: self.height, data: self.data.iter().map(f).collect() }
+    }
+}
+
+impl GrayImage {
+    /// Bilinear intensity at a sub-pixel position; `None` outside the image.
+    pub fn bilinear(&self, x: f64, y: f64) -> Option<f64> {
+        if !(x >= 0.0 && y >= 0.0) || x > (self.width - 1) as f64 || y > (self.height - 1) as f64 {
+            return None;
+        }
+        let (x0, y0) = (x.floor() as u32, y.floor() as u32);
+        let (x1, y1) = ((x0 + 1).min(self.width - 1), (y0 + 1).min(self.height - 1));
+        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+        let at = |xx: u32, yy: u32| f64::from(self.data[self.index(xx, yy)]);
+        let top = at(x0, y0) * (1.0 - fx) + at(x1, y0) * fx;
+        let bottom = at(x0, y1) * (1.0 - fx) + at(x1, y1) * fx;
+        Some(top * (1.0 - fy) + bottom * fy)
+    }
+
+    /// Half resolution by 2×2 box averaging (odd last rows and columns are dropped).
+    pub fn half_sample(&self) -> GrayImage {
+        let (w, h) = ((self.width / 2).max(1), (self.height / 2).max(1));
+        let mut data = Vec::with_capacity(w as usize * h as usize);
+        for y in 0..h {
+            let (r0, r1) = ((2 * y).min(self.height - 1), (2 * y + 1).min(self.height - 1));
+            let (top, bottom) = (self.row(r0), self.row(r1));
+            for x in 0..w {
+                let (c0, c1) = ((2 * x).min(self.width - 1) as usize, (2 * x + 1).min(self.width - 1) as usize);
+                let sum = u32::from(top[c0]) + u32::from(top[c1]) + u32::from(bottom[c0]) + u32::from(bottom[c1]);
+                data.push(((sum + 2) / 4) as u8);
+            }
+        }
+        Image { width: w, height: h, data: RVec::from(data) }
+    }
+
+    pub fn to_rgb(&self) -> RgbImage {
+        self.map(|&v| [v, v, v])
+    }
+}
+
+impl RgbImage {
+    /// Luma by the Rec. 601 weights, as OpenCV's RGB→grey conversion.
+    pub fn to_gray(&self) -> GrayImage {
+        self.map(|&[r, g, b]| {
+            ((299 * u32::from(r) + 587 * u32::from(g) + 114 * u32::from(b) + 500) / 1000) as u8
+        })
+    }
+
+    /// Reads a PNG or JPEG file (grey images are replicated to three channels).
+    pub fn read(path: &Path) -> Result<RgbImage, ImageError> {
+        let decoded = ::image::open(path)
+            .map_err(|e| ImageError::Read { path: path.display().to_string(), message: e.to_string() })?;
+        let rgb = decoded.into_rgb8();
+        let (width, height) = rgb.dimensions();
+        let pixels: Vec<[u8; 3]> = bytemuck::cast_slice::<u8, [u8; 3]>(rgb.as_raw()).to_vec();
+        Image::from_vec(width, height, pixels)
+    }
+
+    /// Writes a PNG through a temporary file, so a failed write leaves no partial file.
+    pub fn write_png(&self, path: &Path) -> Result<(), ImageError> {
+        let bytes: &[u8] = bytemuck::cast_slice(self.data());
+        let buffer = ::image::RgbImage::from_raw(self.width, self.height, bytes.to_vec()).ok_or_else(|| {
+            ImageError::Write { path: path.display().to_string(), message: "buffer size does not match".into() }
+        })?;
+        crate::formats::write_atomically(path, |file| {
+            buffer
+                .write_to(file, ::image::ImageFormat::Png)
+                .map_err(|e| std::io::Error::other(e.to_string()))
+        })
+        .map_err(|e| ImageError::Write { path: path.display().to_string(), message: e.to_string() })
+    }
+}
+
+impl DepthImage {
+    /// Reads a 16-bit PNG depth image, dividing by `scale` (5000 per metre in TUM).
+    pub fn read_png16(path: &Path, scale: f32) -> Result<DepthImage, ImageError> {
+        let decoded = ::image::open(path)
+            .map_err(|e| ImageError::Read { path: path.display().to_string(), message: e.to_string() })?;
+        let luma = decoded.into_luma16();
+        let (width, height) = luma.dimensions();
+        let depth = luma.as_raw().iter().map(|&v| f32::from(v) / scale).collect();
+        Image::from_vec(width, height, depth)
+    }
+}
+
+/// Intensity pyramid: level 0 is the full image, each next level half the size.
+#[derive(Clone, Debug)]
+pub struct Pyramid {
+    levels: Vec<GrayImage>,
+}
+
+impl Pyramid {
+    /// Builds up to `levels` levels, stopping early when a level would be under 8 pixels.
+    pub fn new(base: GrayImage, levels: usize) -> Self {
+        let mut all = vec![base];
+        while all.len() < levels.max(1) {
+            let last = &all[all.len() - 1];
+            if last.width() < 16 || last.height() < 16 {
+                break;
+            }
+            let next = last.half_sample();
+            all.push(next);
+        }
+        Pyramid { levels: all }
+    }
+
+    pub fn levels(&self) -> &[GrayImage] {
+        &self.levels
+    }
+
+    pub fn level(&self, i: usize) -> Option<&GrayImage> {
+        self.levels.get(i)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn size_mismatch_is_an_error() {
+        let error = GrayImage::from_vec(4, 3, vec![0; 11]).unwrap_err();
+        assert!(error.to_string().contains("needs 12"), "{error}");
+    }
+
+    #[test]
+    fn bilinear_interpolates_between_pixels() {
+        let image = GrayImage::from_vec(2, 2, vec![0, 100, 100, 200]).unwrap();
+        assert_eq!(image.bilinear(0.5, 0.5), Some(100.0));
+        assert_eq!(image.bilinear(1.0, 0.0), Some(100.0));
+        assert_eq!(image.bilinear(1.5, 0.0), None);
+    }
+
+    #[test]
+    fn pyramid_of_640_by_480_has_four_levels_down_to_80_by_60() {
+        let pyramid = Pyramid::new(GrayImage::filled(640, 480, 7), 4);
+        let sizes: Vec<_> = pyramid.levels().iter().map(|l| (l.width(), l.height())).collect();
+        assert_eq!(sizes, vec![(640, 480), (320, 240), (160, 120), (80, 60)]);
+        assert!(pyramid.levels()[3].data().iter().all(|&v| v == 7));
+    }
+
+    #[test]
+    fn png_round_trip_and_corrupt_file_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.png");
+        let mut image = RgbImage::filled(5, 4, [10, 20, 30]);
+        image.set(2, 1, [255, 0, 7]);
+        image.write_png(&path).unwrap();
+        assert_eq!(RgbImage::read(&path).unwrap(), image);
+
+        let bad = dir.path().join("bad.png");
+        std::fs::write(&bad, b"not a png").unwrap();
+        let error = RgbImage::read(&bad).unwrap_err().to_string();
+        assert!(error.contains("bad.png"), "{error}");
+    }
+
+    #[test]
+    fn grey_conversion_uses_rec601_weights() {
+        let image = RgbImage::filled(1, 1, [255, 0, 0]);
+        assert_eq!(image.to_gray().data()[0], 76);
+    }
+}

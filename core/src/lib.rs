@@ -1,0 +1,21 @@
+//! remar-core: the value types every stage exchanges, camera models and geometry, the four
+//! plugin roles with their stable ABI, dataset readers and file formats.
+pub mod abi;
+pub mod camera;
+pub mod dataset;
+pub mod error;
+pub mod formats;
+pub mod geometry;
+pub mod image;
+pub mod instructions;
+pub mod map;
+pub mod mesh;
+pub mod roles;
+
+pub use abi_stable;
+pub use camera::{Camera, CameraModel, Fov, Pinhole};
+pub use error::PluginError;
+pub use geometry::Se3;
+pub use image::{DepthImage, GrayImage, Image, RgbImage};
+pub use map::{Frame, Keyframe, MapPoint, Observation, SceneMap, SceneMapDelta};
+pub use mesh::{Mesh, TexturedMesh};

@@ -1,0 +1,231 @@
+//! Pipeline config: TOML text, `--set` overrides applied, parsed into raw structs that deny
+//! unknown keys, then validated against the plugins found. Errors name the key, its line,
+//! and the allowed values.
+use std::{
+    collections::BTreeMap,
+    path::{Path, PathBuf},
+};
+
+use remar_core::{dataset::DatasetSpec, roles::Role};
+use serde::Deserialize;
+use toml::Spanned;
+
+use crate::loader::Registry;
+
+/// The config `remar run` uses when given none.
+pub const DEFAULT_CONFIG: &str = include_str!("default.toml");
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config {path}: {message}")]
+    Read { path: String, message: String },
+    #[error("{origin}: {message}")]
+    Toml { origin: String, message: String },
+    #[error("--set {assignment}: {message}")]
+    Set { assignment: String, message: String },
+    #[error("{origin}: line {line}: {key}: {message}")]
+    Invalid { origin: String, line: usize, key: String, message: String },
+    #[error("{origin}: {message}")]
+    Missing { origin: String, message: String },
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawConfig {
+    dataset: Option<DatasetSpec>,
+    pipeline: Option<RawPipeline>,
+    slam: Option<BTreeMap<Spanned<String>, toml::Value>>,
+    reconstruction: Option<BTreeMap<Spanned<String>, toml::Value>>,
+    ibr: Option<BTreeMap<Spanned<String>, toml::Value>>,
+    display: Option<BTreeMap<Spanned<String>, toml::Value>>,
+    instructions: Option<RawInstructions>,
+    output: Option<RawOutput>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawPipeline {
+    slam: Option<Spanned<String>>,
+    reconstruction: Option<Spanned<String>>,
+    ibr: Option<Spanned<String>>,
+    display: Option<Spanned<String>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawInstructions {
+    file: Spanned<PathBuf>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawOutput {
+    dir: Option<PathBuf>,
+}
+
+/// A stage's plugin and its config table as TOML text.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StageChoice {
+    pub plugin: String,
+    pub config_toml: String,
+}
+
+/// A config that parsed and whose plugins exist.
+#[derive(Clone, Debug)]
+pub struct Config {
+    /// The resolved TOML text (overrides applied), written to the run's `config.toml`.
+    pub text: String,
+    /// Folder relative paths are taken from.
+    pub base_dir: PathBuf,
+    pub dataset: DatasetSpec,
+    pub stages: BTreeMap<Role, StageChoice>,
+    pub instructions: Option<PathBuf>,
+    pub output_dir: PathBuf,
+}
+
+impl Config {
+    pub fn stage(&self, role: Role) -> Option<&StageChoice> {
+        self.stages.get(&role)
+    }
+}
+
+/// Where config text came from: a file (its folder is the base for relative paths) or the
+/// built-in default (the working directory is).
+pub struct Source {
+    pub text: String,
+    pub origin: String,
+    pub base_dir: PathBuf,
+}
+
+impl Source {
+    pub fn file(path: &Path) -> Result<Source, ConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ConfigError::Read { path: path.display().to_string(), message: e.to_string() })?;
+        let base_dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        Ok(Source { text, origin: path.display().to_string(), base_dir })
+    }
+
+    pub fn default_config() -> Source {
+        Source { text: DEFAULT_CONFIG.to_string(), origin: "the built-in default config".into(), base_dir: PathBuf::new() }
+    }
+}
+
+/// Applies `dotted.key=value` overrides. Values are TOML (`3`, `true`, `[0, 10]`,
+/// `"text"`); a value that does not parse as TOML is taken as a string.
+pub fn apply_overrides(text: &str, origin: &str, assignments: &[String]) -> Result<String, ConfigError> {
+    let mut document: toml_edit::DocumentMut =
+        text.parse().map_err(|e: toml_edit::TomlError| ConfigError::Toml { origin: origin.to_string(), message: e.to_string() })?;
+    for assignment in assignments {
+        let fail = |message: String| ConfigError::Set { assignment: assignment.clone(), message };
+        let (key, raw_value) = assignment.split_once('=').ok_or_else(|| fail("expected dotted.key=value".into()))?;
+        let parts: Vec<&str> = key.trim().split('.').map(str::trim).collect();
+        if parts.iter().any(|p| p.is_empty()) {
+            return Err(fail(format!("`{key}` is not a dotted key")));
+        }
+        let value: toml_edit::Value = raw_value
+            .trim()
+            .parse()
+            .unwrap_or_else(|_| toml_edit::Value::from(raw_value.trim().to_string()));
+        let (last, tables) = parts.split_last().ok_or_else(|| fail("empty key".into()))?;
+        let mut table = document.as_table_mut();
+        for (depth, part) in tables.iter().enumerate() {
+            let item = table.entry(part).or_insert_with(|| {
+                let mut t = toml_edit::Table::new();
+                t.set_implicit(true);
+                toml_edit::Item::Table(t)
+            });
+            if let Some(inline) = item.as_inline_table().cloned() {
+                *item = toml_edit::Item::Table(inline.into_table());
+            }
+            table = item.as_table_mut().ok_or_else(|| {
+                fail(format!("`{}` is a value, not a table", parts[..=depth].join(".")))
+            })?;
+        }
+        table.insert(last, toml_edit::Item::Value(value));
+    }
+    Ok(document.to_string())
+}
+
+fn line_of(text: &str, offset: usize) -> usize {
+    text[..offset.min(text.len())].matches('\n').count() + 1
+}
+
+/// Parses and validates a config against the plugins in `registry`.
+pub fn resolve(source: &Source, assignments: &[String], registry: &Registry) -> Result<Config, ConfigError> {
+    let text = apply_overrides(&source.text, &source.origin, assignments)?;
+    let origin = if assignments.is_empty() { source.origin.clone() } else { format!("{} (after --set)", source.origin) };
+    let raw: RawConfig = toml::from_str(&text).map_err(|e| ConfigError::Toml { origin: origin.clone(), message: e.to_string().trim_end().to_string() })?;
+    let invalid = |span: std::ops::Range<usize>, key: String, message: String| ConfigError::Invalid {
+        origin: origin.clone(),
+        line: line_of(&text, span.start),
+        key,
+        message,
+    };
+
+    let dataset = raw.dataset.ok_or_else(|| ConfigError::Missing {
+        origin: origin.clone(),
+        message: "no [dataset] table; say which data to run on (kind = \"tum\" | \"euroc\" | \"kitti\" | \"images\" | \"video\" | \"camera\")".into(),
+    })?;
+
+    let pipeline = raw.pipeline.unwrap_or_default();
+    let tables = [
+        (Role::Slam, pipeline.slam, raw.slam),
+        (Role::Reconstruction, pipeline.reconstruction, raw.reconstruction),
+        (Role::Ibr, pipeline.ibr, raw.ibr),
+        (Role::Display, pipeline.display, raw.display),
+    ];
+    let mut stages = BTreeMap::new();
+    for (role, choice, plugin_tables) in tables {
+        let plugin_tables = plugin_tables.unwrap_or_default();
+        // A table for a plugin that does not exist is a typo or a missing build: say so.
+        for (id, value) in &plugin_tables {
+            let key = format!("{role}.{}", id.get_ref());
+            if !value.is_table() {
+                return Err(invalid(id.span(), key, "must be a table of that plugin's options".into()));
+            }
+            check_plugin(registry, role, id.get_ref()).map_err(|m| invalid(id.span(), key, m))?;
+        }
+        let Some(choice) = choice else { continue };
+        let id = choice.get_ref().trim();
+        if id == "none" || id.is_empty() {
+            continue;
+        }
+        check_plugin(registry, role, id).map_err(|m| invalid(choice.span(), format!("pipeline.{role}"), m))?;
+        let table = plugin_tables
+            .iter()
+            .find(|(k, _)| k.get_ref() == id)
+            .and_then(|(_, v)| v.as_table().cloned())
+            .unwrap_or_default();
+        let config_toml = toml::to_string(&table).unwrap_or_default();
+        stages.insert(role, StageChoice { plugin: id.to_string(), config_toml });
+    }
+
+    let instructions = raw.instructions.map(|i| {
+        let path = i.file.get_ref();
+        if path.is_absolute() { path.clone() } else { source.base_dir.join(path) }
+    });
+    let output_dir = raw.output.and_then(|o| o.dir).unwrap_or_else(|| PathBuf::from("runs/latest"));
+    Ok(Config { text, base_dir: source.base_dir.clone(), dataset, stages, instructions, output_dir })
+}
+
+/// Checks that `id` names a plugin of `role`; the message lists what was found instead.
+fn check_plugin(registry: &Registry, role: Role, id: &str) -> Result<(), String> {
+    match registry.find(id) {
+        Some(plugin) if plugin.role == role => Ok(()),
+        Some(plugin) => Err(format!("plugin `{id}` is a {} plugin, not a {role} plugin", plugin.role)),
+        None => {
+            let found = registry.ids_for(role);
+            let found = if found.is_empty() { "none".to_string() } else { found.join(", ") };
+            let failures = if registry.failures.is_empty() {
+                String::new()
+            } else {
+                format!("; {} libraries failed to load (see `remar plugins`)", registry.failures.len())
+            };
+            Err(format!(
+                "no {role} plugin `{id}`; {role} plugins found: {found} (searched: {}){failures}; \
+                 use \"none\" to skip the stage",
+                registry.searched_text()
+            ))
+        }
+    }
+}

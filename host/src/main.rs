@@ -1,0 +1,128 @@
+//! `remar`: runs the pipeline on a dataset, lists plugins, prints formats.
+use std::{path::PathBuf, process::ExitCode};
+
+use clap::{Parser, Subcommand};
+use remar::{
+    config::{self, Source},
+    loader::{self, Registry},
+    pipeline::{self, RunOptions},
+};
+
+const LONG_VERSION: &str = concat!(env!("CARGO_PKG_VERSION"), " (plugin ABI ", remar_core::abi_version!(), ")");
+
+#[derive(Parser)]
+#[command(name = "remar", version, long_version = LONG_VERSION, about = "Remote AR instructions: SLAM, reconstruction, image-based rendering, overlay")]
+struct Cli {
+    /// A folder to load plugins from, searched before REMAR_PLUGIN_PATH and the executable's folder.
+    #[arg(long = "plugin-dir", global = true)]
+    plugin_dirs: Vec<PathBuf>,
+    /// No progress bars.
+    #[arg(long, global = true)]
+    quiet: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the pipeline on a dataset (with no --config: the built-in default).
+    Run {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Output folder (overrides output.dir).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Override a config key: --set dataset.kind=tum (values are TOML).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+    },
+    /// List the plugins found: id, role, version, ABI, capabilities, path.
+    Plugins {
+        /// Print one plugin's default config table instead.
+        #[arg(long, value_name = "ID")]
+        defaults: Option<String>,
+    },
+    /// Print the JSON Schema of the instructions file.
+    Schema,
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    match execute(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn execute(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.command {
+        Command::Schema => {
+            print!("{}", remar_core::instructions::generated_schema());
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Plugins { defaults } => {
+            let registry = Registry::discover(&loader::search_path(&cli.plugin_dirs));
+            plugins(&registry, defaults.as_deref())
+        }
+        Command::Run { config, out, sets } => {
+            let registry = Registry::discover(&loader::search_path(&cli.plugin_dirs));
+            for failure in &registry.failures {
+                tracing::warn!("skipping {}: {}", failure.path.display(), failure.reason);
+            }
+            let source = match &config {
+                Some(path) => Source::file(path)?,
+                None => Source::default_config(),
+            };
+            let config = config::resolve(&source, &sets, &registry)?;
+            let output_dir = out.unwrap_or_else(|| config.output_dir.clone());
+            let outcome = pipeline::run(&config, &registry, &RunOptions { output_dir, quiet: cli.quiet })?;
+            let report = &outcome.report;
+            if !cli.quiet {
+                eprintln!(
+                    "{} frames of {} ({}×{}, ground truth for {}); wrote {}",
+                    report.dataset.frames,
+                    report.dataset.path,
+                    report.dataset.width,
+                    report.dataset.height,
+                    report.dataset.ground_truth_frames,
+                    outcome.output_dir.join("report.md").display()
+                );
+            }
+            for note in &report.errors {
+                eprintln!("error in stage {}: {}", note.stage, note.message);
+            }
+            Ok(if report.errors.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+        }
+    }
+}
+
+fn plugins(registry: &Registry, defaults: Option<&str>) -> anyhow::Result<ExitCode> {
+    if let Some(id) = defaults {
+        let Some(plugin) = registry.find(id) else {
+            anyhow::bail!("no plugin `{id}`; found: {} (searched: {})", registry.plugins.iter().map(|p| p.id.as_str()).collect::<Vec<_>>().join(", "), registry.searched_text());
+        };
+        let text = remar_core::abi::module_defaults(plugin.module)?;
+        println!("[{}.{}]\n{}", plugin.role, plugin.id, text.trim_end());
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!("{:<16} {:<15} {:<9} {:<6} {:<24} path", "id", "role", "version", "abi", "capabilities");
+    for p in &registry.plugins {
+        let caps = if p.capabilities.is_empty() { "-".to_string() } else { p.capabilities.join(",") };
+        println!("{:<16} {:<15} {:<9} {:<6} {:<24} {}", p.id, p.role.key(), p.version, p.abi_version, caps, p.location());
+    }
+    if registry.plugins.is_empty() {
+        println!("(no plugins found; searched: {})", registry.searched_text());
+    }
+    for failure in &registry.failures {
+        println!("not loaded: {}", failure.reason);
+    }
+    println!("host ABI {}; searched: {}", loader::host_abi(), registry.searched_text());
+    Ok(ExitCode::SUCCESS)
+}

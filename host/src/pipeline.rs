@@ -1,0 +1,343 @@
+//! One run: dataset → SLAM → reconstruction → IBR, with the display drawing over tracked
+//! frames; outputs and the report in the run folder. A stage whose plugin fails is recorded
+//! in the report and the stages after it are skipped; the run still finishes.
+use std::{
+    path::{Path, PathBuf},
+    time::Instant,
+};
+
+use anyhow::{bail, Context};
+use indicatif::{ProgressBar, ProgressStyle};
+use remar_core::{
+    abi::{DisplayHandle, IbrHandle, ReconstructionHandle, SlamHandle},
+    dataset::{self, CameraSpec},
+    formats::{self, ply, tum::StampedPose},
+    instructions::Instructions,
+    map::SceneMap,
+    mesh::Mesh,
+    roles::{Role, SlamCommand},
+    PluginError,
+};
+
+use crate::{
+    config::Config,
+    loader::Registry,
+    report::{peak_rss_bytes, DatasetSection, MeshSection, PipelineSection, Report, SlamSection, StageNote, StagesMs, Timing},
+};
+
+pub struct RunOptions {
+    pub output_dir: PathBuf,
+    pub quiet: bool,
+}
+
+pub struct RunOutcome {
+    pub report: Report,
+    pub output_dir: PathBuf,
+}
+
+struct Stages {
+    slam: Option<SlamHandle>,
+    reconstruction: Option<ReconstructionHandle>,
+    ibr: Option<IbrHandle>,
+    display: Option<DisplayHandle>,
+}
+
+fn instantiate<T>(
+    config: &Config,
+    registry: &Registry,
+    role: Role,
+    make: impl Fn(remar_core::abi::PluginModuleRef, &str) -> Result<T, PluginError>,
+) -> anyhow::Result<Option<T>> {
+    let Some(choice) = config.stage(role) else { return Ok(None) };
+    let plugin = registry
+        .find(&choice.plugin)
+        .with_context(|| format!("{role} plugin `{}` is no longer in the registry", choice.plugin))?;
+    let handle = make(plugin.module, &choice.config_toml).map_err(|e| {
+        anyhow::anyhow!("{role} plugin `{}` ({}) refused its config table [{role}.{}]: {e}", plugin.id, plugin.location(), plugin.id)
+    })?;
+    Ok(Some(handle))
+}
+
+fn progress(quiet: bool, length: Option<usize>, label: &str) -> ProgressBar {
+    if quiet {
+        return ProgressBar::hidden();
+    }
+    let bar = match length {
+        Some(n) => ProgressBar::new(n as u64),
+        None => ProgressBar::new_spinner(),
+    };
+    let style = ProgressStyle::with_template("{prefix:>14} [{bar:40}] {pos}/{len} {msg}")
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> ");
+    bar.set_style(style);
+    bar.set_prefix(label.to_string());
+    bar
+}
+
+fn elapsed_ms(start: Instant) -> f64 {
+    start.elapsed().as_secs_f64() * 1000.0
+}
+
+fn write_error(path: &Path) -> impl Fn(std::io::Error) -> anyhow::Error + '_ {
+    move |e| anyhow::anyhow!("cannot write {}: {e}", path.display())
+}
+
+/// Runs the pipeline. Problems found before any output is written (a missing dataset, an
+/// unreadable instructions file, a plugin refusing its config) are errors and leave the
+/// output folder untouched; a stage failing later is recorded in the report.
+pub fn run(config: &Config, registry: &Registry, options: &RunOptions) -> anyhow::Result<RunOutcome> {
+    let mut dataset = dataset::open(&config.dataset, &config.base_dir)?;
+    let instructions = match &config.instructions {
+        Some(path) => Some(Instructions::read(path)?),
+        None => None,
+    };
+    let mut stages = Stages {
+        slam: instantiate(config, registry, Role::Slam, SlamHandle::new)?,
+        reconstruction: instantiate(config, registry, Role::Reconstruction, ReconstructionHandle::new)?,
+        ibr: instantiate(config, registry, Role::Ibr, IbrHandle::new)?,
+        display: instantiate(config, registry, Role::Display, DisplayHandle::new)?,
+    };
+    let out = &options.output_dir;
+    if out.exists() && !out.is_dir() {
+        bail!("output {} exists and is not a folder", out.display());
+    }
+    std::fs::create_dir_all(out).map_err(|e| anyhow::anyhow!("cannot create output folder {}: {e}", out.display()))?;
+    let config_path = out.join("config.toml");
+    formats::write_text(&config_path, &config.text).map_err(write_error(&config_path))?;
+
+    let info = dataset.info.clone();
+    let camera = info.camera;
+    let mut errors = Vec::new();
+    let mut skipped = Vec::new();
+    let mut stages_ms = StagesMs::default();
+    let stage_error = |stage: Role, e: &PluginError| StageNote { stage: stage.key().into(), message: e.to_string() };
+
+    if let Some(slam) = stages.slam.as_mut() {
+        if let Err(e) = slam.start(&camera) {
+            errors.push(stage_error(Role::Slam, &e));
+            stages.slam = None;
+        }
+    }
+    if let (Some(display), Some(instructions)) = (stages.display.as_mut(), instructions.as_ref()) {
+        if let Err(e) = display.set_instructions(instructions) {
+            errors.push(stage_error(Role::Display, &e));
+            stages.display = None;
+        }
+    }
+    if stages.display.is_some() && instructions.is_none() {
+        skipped.push(StageNote { stage: "display".into(), message: "no [instructions] file in the config".into() });
+        stages.display = None;
+    }
+    let overlay_dir = out.join("overlay");
+    if stages.display.is_some() {
+        std::fs::create_dir_all(&overlay_dir).map_err(write_error(&overlay_dir))?;
+    }
+
+    // The frame loop: every frame is read (a run with no SLAM checks the dataset), tracked
+    // when a SLAM plugin is configured, and drawn over when a display plugin is.
+    let bar = progress(options.quiet, info.frame_count, "frames");
+    let loop_start = Instant::now();
+    let mut frames_read = 0usize;
+    let mut trajectory = Vec::new();
+    let mut track_ms = Vec::new();
+    let mut initialised_at = None;
+    let mut relocalisations = 0usize;
+    let mut slam_ms = 0.0;
+    let mut display_ms = 0.0;
+    let mut dataset_error = None;
+    let had_slam = stages.slam.is_some();
+    while let Some(frame) = dataset.next_frame() {
+        let frame = match frame {
+            Ok(frame) => frame,
+            Err(e) => {
+                dataset_error = Some(e.to_string());
+                break;
+            }
+        };
+        frames_read += 1;
+        bar.inc(1);
+        let Some(slam) = stages.slam.as_mut() else { continue };
+        let start = Instant::now();
+        let tracked = slam.track(&frame);
+        let ms = elapsed_ms(start);
+        slam_ms += ms;
+        track_ms.push(ms);
+        let output = match tracked {
+            Ok(output) => output,
+            Err(e) => {
+                errors.push(StageNote { stage: "slam".into(), message: format!("frame {}: {e}", frame.index) });
+                stages.slam = None;
+                continue;
+            }
+        };
+        relocalisations += usize::from(output.relocalised);
+        let pose = output.world_from_camera.into_option().filter(|_| output.state.is_tracked());
+        let Some(world_from_camera) = pose else { continue };
+        if !world_from_camera.is_valid() {
+            errors.push(StageNote { stage: "slam".into(), message: format!("frame {}: the plugin returned a non-finite pose", frame.index) });
+            stages.slam = None;
+            continue;
+        }
+        initialised_at.get_or_insert(frame.index);
+        trajectory.push(StampedPose { timestamp: frame.timestamp, world_from_camera: world_from_camera.to_isometry() });
+        if let Some(display) = stages.display.as_mut() {
+            let start = Instant::now();
+            match display.draw_over_frame(&frame.image, &camera, &world_from_camera, frame.timestamp - info.timestamps.first().copied().unwrap_or(0.0), None) {
+                Ok(image) => {
+                    let path = overlay_dir.join(format!("{:06}.png", frame.index));
+                    image.write_png(&path)?;
+                }
+                Err(e) => {
+                    errors.push(stage_error(Role::Display, &e));
+                    stages.display = None;
+                }
+            }
+            display_ms += elapsed_ms(start);
+        }
+    }
+    bar.finish_and_clear();
+    stages_ms.dataset = Some(elapsed_ms(loop_start) - slam_ms - display_ms);
+    if let Some(message) = dataset_error {
+        errors.push(StageNote { stage: "dataset".into(), message });
+    }
+
+    // The map, once the sequence has ended.
+    let mut snapshot: Option<SceneMap> = None;
+    if let Some(slam) = stages.slam.as_mut() {
+        let start = Instant::now();
+        let result = slam.command(SlamCommand::Finish).and_then(|()| slam.snapshot());
+        slam_ms += elapsed_ms(start);
+        match result {
+            Ok(map) => match map.validate() {
+                Ok(()) => snapshot = Some(map),
+                Err(e) => errors.push(StageNote { stage: "slam".into(), message: format!("the map snapshot is inconsistent: {e}") }),
+            },
+            Err(e) => errors.push(stage_error(Role::Slam, &e)),
+        }
+    }
+    if had_slam {
+        stages_ms.slam = Some(slam_ms);
+        let path = out.join("trajectory.tum");
+        formats::tum::write_tum(&path, &trajectory)?;
+    } else {
+        skipped.push(StageNote { stage: "slam".into(), message: "no SLAM plugin configured (pipeline.slam)".into() });
+    }
+    if let Some(map) = &snapshot {
+        ply::write_points(&out.join("points.ply"), &map.points)?;
+    }
+    if stages.display.is_some() || display_ms > 0.0 {
+        stages_ms.display = Some(display_ms);
+    }
+
+    let mesh = run_reconstruction(&mut stages, snapshot.as_ref(), out, &mut stages_ms, &mut errors, &mut skipped)?;
+    run_ibr(&mut stages, snapshot.as_ref(), mesh.as_ref(), out, &mut stages_ms, &mut errors, &mut skipped)?;
+
+    let slam_section = had_slam.then(|| SlamSection {
+        frames: frames_read,
+        frames_tracked: trajectory.len(),
+        tracked_fraction: if frames_read == 0 { 0.0 } else { trajectory.len() as f64 / frames_read as f64 },
+        initialised_at_frame: initialised_at,
+        keyframes: snapshot.as_ref().map_or(0, |m| m.keyframes.len()),
+        points: snapshot.as_ref().map_or(0, |m| m.points.len()),
+        relocalisations,
+        track_ms: Timing::of(&track_ms),
+    });
+    let name = |role: Role| config.stage(role).map(|s| s.plugin.clone());
+    let report = Report {
+        format: crate::report::FORMAT,
+        dataset: DatasetSection {
+            kind: info.kind.as_str().into(),
+            path: info.path.display().to_string(),
+            frames: frames_read,
+            width: camera.width,
+            height: camera.height,
+            ground_truth_frames: info.ground_truth_frames(),
+            camera: serde_json::to_value(CameraSpec::from_camera(&camera)).unwrap_or_default(),
+        },
+        pipeline: PipelineSection {
+            slam: name(Role::Slam),
+            reconstruction: name(Role::Reconstruction),
+            ibr: name(Role::Ibr),
+            display: name(Role::Display),
+        },
+        slam: slam_section,
+        mesh: mesh.as_ref().map(|m| MeshSection { vertices: m.positions.len(), triangles: m.triangles.len() }),
+        stages_ms,
+        peak_rss_bytes: peak_rss_bytes(),
+        skipped,
+        errors,
+    };
+    let json_path = out.join("report.json");
+    formats::write_text(&json_path, &report.to_json()).map_err(write_error(&json_path))?;
+    let md_path = out.join("report.md");
+    formats::write_text(&md_path, &report.to_markdown()).map_err(write_error(&md_path))?;
+    Ok(RunOutcome { report, output_dir: out.clone() })
+}
+
+fn run_reconstruction(
+    stages: &mut Stages,
+    snapshot: Option<&SceneMap>,
+    out: &Path,
+    stages_ms: &mut StagesMs,
+    errors: &mut Vec<StageNote>,
+    skipped: &mut Vec<StageNote>,
+) -> anyhow::Result<Option<Mesh>> {
+    let Some(reconstruction) = stages.reconstruction.as_mut() else {
+        skipped.push(StageNote { stage: "reconstruction".into(), message: "no reconstruction plugin configured".into() });
+        return Ok(None);
+    };
+    let Some(map) = snapshot else {
+        skipped.push(StageNote { stage: "reconstruction".into(), message: "no map: the SLAM stage did not run or failed".into() });
+        return Ok(None);
+    };
+    let start = Instant::now();
+    let result = reconstruction.build(map);
+    stages_ms.reconstruction = Some(elapsed_ms(start));
+    match result.and_then(|mesh| mesh.validate().map(|()| mesh).map_err(|e| PluginError::internal(format!("the plugin returned a broken mesh: {e}")))) {
+        Ok(mesh) => {
+            ply::write_mesh(&out.join("mesh.ply"), &mesh)?;
+            Ok(Some(mesh))
+        }
+        Err(e) => {
+            errors.push(StageNote { stage: "reconstruction".into(), message: e.to_string() });
+            Ok(None)
+        }
+    }
+}
+
+fn run_ibr(
+    stages: &mut Stages,
+    snapshot: Option<&SceneMap>,
+    mesh: Option<&Mesh>,
+    out: &Path,
+    stages_ms: &mut StagesMs,
+    errors: &mut Vec<StageNote>,
+    skipped: &mut Vec<StageNote>,
+) -> anyhow::Result<()> {
+    let Some(ibr) = stages.ibr.as_mut() else {
+        skipped.push(StageNote { stage: "ibr".into(), message: "no IBR plugin configured".into() });
+        return Ok(());
+    };
+    let (Some(map), Some(mesh)) = (snapshot, mesh) else {
+        skipped.push(StageNote { stage: "ibr".into(), message: "no mesh: the reconstruction stage did not run or failed".into() });
+        return Ok(());
+    };
+    let start = Instant::now();
+    let views_dir = out.join("views");
+    std::fs::create_dir_all(&views_dir).map_err(write_error(&views_dir))?;
+    // Rendering every keyframe's own view shows what the model reproduces of its inputs.
+    let result = ibr.set_scene(mesh, &map.keyframes).and_then(|()| {
+        for keyframe in map.keyframes.iter() {
+            let view = ibr.render(&keyframe.camera, &keyframe.world_from_camera)?;
+            view.image
+                .write_png(&views_dir.join(format!("keyframe-{:06}.png", keyframe.id)))
+                .map_err(|e| PluginError::internal(e.to_string()))?;
+        }
+        Ok(())
+    });
+    stages_ms.ibr = Some(elapsed_ms(start));
+    if let Err(e) = result {
+        errors.push(StageNote { stage: "ibr".into(), message: e.to_string() });
+    }
+    Ok(())
+}

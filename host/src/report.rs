@@ -1,0 +1,173 @@
+//! The run report: `report.json` for machines (format `remar-report/1`) and `report.md` for
+//! a person.
+use serde::Serialize;
+
+pub const FORMAT: &str = "remar-report/1";
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Report {
+    pub format: &'static str,
+    pub dataset: DatasetSection,
+    pub pipeline: PipelineSection,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub slam: Option<SlamSection>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mesh: Option<MeshSection>,
+    pub stages_ms: StagesMs,
+    pub peak_rss_bytes: Option<u64>,
+    /// Stages that did not run, and why.
+    pub skipped: Vec<StageNote>,
+    pub errors: Vec<StageNote>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct DatasetSection {
+    pub kind: String,
+    pub path: String,
+    /// Frames read.
+    pub frames: usize,
+    pub width: u32,
+    pub height: u32,
+    pub ground_truth_frames: usize,
+    pub camera: serde_json::Value,
+}
+
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct PipelineSection {
+    pub slam: Option<String>,
+    pub reconstruction: Option<String>,
+    pub ibr: Option<String>,
+    pub display: Option<String>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct SlamSection {
+    pub frames: usize,
+    pub frames_tracked: usize,
+    pub tracked_fraction: f64,
+    pub initialised_at_frame: Option<u64>,
+    pub keyframes: usize,
+    pub points: usize,
+    pub relocalisations: usize,
+    pub track_ms: Timing,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct MeshSection {
+    pub vertices: usize,
+    pub triangles: usize,
+}
+
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct Timing {
+    pub median: f64,
+    pub p95: f64,
+    pub max: f64,
+}
+
+impl Timing {
+    pub fn of(samples_ms: &[f64]) -> Timing {
+        if samples_ms.is_empty() {
+            return Timing::default();
+        }
+        let mut sorted = samples_ms.to_vec();
+        sorted.sort_by(f64::total_cmp);
+        let at = |q: f64| sorted[((sorted.len() - 1) as f64 * q).round() as usize];
+        Timing { median: at(0.5), p95: at(0.95), max: sorted[sorted.len() - 1] }
+    }
+}
+
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct StagesMs {
+    pub dataset: Option<f64>,
+    pub slam: Option<f64>,
+    pub reconstruction: Option<f64>,
+    pub ibr: Option<f64>,
+    pub display: Option<f64>,
+}
+
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct StageNote {
+    pub stage: String,
+    pub message: String,
+}
+
+/// The process's peak resident memory (Linux `VmHWM`), where the platform tells it.
+pub fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
+impl Report {
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).unwrap_or_default() + "\n"
+    }
+
+    pub fn to_markdown(&self) -> String {
+        let mut md = String::from("# remar run report\n\n## Dataset\n\n| | |\n| --- | --- |\n");
+        let d = &self.dataset;
+        md += &format!("| kind | {} |\n| path | `{}` |\n| frames | {} |\n| size | {}×{} |\n| ground truth | {} frames |\n\n", d.kind, d.path, d.frames, d.width, d.height, d.ground_truth_frames);
+        md += "## Pipeline\n\n| stage | plugin |\n| --- | --- |\n";
+        let p = &self.pipeline;
+        for (stage, plugin) in [("slam", &p.slam), ("reconstruction", &p.reconstruction), ("ibr", &p.ibr), ("display", &p.display)] {
+            md += &format!("| {stage} | {} |\n", plugin.as_deref().unwrap_or("—"));
+        }
+        if let Some(s) = &self.slam {
+            md += &format!(
+                "\n## SLAM\n\n| | |\n| --- | --- |\n| frames tracked | {} of {} ({:.1} %) |\n| initialised at frame | {} |\n| keyframes | {} |\n| points | {} |\n| relocalisations | {} |\n| tracking ms (median / p95 / max) | {:.2} / {:.2} / {:.2} |\n",
+                s.frames_tracked,
+                s.frames,
+                100.0 * s.tracked_fraction,
+                s.initialised_at_frame.map(|f| f.to_string()).unwrap_or_else(|| "never".into()),
+                s.keyframes,
+                s.points,
+                s.relocalisations,
+                s.track_ms.median,
+                s.track_ms.p95,
+                s.track_ms.max
+            );
+        }
+        if let Some(m) = &self.mesh {
+            md += &format!("\n## Mesh\n\n{} vertices, {} triangles\n", m.vertices, m.triangles);
+        }
+        md += "\n## Cost\n\n| stage | ms |\n| --- | --- |\n";
+        let t = &self.stages_ms;
+        for (stage, ms) in [("dataset", t.dataset), ("slam", t.slam), ("reconstruction", t.reconstruction), ("ibr", t.ibr), ("display", t.display)] {
+            if let Some(ms) = ms {
+                md += &format!("| {stage} | {ms:.1} |\n");
+            }
+        }
+        if let Some(rss) = self.peak_rss_bytes {
+            md += &format!("\nPeak memory: {:.1} MiB\n", rss as f64 / (1024.0 * 1024.0));
+        }
+        if !self.skipped.is_empty() {
+            md += "\n## Skipped\n\n";
+            for note in &self.skipped {
+                md += &format!("- {}: {}\n", note.stage, note.message);
+            }
+        }
+        md += "\n## Errors\n\n";
+        if self.errors.is_empty() {
+            md += "None.\n";
+        }
+        for note in &self.errors {
+            md += &format!("- **{}**: {}\n", note.stage, note.message);
+        }
+        md
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn timing_percentiles() {
+        let samples: Vec<f64> = (1..=100).map(f64::from).collect();
+        let t = Timing::of(&samples);
+        assert_eq!((t.median, t.p95, t.max), (51.0, 95.0, 100.0));
+        assert_eq!(Timing::of(&[]).max, 0.0);
+    }
+}
