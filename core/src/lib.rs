@@ -13,6 +13,7 @@ pub mod mesh;
 pub mod roles;
 
 pub use abi_stable;
+pub use nalgebra;
 pub use camera::{Camera, CameraModel, Fov, Pinhole};
 pub use error::PluginError;
 pub use geometry::Se3;

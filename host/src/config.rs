@@ -155,11 +155,19 @@ pub fn resolve(source: &Source, assignments: &[String], registry: &Registry) -> 
     let text = apply_overrides(&source.text, &source.origin, assignments)?;
     let origin = if assignments.is_empty() { source.origin.clone() } else { format!("{} (after --set)", source.origin) };
     let raw: RawConfig = toml::from_str(&text).map_err(|e| ConfigError::Toml { origin: origin.clone(), message: e.to_string().trim_end().to_string() })?;
-    let invalid = |span: std::ops::Range<usize>, key: String, message: String| ConfigError::Invalid {
-        origin: origin.clone(),
-        line: line_of(&text, span.start),
-        key,
-        message,
+    // A value that came from --set is reported as that assignment, not as a line of text
+    // the user never wrote.
+    let invalid = |span: std::ops::Range<usize>, key: String, message: String| {
+        let assignment = assignments.iter().rev().find(|a| {
+            a.split_once('=').is_some_and(|(k, _)| {
+                let k = k.trim();
+                k == key || key.starts_with(&format!("{k}.")) || k.starts_with(&format!("{key}."))
+            })
+        });
+        match assignment {
+            Some(assignment) => ConfigError::Set { assignment: assignment.clone(), message: format!("{key}: {message}") },
+            None => ConfigError::Invalid { origin: origin.clone(), line: line_of(&text, span.start), key, message },
+        }
     };
 
     let dataset = raw.dataset.ok_or_else(|| ConfigError::Missing {

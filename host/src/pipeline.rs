@@ -53,7 +53,7 @@ fn instantiate<T>(
         .find(&choice.plugin)
         .with_context(|| format!("{role} plugin `{}` is no longer in the registry", choice.plugin))?;
     let handle = make(plugin.module, &choice.config_toml).map_err(|e| {
-        anyhow::anyhow!("{role} plugin `{}` ({}) refused its config table [{role}.{}]: {e}", plugin.id, plugin.location(), plugin.id)
+        anyhow::anyhow!("{role} plugin `{}` ({}) could not start from its table [{role}.{}]: {e}", plugin.id, plugin.location(), plugin.id)
     })?;
     Ok(Some(handle))
 }
@@ -82,21 +82,34 @@ fn write_error(path: &Path) -> impl Fn(std::io::Error) -> anyhow::Error + '_ {
     move |e| anyhow::anyhow!("cannot write {}: {e}", path.display())
 }
 
-/// Runs the pipeline. Problems found before any output is written (a missing dataset, an
-/// unreadable instructions file, a plugin refusing its config) are errors and leave the
-/// output folder untouched; a stage failing later is recorded in the report.
-pub fn run(config: &Config, registry: &Registry, options: &RunOptions) -> anyhow::Result<RunOutcome> {
-    let mut dataset = dataset::open(&config.dataset, &config.base_dir)?;
+/// Everything a run checks before it writes anything: the dataset opens, the instructions
+/// parse, and every configured plugin accepts its table.
+pub struct Prepared {
+    dataset: dataset::Dataset,
+    instructions: Option<Instructions>,
+    stages: Stages,
+}
+
+pub fn prepare(config: &Config, registry: &Registry) -> anyhow::Result<Prepared> {
+    let dataset = dataset::open(&config.dataset, &config.base_dir)?;
     let instructions = match &config.instructions {
         Some(path) => Some(Instructions::read(path)?),
         None => None,
     };
-    let mut stages = Stages {
+    let stages = Stages {
         slam: instantiate(config, registry, Role::Slam, SlamHandle::new)?,
         reconstruction: instantiate(config, registry, Role::Reconstruction, ReconstructionHandle::new)?,
         ibr: instantiate(config, registry, Role::Ibr, IbrHandle::new)?,
         display: instantiate(config, registry, Role::Display, DisplayHandle::new)?,
     };
+    Ok(Prepared { dataset, instructions, stages })
+}
+
+/// Runs the pipeline. Problems found before any output is written (a missing dataset, an
+/// unreadable instructions file, a plugin refusing its config) are errors and leave the
+/// output folder untouched; a stage failing later is recorded in the report.
+pub fn run(config: &Config, registry: &Registry, options: &RunOptions) -> anyhow::Result<RunOutcome> {
+    let Prepared { mut dataset, instructions, mut stages } = prepare(config, registry)?;
     let out = &options.output_dir;
     if out.exists() && !out.is_dir() {
         bail!("output {} exists and is not a folder", out.display());

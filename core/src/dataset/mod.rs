@@ -142,12 +142,13 @@ pub(crate) struct FileEntry {
 impl FileListing {
     fn into_dataset(mut self, spec: &DatasetSpec) -> Result<Dataset, DatasetError> {
         let total = self.entries.len();
-        let (start, end) = match spec.range {
-            Some([start, end]) => (start, end.min(total)),
+        let (start, requested_end) = match spec.range {
+            Some([start, end]) => (start, end),
             None => (0, total),
         };
+        let end = requested_end.min(total);
         if start >= end {
-            return Err(DatasetError::EmptyRange { start, end, frames: total });
+            return Err(DatasetError::EmptyRange { start, end: requested_end, frames: total });
         }
         self.entries = self.entries[start..end].to_vec();
         self.ground_truth = self.ground_truth[start..end].to_vec();

@@ -1,0 +1,85 @@
+//! Shared by the cross-crate tests: builds the `remar` binary and the plugin libraries once
+//! per test binary (cargo test does not build cdylibs), and lays out plugin folders.
+#![allow(dead_code)]
+use std::{
+    path::{Path, PathBuf},
+    process::{Command, Output},
+    sync::OnceLock,
+};
+
+pub const WORKSPACE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+
+/// The libraries the tests load, by crate name.
+pub const PLUGIN_CRATES: &[&str] = &[
+    "remar-plugin-crosshair",
+    "remar-testplugin-faulty",
+    "remar-testplugin-abi2",
+    "remar-testplugin-layout",
+    "remar-testplugin-notaplugin",
+];
+
+pub struct Artifacts {
+    pub bin_dir: PathBuf,
+}
+
+/// Builds the host and the plugin libraries with the profile the tests run under.
+pub fn artifacts() -> &'static Artifacts {
+    static BUILT: OnceLock<Artifacts> = OnceLock::new();
+    BUILT.get_or_init(|| {
+        let release = !cfg!(debug_assertions);
+        let mut command = Command::new(env!("CARGO"));
+        command.current_dir(WORKSPACE).args(["build", "--quiet", "-p", "remar"]);
+        for name in PLUGIN_CRATES {
+            command.args(["-p", name]);
+        }
+        if release {
+            command.arg("--release");
+        }
+        let status = command.status().expect("run cargo build for the test plugins");
+        assert!(status.success(), "cargo build of the host and the test plugins failed");
+        let target = std::env::var_os("CARGO_TARGET_DIR").map(PathBuf::from).unwrap_or_else(|| Path::new(WORKSPACE).join("target"));
+        let bin_dir = target.join(if release { "release" } else { "debug" });
+        Artifacts { bin_dir }
+    })
+}
+
+/// Path of a built library by crate name.
+pub fn library(crate_name: &str) -> PathBuf {
+    let file = format!("{}{}{}", std::env::consts::DLL_PREFIX, crate_name.replace('-', "_"), std::env::consts::DLL_SUFFIX);
+    artifacts().bin_dir.join(file)
+}
+
+/// A fresh folder holding the given test libraries under plugin file names
+/// (`(crate, plugin name)`), so the host's search finds them.
+pub fn plugin_dir(libraries: &[(&str, &str)]) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().expect("temporary plugin folder");
+    for (crate_name, name) in libraries {
+        let file = format!("{}remar_plugin_{}{}", std::env::consts::DLL_PREFIX, name, std::env::consts::DLL_SUFFIX);
+        std::fs::copy(library(crate_name), dir.path().join(file)).expect("copy test plugin");
+    }
+    dir
+}
+
+/// Runs the built `remar` with the given arguments from the workspace root, with an empty
+/// REMAR_PLUGIN_PATH so only the folders the test names (and the binary's own) count.
+pub fn remar(args: &[&str]) -> Output {
+    Command::new(artifacts().bin_dir.join("remar"))
+        .current_dir(WORKSPACE)
+        .env("REMAR_PLUGIN_PATH", "")
+        .env("RUST_BACKTRACE", "0")
+        .args(args)
+        .output()
+        .expect("run remar")
+}
+
+pub fn text(output: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&output.stdout), String::from_utf8_lossy(&output.stderr))
+}
+
+/// A dataset from ../shared/datasets; a test that needs one fails, naming the path, when it
+/// is not there.
+pub fn shared_dataset(name: &str) -> PathBuf {
+    let path = Path::new(WORKSPACE).join("..").join("shared").join("datasets").join(name);
+    assert!(path.is_dir(), "dataset {} is missing: the tests need ../shared/datasets beside the repository", path.display());
+    path
+}
