@@ -2,6 +2,8 @@
 //! output goes through.
 pub mod ply;
 pub mod tum;
+#[cfg(feature = "opencv")]
+pub mod video;
 
 use std::{
     fs::File,
