@@ -74,11 +74,23 @@ const UNDISTORT_ITERATIONS: usize = 30;
 
 impl Pinhole {
     pub fn ideal(fx: f64, fy: f64, cx: f64, cy: f64) -> Self {
-        Pinhole { fx, fy, cx, cy, k1: 0.0, k2: 0.0, p1: 0.0, p2: 0.0, k3: 0.0 }
+        Pinhole {
+            fx,
+            fy,
+            cx,
+            cy,
+            k1: 0.0,
+            k2: 0.0,
+            p1: 0.0,
+            p2: 0.0,
+            k3: 0.0,
+        }
     }
 
     fn has_distortion(&self) -> bool {
-        [self.k1, self.k2, self.p1, self.p2, self.k3].iter().any(|v| *v != 0.0)
+        [self.k1, self.k2, self.p1, self.p2, self.k3]
+            .iter()
+            .any(|v| *v != 0.0)
     }
 
     /// Distorted normalised coordinates and their Jacobian with respect to the undistorted ones.
@@ -158,19 +170,30 @@ impl CameraModel {
 
 impl Camera {
     pub fn pinhole(width: u32, height: u32, pinhole: Pinhole) -> Self {
-        Camera { width, height, model: CameraModel::Pinhole(pinhole) }
+        Camera {
+            width,
+            height,
+            model: CameraModel::Pinhole(pinhole),
+        }
     }
 
     pub fn validate(&self) -> Result<(), CameraError> {
         if self.width == 0 || self.height == 0 {
-            return Err(CameraError::EmptyImage { width: self.width, height: self.height });
+            return Err(CameraError::EmptyImage {
+                width: self.width,
+                height: self.height,
+            });
         }
         let (fx, fy, cx, cy) = self.model.intrinsics();
         let mut named = vec![("fx", fx), ("fy", fy), ("cx", cx), ("cy", cy)];
         match &self.model {
-            CameraModel::Pinhole(p) => {
-                named.extend([("k1", p.k1), ("k2", p.k2), ("p1", p.p1), ("p2", p.p2), ("k3", p.k3)])
-            }
+            CameraModel::Pinhole(p) => named.extend([
+                ("k1", p.k1),
+                ("k2", p.k2),
+                ("p1", p.p1),
+                ("p2", p.p2),
+                ("k3", p.k3),
+            ]),
             CameraModel::Fov(f) => named.push(("omega", f.omega)),
         }
         for (name, value) in named {
@@ -205,13 +228,17 @@ impl Camera {
 
     /// Pixel of a point in the camera frame; `None` behind or on the camera plane.
     pub fn project(&self, point_in_camera: &Vector3<f64>) -> Option<Point2<f64>> {
-        self.project_with_jacobian(point_in_camera).map(|(pixel, _)| pixel)
+        self.project_with_jacobian(point_in_camera)
+            .map(|(pixel, _)| pixel)
     }
 
     /// Pixel and the 2×3 Jacobian of the pixel with respect to the point in the camera frame.
-    pub fn project_with_jacobian(&self, point_in_camera: &Vector3<f64>) -> Option<(Point2<f64>, Matrix2x3<f64>)> {
+    pub fn project_with_jacobian(
+        &self,
+        point_in_camera: &Vector3<f64>,
+    ) -> Option<(Point2<f64>, Matrix2x3<f64>)> {
         let z = point_in_camera.z;
-        if !(z > 1e-12) {
+        if z.is_nan() || z <= 1e-12 {
             return None;
         }
         let n = Vector2::new(point_in_camera.x / z, point_in_camera.y / z);
@@ -254,13 +281,15 @@ impl Camera {
 
     /// The ray through a pixel, as a point in the camera frame at depth z = 1.
     pub fn unproject(&self, pixel: &Point2<f64>) -> Option<Vector3<f64>> {
-        self.pixel_to_normalised(pixel).map(|n| Vector3::new(n.x, n.y, 1.0))
+        self.pixel_to_normalised(pixel)
+            .map(|n| Vector3::new(n.x, n.y, 1.0))
     }
 
     /// The pixel an ideal pinhole with the same intrinsics would have seen.
     pub fn undistort_pixel(&self, pixel: &Point2<f64>) -> Option<Point2<f64>> {
         let (fx, fy, cx, cy) = self.intrinsics();
-        self.pixel_to_normalised(pixel).map(|n| Point2::new(fx * n.x + cx, fy * n.y + cy))
+        self.pixel_to_normalised(pixel)
+            .map(|n| Point2::new(fx * n.x + cx, fy * n.y + cy))
     }
 
     /// The same intrinsics without distortion, for undistorted images.
@@ -271,28 +300,52 @@ impl Camera {
 
     /// True when the pixel lies inside the image, pixel centres at integers.
     pub fn contains(&self, pixel: &Point2<f64>) -> bool {
-        pixel.x >= -0.5 && pixel.y >= -0.5 && pixel.x < self.width as f64 - 0.5 && pixel.y < self.height as f64 - 0.5
+        pixel.x >= -0.5
+            && pixel.y >= -0.5
+            && pixel.x < self.width as f64 - 0.5
+            && pixel.y < self.height as f64 - 0.5
     }
 
     /// The camera for an image scaled by `factor` (pyramid levels), keeping pixel centres at
     /// integers: `c' = (c + 0.5) · factor − 0.5`.
     pub fn scaled(&self, factor: f64) -> Camera {
         let scale = |fx: f64, fy: f64, cx: f64, cy: f64| {
-            (fx * factor, fy * factor, (cx + 0.5) * factor - 0.5, (cy + 0.5) * factor - 0.5)
+            (
+                fx * factor,
+                fy * factor,
+                (cx + 0.5) * factor - 0.5,
+                (cy + 0.5) * factor - 0.5,
+            )
         };
         let width = ((self.width as f64 * factor).round() as u32).max(1);
         let height = ((self.height as f64 * factor).round() as u32).max(1);
         let model = match self.model {
             CameraModel::Pinhole(p) => {
                 let (fx, fy, cx, cy) = scale(p.fx, p.fy, p.cx, p.cy);
-                CameraModel::Pinhole(Pinhole { fx, fy, cx, cy, ..p })
+                CameraModel::Pinhole(Pinhole {
+                    fx,
+                    fy,
+                    cx,
+                    cy,
+                    ..p
+                })
             }
             CameraModel::Fov(f) => {
                 let (fx, fy, cx, cy) = scale(f.fx, f.fy, f.cx, f.cy);
-                CameraModel::Fov(Fov { fx, fy, cx, cy, ..f })
+                CameraModel::Fov(Fov {
+                    fx,
+                    fy,
+                    cx,
+                    cy,
+                    ..f
+                })
             }
         };
-        Camera { width, height, model }
+        Camera {
+            width,
+            height,
+            model,
+        }
     }
 }
 
@@ -320,7 +373,17 @@ mod tests {
     }
 
     fn ptam_fov() -> Camera {
-        Camera { width: 640, height: 480, model: CameraModel::Fov(Fov { fx: 500.0, fy: 500.0, cx: 320.0, cy: 240.0, omega: 0.9 }) }
+        Camera {
+            width: 640,
+            height: 480,
+            model: CameraModel::Fov(Fov {
+                fx: 500.0,
+                fy: 500.0,
+                cx: 320.0,
+                cy: 240.0,
+                omega: 0.9,
+            }),
+        }
     }
 
     fn grid(camera: &Camera) -> Vec<Point2<f64>> {
@@ -337,7 +400,9 @@ mod tests {
     fn unproject_then_project_returns_the_pixel() {
         for camera in [tum_fr1(), ptam_fov(), tum_fr1().without_distortion()] {
             for pixel in grid(&camera) {
-                let ray = camera.unproject(&pixel).expect("invertible inside the image");
+                let ray = camera
+                    .unproject(&pixel)
+                    .expect("invertible inside the image");
                 let back = camera.project(&(ray * 2.5)).expect("in front");
                 assert!((back - pixel).norm() < 1e-6, "{camera:?} {pixel} -> {back}");
             }
@@ -348,7 +413,9 @@ mod tests {
     fn opencv_reference_value_for_radial_tangential() {
         // x = 0.2, y = -0.1: r² = 0.05, radial = 1 + 0.05 k1 + 0.0025 k2 + 0.000125 k3.
         let camera = tum_fr1();
-        let CameraModel::Pinhole(p) = camera.model else { unreachable!() };
+        let CameraModel::Pinhole(p) = camera.model else {
+            unreachable!()
+        };
         let (x, y) = (0.2f64, -0.1f64);
         let r2 = 0.05;
         let radial = 1.0 + p.k1 * r2 + p.k2 * r2 * r2 + p.k3 * r2 * r2 * r2;
@@ -370,9 +437,13 @@ mod tests {
                 let mut minus = point;
                 plus[axis] += h;
                 minus[axis] -= h;
-                let numeric = (camera.project(&plus).unwrap() - camera.project(&minus).unwrap()) / (2.0 * h);
+                let numeric =
+                    (camera.project(&plus).unwrap() - camera.project(&minus).unwrap()) / (2.0 * h);
                 let analytic = jacobian.column(axis);
-                assert!((numeric - analytic).norm() < 1e-4, "axis {axis}: {numeric} vs {analytic}");
+                assert!(
+                    (numeric - analytic).norm() < 1e-4,
+                    "axis {axis}: {numeric} vs {analytic}"
+                );
             }
         }
     }
@@ -400,7 +471,10 @@ mod tests {
         let error = camera.validate().unwrap_err();
         assert!(error.to_string().contains("k2"), "{error}");
         let zero = Camera::pinhole(0, 480, Pinhole::ideal(1.0, 1.0, 0.0, 0.0));
-        assert!(matches!(zero.validate(), Err(CameraError::EmptyImage { .. })));
+        assert!(matches!(
+            zero.validate(),
+            Err(CameraError::EmptyImage { .. })
+        ));
     }
 
     #[test]

@@ -38,7 +38,10 @@ pub struct PluginError {
 
 impl PluginError {
     pub fn new(kind: ErrorKind, message: impl Into<String>) -> Self {
-        PluginError { kind, message: RString::from(message.into()) }
+        PluginError {
+            kind,
+            message: RString::from(message.into()),
+        }
     }
 
     pub fn config(message: impl Into<String>) -> Self {
@@ -50,7 +53,10 @@ impl PluginError {
     }
 
     pub fn unsupported(capability: &str) -> Self {
-        Self::new(ErrorKind::Unsupported, format!("this plugin does not have the `{capability}` capability"))
+        Self::new(
+            ErrorKind::Unsupported,
+            format!("this plugin does not have the `{capability}` capability"),
+        )
     }
 
     pub fn internal(message: impl Into<String>) -> Self {

@@ -23,7 +23,10 @@ impl Default for Se3 {
 }
 
 impl Se3 {
-    pub const IDENTITY: Se3 = Se3 { rotation_xyzw: [0.0, 0.0, 0.0, 1.0], translation: [0.0; 3] };
+    pub const IDENTITY: Se3 = Se3 {
+        rotation_xyzw: [0.0, 0.0, 0.0, 1.0],
+        translation: [0.0; 3],
+    };
 
     pub fn from_isometry(iso: &Isometry3<f64>) -> Self {
         let q = iso.rotation.quaternion();
@@ -47,7 +50,11 @@ impl Se3 {
 
     /// True when every number is finite and the quaternion has a usable norm.
     pub fn is_valid(&self) -> bool {
-        let finite = self.rotation_xyzw.iter().chain(self.translation.iter()).all(|v| v.is_finite());
+        let finite = self
+            .rotation_xyzw
+            .iter()
+            .chain(self.translation.iter())
+            .all(|v| v.is_finite());
         let norm2: f64 = self.rotation_xyzw.iter().map(|v| v * v).sum();
         finite && (norm2 - 1.0).abs() < 1e-3
     }
@@ -75,7 +82,10 @@ impl From<Se3> for Isometry3<f64> {
 
 /// Applies a similarity to a rigid `world_from_camera`, giving the camera in the target world.
 /// The rotation and scaled translation move; the camera frame keeps metric units of its own.
-pub fn transform_pose(target_from_world: &Similarity3<f64>, world_from_camera: &Isometry3<f64>) -> Isometry3<f64> {
+pub fn transform_pose(
+    target_from_world: &Similarity3<f64>,
+    world_from_camera: &Isometry3<f64>,
+) -> Isometry3<f64> {
     let rotation = target_from_world.isometry.rotation * world_from_camera.rotation;
     let centre = target_from_world * Point3::from(world_from_camera.translation.vector);
     Isometry3::from_parts(Translation3::from(centre.coords), rotation)
@@ -85,7 +95,11 @@ pub fn transform_pose(target_from_world: &Similarity3<f64>, world_from_camera: &
 /// opposite vectors a half turn about any perpendicular axis.
 pub fn rotation_between(from: &Vector3<f64>, to: &Vector3<f64>) -> UnitQuaternion<f64> {
     UnitQuaternion::rotation_between(from, to).unwrap_or_else(|| {
-        let perpendicular = if from.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+        let perpendicular = if from.x.abs() < 0.9 {
+            Vector3::x()
+        } else {
+            Vector3::y()
+        };
         let axis = nalgebra::Unit::new_normalize(from.cross(&perpendicular));
         UnitQuaternion::from_axis_angle(&axis, std::f64::consts::PI)
     })
@@ -120,18 +134,30 @@ mod tests {
         assert!(pose.is_valid());
         pose.translation[1] = f64::NAN;
         assert!(!pose.is_valid());
-        let unnormalised = Se3 { rotation_xyzw: [0.0, 0.0, 0.0, 2.0], translation: [0.0; 3] };
+        let unnormalised = Se3 {
+            rotation_xyzw: [0.0, 0.0, 0.0, 2.0],
+            translation: [0.0; 3],
+        };
         assert!(!unnormalised.is_valid());
     }
 
     #[test]
     fn similarity_moves_camera_centre_and_rotation() {
-        let target_from_world = Similarity3::new(Vector3::new(1.0, 0.0, 0.0), Vector3::new(0.0, 0.0, 0.5), 2.0);
+        let target_from_world = Similarity3::new(
+            Vector3::new(1.0, 0.0, 0.0),
+            Vector3::new(0.0, 0.0, 0.5),
+            2.0,
+        );
         let world_from_camera = Isometry3::translation(0.0, 1.0, 0.0);
         let moved = transform_pose(&target_from_world, &world_from_camera);
         let expected_centre = target_from_world * Point3::new(0.0, 1.0, 0.0);
         assert!((moved.translation.vector - expected_centre.coords).norm() < 1e-12);
-        assert!(moved.rotation.angle_to(&target_from_world.isometry.rotation) < 1e-12);
+        assert!(
+            moved
+                .rotation
+                .angle_to(&target_from_world.isometry.rotation)
+                < 1e-12
+        );
     }
 
     #[test]

@@ -23,7 +23,12 @@ pub type DepthImage = Image<f32>;
 #[derive(Debug, thiserror::Error)]
 pub enum ImageError {
     #[error("image size {width}×{height} needs {expected} pixels, got {actual}")]
-    SizeMismatch { width: u32, height: u32, expected: usize, actual: usize },
+    SizeMismatch {
+        width: u32,
+        height: u32,
+        expected: usize,
+        actual: usize,
+    },
     #[error("cannot read image {path}: {message}")]
     Read { path: String, message: String },
     #[error("cannot write image {path}: {message}")]
@@ -32,7 +37,11 @@ pub enum ImageError {
 
 impl<T: Clone> Image<T> {
     pub fn filled(width: u32, height: u32, value: T) -> Self {
-        Image { width, height, data: RVec::from(vec![value; width as usize * height as usize]) }
+        Image {
+            width,
+            height,
+            data: RVec::from(vec![value; width as usize * height as usize]),
+        }
     }
 }
 
@@ -40,9 +49,18 @@ impl<T> Image<T> {
     pub fn from_vec(width: u32, height: u32, data: Vec<T>) -> Result<Self, ImageError> {
         let expected = width as usize * height as usize;
         if data.len() != expected {
-            return Err(ImageError::SizeMismatch { width, height, expected, actual: data.len() });
+            return Err(ImageError::SizeMismatch {
+                width,
+                height,
+                expected,
+                actual: data.len(),
+            });
         }
-        Ok(Image { width, height, data: RVec::from(data) })
+        Ok(Image {
+            width,
+            height,
+            data: RVec::from(data),
+        })
     }
 
     pub fn width(&self) -> u32 {
@@ -90,7 +108,11 @@ impl<T> Image<T> {
     }
 
     pub fn map<U>(&self, f: impl Fn(&T) -> U) -> Image<U> {
-        Image { width: self.width, height: self.height, data: self.data.iter().map(f).collect() }
+        Image {
+            width: self.width,
+            height: self.height,
+            data: self.data.iter().map(f).collect(),
+        }
     }
 }
 
@@ -114,15 +136,28 @@ impl GrayImage {
         let (w, h) = ((self.width / 2).max(1), (self.height / 2).max(1));
         let mut data = Vec::with_capacity(w as usize * h as usize);
         for y in 0..h {
-            let (r0, r1) = ((2 * y).min(self.height - 1), (2 * y + 1).min(self.height - 1));
+            let (r0, r1) = (
+                (2 * y).min(self.height - 1),
+                (2 * y + 1).min(self.height - 1),
+            );
             let (top, bottom) = (self.row(r0), self.row(r1));
             for x in 0..w {
-                let (c0, c1) = ((2 * x).min(self.width - 1) as usize, (2 * x + 1).min(self.width - 1) as usize);
-                let sum = u32::from(top[c0]) + u32::from(top[c1]) + u32::from(bottom[c0]) + u32::from(bottom[c1]);
+                let (c0, c1) = (
+                    (2 * x).min(self.width - 1) as usize,
+                    (2 * x + 1).min(self.width - 1) as usize,
+                );
+                let sum = u32::from(top[c0])
+                    + u32::from(top[c1])
+                    + u32::from(bottom[c0])
+                    + u32::from(bottom[c1]);
                 data.push(((sum + 2) / 4) as u8);
             }
         }
-        Image { width: w, height: h, data: RVec::from(data) }
+        Image {
+            width: w,
+            height: h,
+            data: RVec::from(data),
+        }
     }
 
     pub fn to_rgb(&self) -> RgbImage {
@@ -140,8 +175,10 @@ impl RgbImage {
 
     /// Reads a PNG or JPEG file (grey images are replicated to three channels).
     pub fn read(path: &Path) -> Result<RgbImage, ImageError> {
-        let decoded = ::image::open(path)
-            .map_err(|e| ImageError::Read { path: path.display().to_string(), message: e.to_string() })?;
+        let decoded = ::image::open(path).map_err(|e| ImageError::Read {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
         let rgb = decoded.into_rgb8();
         let (width, height) = rgb.dimensions();
         let pixels: Vec<[u8; 3]> = bytemuck::cast_slice::<u8, [u8; 3]>(rgb.as_raw()).to_vec();
@@ -151,26 +188,37 @@ impl RgbImage {
     /// Writes a PNG through a temporary file, so a failed write leaves no partial file.
     pub fn write_png(&self, path: &Path) -> Result<(), ImageError> {
         let bytes: &[u8] = bytemuck::cast_slice(self.data());
-        let buffer = ::image::RgbImage::from_raw(self.width, self.height, bytes.to_vec()).ok_or_else(|| {
-            ImageError::Write { path: path.display().to_string(), message: "buffer size does not match".into() }
-        })?;
+        let buffer = ::image::RgbImage::from_raw(self.width, self.height, bytes.to_vec())
+            .ok_or_else(|| ImageError::Write {
+                path: path.display().to_string(),
+                message: "buffer size does not match".into(),
+            })?;
         crate::formats::write_atomically(path, |file| {
             buffer
                 .write_to(file, ::image::ImageFormat::Png)
                 .map_err(|e| std::io::Error::other(e.to_string()))
         })
-        .map_err(|e| ImageError::Write { path: path.display().to_string(), message: e.to_string() })
+        .map_err(|e| ImageError::Write {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })
     }
 }
 
 impl DepthImage {
     /// Reads a 16-bit PNG depth image, dividing by `scale` (5000 per metre in TUM).
     pub fn read_png16(path: &Path, scale: f32) -> Result<DepthImage, ImageError> {
-        let decoded = ::image::open(path)
-            .map_err(|e| ImageError::Read { path: path.display().to_string(), message: e.to_string() })?;
+        let decoded = ::image::open(path).map_err(|e| ImageError::Read {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
         let luma = decoded.into_luma16();
         let (width, height) = luma.dimensions();
-        let depth = luma.as_raw().iter().map(|&v| f32::from(v) / scale).collect();
+        let depth = luma
+            .as_raw()
+            .iter()
+            .map(|&v| f32::from(v) / scale)
+            .collect();
         Image::from_vec(width, height, depth)
     }
 }
@@ -226,7 +274,11 @@ mod tests {
     #[test]
     fn pyramid_of_640_by_480_has_four_levels_down_to_80_by_60() {
         let pyramid = Pyramid::new(GrayImage::filled(640, 480, 7), 4);
-        let sizes: Vec<_> = pyramid.levels().iter().map(|l| (l.width(), l.height())).collect();
+        let sizes: Vec<_> = pyramid
+            .levels()
+            .iter()
+            .map(|l| (l.width(), l.height()))
+            .collect();
         assert_eq!(sizes, vec![(640, 480), (320, 240), (160, 120), (80, 60)]);
         assert!(pyramid.levels()[3].data().iter().all(|&v| v == 7));
     }

@@ -109,7 +109,11 @@ fn default_axis() -> [f64; 3] {
 
 impl Default for ElementTransform {
     fn default() -> Self {
-        ElementTransform { translation: [0.0; 3], rotation_axis: default_axis(), rotation_deg: 0.0 }
+        ElementTransform {
+            translation: [0.0; 3],
+            rotation_axis: default_axis(),
+            rotation_deg: 0.0,
+        }
     }
 }
 
@@ -120,7 +124,12 @@ pub enum Motion {
     #[default]
     None,
     /// From `start` to `end` over `duration_s`: translation linear, rotation by slerp.
-    Continuous { start: ElementTransform, end: ElementTransform, duration_s: f64, repeat: Repeat },
+    Continuous {
+        start: ElementTransform,
+        end: ElementTransform,
+        duration_s: f64,
+        repeat: Repeat,
+    },
     /// Each step held for its own time.
     Steps {
         steps: Vec<Step>,
@@ -135,7 +144,9 @@ pub enum Repeat {
     PingPong,
     Loop,
     /// Play once with an ease-out, then hold the end for `hold_s` seconds.
-    Once { hold_s: f64 },
+    Once {
+        hold_s: f64,
+    },
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -158,21 +169,40 @@ pub enum InstructionsError {
     #[error("cannot read instructions {path}: {message}")]
     Read { path: String, message: String },
     #[error("{path}: line {line}, column {column}: {message}")]
-    Parse { path: String, line: usize, column: usize, message: String },
+    Parse {
+        path: String,
+        line: usize,
+        column: usize,
+        message: String,
+    },
     #[error("{path}: format is {found:?}; this remar reads {expected:?}")]
-    Format { path: String, found: String, expected: &'static str },
+    Format {
+        path: String,
+        found: String,
+        expected: &'static str,
+    },
     #[error("{path}: element {element:?}: {field}: {message}")]
-    Invalid { path: String, element: String, field: String, message: String },
+    Invalid {
+        path: String,
+        element: String,
+        field: String,
+        message: String,
+    },
 }
 
 impl Instructions {
     pub fn new(elements: Vec<ControlElement>) -> Self {
-        Instructions { format: FORMAT.to_string(), elements }
+        Instructions {
+            format: FORMAT.to_string(),
+            elements,
+        }
     }
 
     pub fn read(path: &Path) -> Result<Self, InstructionsError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| InstructionsError::Read { path: path.display().to_string(), message: e.to_string() })?;
+        let text = std::fs::read_to_string(path).map_err(|e| InstructionsError::Read {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
         Self::parse(&text, &path.display().to_string())
     }
 
@@ -180,22 +210,31 @@ impl Instructions {
     pub fn parse(text: &str, origin: &str) -> Result<Self, InstructionsError> {
         // The format is checked first, so a file of another version gets that message rather
         // than a field error from the layout it does not have.
-        let raw: serde_json::Value = serde_json::from_str(text).map_err(|e| InstructionsError::Parse {
-            path: origin.to_string(),
-            line: e.line(),
-            column: e.column(),
-            message: e.to_string(),
-        })?;
-        let found = raw.get("format").and_then(|f| f.as_str()).unwrap_or_default();
+        let raw: serde_json::Value =
+            serde_json::from_str(text).map_err(|e| InstructionsError::Parse {
+                path: origin.to_string(),
+                line: e.line(),
+                column: e.column(),
+                message: e.to_string(),
+            })?;
+        let found = raw
+            .get("format")
+            .and_then(|f| f.as_str())
+            .unwrap_or_default();
         if found != FORMAT {
-            return Err(InstructionsError::Format { path: origin.to_string(), found: found.to_string(), expected: FORMAT });
+            return Err(InstructionsError::Format {
+                path: origin.to_string(),
+                found: found.to_string(),
+                expected: FORMAT,
+            });
         }
-        let instructions: Instructions = serde_json::from_str(text).map_err(|e| InstructionsError::Parse {
-            path: origin.to_string(),
-            line: e.line(),
-            column: e.column(),
-            message: element_context(text, &e),
-        })?;
+        let instructions: Instructions =
+            serde_json::from_str(text).map_err(|e| InstructionsError::Parse {
+                path: origin.to_string(),
+                line: e.line(),
+                column: e.column(),
+                message: element_context(text, &e),
+            })?;
         instructions.validate(origin)?;
         Ok(instructions)
     }
@@ -228,19 +267,34 @@ impl Instructions {
             }
             let anchor = &element.anchor;
             if !anchor.position.iter().all(|v| v.is_finite()) {
-                return Err(fail("anchor.position", format!("{:?} must be finite", anchor.position)));
+                return Err(fail(
+                    "anchor.position",
+                    format!("{:?} must be finite", anchor.position),
+                ));
             }
             let normal = nalgebra::Vector3::from(anchor.normal);
             let axis = nalgebra::Vector3::from(anchor.axis);
             if !(normal.norm() > 1e-9 && normal.norm().is_finite()) {
-                return Err(fail("anchor.normal", format!("{:?} must be a non-zero direction", anchor.normal)));
+                return Err(fail(
+                    "anchor.normal",
+                    format!("{:?} must be a non-zero direction", anchor.normal),
+                ));
             }
             if !(axis.norm().is_finite() && normal.normalize().cross(&axis).norm() > 1e-6) {
-                return Err(fail("anchor.axis", format!("{:?} must be a direction not parallel to the normal", anchor.axis)));
+                return Err(fail(
+                    "anchor.axis",
+                    format!(
+                        "{:?} must be a direction not parallel to the normal",
+                        anchor.axis
+                    ),
+                ));
             }
             if let Shape::Polygon(points) = &element.shape {
                 if points.len() < 3 {
-                    return Err(fail("shape.polygon", format!("needs at least 3 points, has {}", points.len())));
+                    return Err(fail(
+                        "shape.polygon",
+                        format!("needs at least 3 points, has {}", points.len()),
+                    ));
                 }
             }
             validate_motion(&element.motion).map_err(|(field, message)| fail(field, message))?;
@@ -254,14 +308,22 @@ fn validate_motion(motion: &Motion) -> Result<(), (&'static str, String)> {
         if value.is_finite() && value >= 0.0 {
             Ok(())
         } else {
-            Err((field, format!("{value} must be a duration of zero or more seconds")))
+            Err((
+                field,
+                format!("{value} must be a duration of zero or more seconds"),
+            ))
         }
     };
     match motion {
         Motion::None => Ok(()),
-        Motion::Continuous { duration_s, repeat, .. } => {
+        Motion::Continuous {
+            duration_s, repeat, ..
+        } => {
             if !(duration_s.is_finite() && *duration_s > 0.0) {
-                return Err(("motion.duration_s", format!("{duration_s} must be a positive number of seconds")));
+                return Err((
+                    "motion.duration_s",
+                    format!("{duration_s} must be a positive number of seconds"),
+                ));
             }
             if let Repeat::Once { hold_s } = repeat {
                 non_negative("motion.repeat.once.hold_s", *hold_s)?;
@@ -278,7 +340,10 @@ fn validate_motion(motion: &Motion) -> Result<(), (&'static str, String)> {
             if let Some(pulse) = pulse {
                 non_negative("motion.pulse.duration_s", pulse.duration_s)?;
                 if !(pulse.scale.is_finite() && pulse.scale > 0.0) {
-                    return Err(("motion.pulse.scale", format!("{} must be positive", pulse.scale)));
+                    return Err((
+                        "motion.pulse.scale",
+                        format!("{} must be positive", pulse.scale),
+                    ));
                 }
             }
             Ok(())
@@ -290,10 +355,18 @@ fn validate_motion(motion: &Motion) -> Result<(), (&'static str, String)> {
 /// comes last before the error's position.
 fn element_context(text: &str, error: &serde_json::Error) -> String {
     let message = error.to_string();
-    let end: usize = text.split_inclusive('\n').take(error.line()).map(str::len).sum();
+    let end: usize = text
+        .split_inclusive('\n')
+        .take(error.line())
+        .map(str::len)
+        .sum();
     let before = &text[..end.min(text.len())];
     let id = before.rmatch_indices("\"id\"").find_map(|(at, _)| {
-        let rest = before[at + 4..].trim_start().strip_prefix(':')?.trim_start().strip_prefix('"')?;
+        let rest = before[at + 4..]
+            .trim_start()
+            .strip_prefix(':')?
+            .trim_start()
+            .strip_prefix('"')?;
         rest.split('"').next()
     });
     match id {
@@ -355,36 +428,54 @@ mod tests {
     fn unknown_format_version_is_refused() {
         let text = sample().replace("remar-instructions/1", "remar-instructions/9");
         let error = error_of(&text);
-        assert!(error.contains("remar-instructions/9") && error.contains("remar-instructions/1"), "{error}");
+        assert!(
+            error.contains("remar-instructions/9") && error.contains("remar-instructions/1"),
+            "{error}"
+        );
     }
 
     #[test]
     fn unknown_shape_names_the_field() {
         let text = sample().replace("\"circle\"", "\"triangle\"");
         let error = error_of(&text);
-        assert!(error.contains("triangle") && error.contains("line"), "{error}");
+        assert!(
+            error.contains("triangle") && error.contains("line"),
+            "{error}"
+        );
     }
 
     #[test]
     fn negative_duration_names_element_and_field() {
         let text = sample().replace("\"hold_s\": 0.5", "\"hold_s\": -1");
         let error = error_of(&text);
-        assert!(error.contains("\"keys\"") && error.contains("hold_s"), "{error}");
+        assert!(
+            error.contains("\"keys\"") && error.contains("hold_s"),
+            "{error}"
+        );
     }
 
     #[test]
     fn missing_anchor_is_refused() {
         let mut value: serde_json::Value = serde_json::from_str(sample()).unwrap();
-        value["elements"][0].as_object_mut().unwrap().remove("anchor");
+        value["elements"][0]
+            .as_object_mut()
+            .unwrap()
+            .remove("anchor");
         let error = error_of(&value.to_string());
         assert!(error.contains("anchor"), "{error}");
     }
 
     #[test]
     fn axis_parallel_to_normal_is_refused() {
-        let text = sample().replace("\"normal\": [0, 0, -1], \"axis\": [1, 0, 0]", "\"normal\": [0, 0, -1], \"axis\": [0, 0, 2]");
+        let text = sample().replace(
+            "\"normal\": [0, 0, -1], \"axis\": [1, 0, 0]",
+            "\"normal\": [0, 0, -1], \"axis\": [0, 0, 2]",
+        );
         let error = error_of(&text);
-        assert!(error.contains("oil-cap") && error.contains("anchor.axis"), "{error}");
+        assert!(
+            error.contains("oil-cap") && error.contains("anchor.axis"),
+            "{error}"
+        );
     }
 
     #[test]

@@ -13,10 +13,10 @@ pub mod mesh;
 pub mod roles;
 
 pub use abi_stable;
-pub use nalgebra;
 pub use camera::{Camera, CameraModel, Fov, Pinhole};
 pub use error::PluginError;
 pub use geometry::Se3;
 pub use image::{DepthImage, GrayImage, Image, RgbImage};
 pub use map::{Frame, Keyframe, MapPoint, Observation, SceneMap, SceneMapDelta};
 pub use mesh::{Mesh, TexturedMesh};
+pub use nalgebra;

@@ -108,7 +108,11 @@ pub enum MapError {
     #[error("point {point} is observed by keyframe {keyframe}, which is not in the map")]
     UnknownKeyframe { point: u64, keyframe: u64 },
     #[error("{what} {id} has a non-finite {field}")]
-    NotFinite { what: &'static str, id: u64, field: &'static str },
+    NotFinite {
+        what: &'static str,
+        id: u64,
+        field: &'static str,
+    },
     #[error("keyframe {id} appears twice")]
     DuplicateKeyframe { id: u64 },
     #[error("point {id} appears twice")]
@@ -132,7 +136,11 @@ impl SceneMap {
                 return Err(MapError::DuplicateKeyframe { id: keyframe.id });
             }
             if !keyframe.world_from_camera.is_valid() {
-                return Err(MapError::NotFinite { what: "keyframe", id: keyframe.id, field: "world_from_camera" });
+                return Err(MapError::NotFinite {
+                    what: "keyframe",
+                    id: keyframe.id,
+                    field: "world_from_camera",
+                });
             }
         }
         let mut point_ids = std::collections::BTreeSet::new();
@@ -141,11 +149,18 @@ impl SceneMap {
                 return Err(MapError::DuplicatePoint { id: point.id });
             }
             if !point.position.iter().all(|v| v.is_finite()) {
-                return Err(MapError::NotFinite { what: "point", id: point.id, field: "position" });
+                return Err(MapError::NotFinite {
+                    what: "point",
+                    id: point.id,
+                    field: "position",
+                });
             }
             for observation in point.observations.iter() {
                 if !keyframe_ids.contains(&observation.keyframe_id) {
-                    return Err(MapError::UnknownKeyframe { point: point.id, keyframe: observation.keyframe_id });
+                    return Err(MapError::UnknownKeyframe {
+                        point: point.id,
+                        keyframe: observation.keyframe_id,
+                    });
                 }
             }
         }
@@ -164,8 +179,18 @@ impl SceneMap {
         SceneMapDelta {
             from_revision: revision,
             to_revision: self.revision,
-            keyframes: self.keyframes.iter().filter(|k| k.revision > revision).cloned().collect(),
-            points: self.points.iter().filter(|p| p.revision > revision).cloned().collect(),
+            keyframes: self
+                .keyframes
+                .iter()
+                .filter(|k| k.revision > revision)
+                .cloned()
+                .collect(),
+            points: self
+                .points
+                .iter()
+                .filter(|p| p.revision > revision)
+                .cloned()
+                .collect(),
             removed_keyframes: removed(ItemKind::Keyframe),
             removed_points: removed(ItemKind::Point),
         }
@@ -174,10 +199,19 @@ impl SceneMap {
     /// Brings a copy up to date with a delta taken from a later snapshot of the same map.
     pub fn apply(&mut self, delta: &SceneMapDelta) -> Result<(), MapError> {
         if delta.from_revision > self.revision {
-            return Err(MapError::RevisionGap { delta_from: delta.from_revision, map: self.revision });
+            return Err(MapError::RevisionGap {
+                delta_from: delta.from_revision,
+                map: self.revision,
+            });
         }
-        fn merge<T: Clone>(items: &mut RVec<T>, changed: &[T], removed: &[u64], id: impl Fn(&T) -> u64) {
-            let mut by_id: BTreeMap<u64, T> = items.iter().map(|item| (id(item), item.clone())).collect();
+        fn merge<T: Clone>(
+            items: &mut RVec<T>,
+            changed: &[T],
+            removed: &[u64],
+            id: impl Fn(&T) -> u64,
+        ) {
+            let mut by_id: BTreeMap<u64, T> =
+                items.iter().map(|item| (id(item), item.clone())).collect();
             for item in changed {
                 by_id.insert(id(item), item.clone());
             }
@@ -186,8 +220,18 @@ impl SceneMap {
             }
             *items = by_id.into_values().collect();
         }
-        merge(&mut self.keyframes, &delta.keyframes, &delta.removed_keyframes, |k| k.id);
-        merge(&mut self.points, &delta.points, &delta.removed_points, |p| p.id);
+        merge(
+            &mut self.keyframes,
+            &delta.keyframes,
+            &delta.removed_keyframes,
+            |k| k.id,
+        );
+        merge(
+            &mut self.points,
+            &delta.points,
+            &delta.removed_points,
+            |p| p.id,
+        );
         self.revision = self.revision.max(delta.to_revision);
         Ok(())
     }
@@ -199,7 +243,11 @@ impl SceneMap {
         let removed = self.points.len() != before;
         if removed {
             self.revision += 1;
-            self.removed.push(Tombstone { kind: ItemKind::Point, id, revision: self.revision });
+            self.removed.push(Tombstone {
+                kind: ItemKind::Point,
+                id,
+                revision: self.revision,
+            });
         }
         removed
     }
@@ -226,7 +274,11 @@ mod tests {
             id,
             position: [0.0, 0.0, 1.0],
             colour: [1, 2, 3],
-            observations: vec![Observation { keyframe_id, pixel: [1.0, 1.0] }].into(),
+            observations: vec![Observation {
+                keyframe_id,
+                pixel: [1.0, 1.0],
+            }]
+            .into(),
             inliers: 1,
             outliers: 0,
             created_at: 0.0,
@@ -236,7 +288,12 @@ mod tests {
 
     #[test]
     fn delta_carries_only_what_changed_and_rebuilds_the_map() {
-        let early = SceneMap { revision: 1, keyframes: vec![keyframe(0, 1)].into(), points: vec![point(0, 0, 1)].into(), removed: RVec::new() };
+        let early = SceneMap {
+            revision: 1,
+            keyframes: vec![keyframe(0, 1)].into(),
+            points: vec![point(0, 0, 1)].into(),
+            removed: RVec::new(),
+        };
         let mut late = early.clone();
         late.revision = 3;
         late.keyframes.push(keyframe(1, 2));
@@ -248,7 +305,10 @@ mod tests {
 
         let delta = late.changes_since(early.revision);
         assert_eq!(delta.keyframes.len(), 1);
-        assert_eq!(delta.points.iter().map(|p| p.id).collect::<Vec<_>>(), vec![0, 1]);
+        assert_eq!(
+            delta.points.iter().map(|p| p.id).collect::<Vec<_>>(),
+            vec![0, 1]
+        );
         assert_eq!(delta.removed_points, vec![2]);
 
         let mut rebuilt = early.clone();
@@ -262,14 +322,35 @@ mod tests {
     #[test]
     fn delta_from_the_future_is_refused() {
         let mut map = SceneMap::default();
-        let delta = SceneMapDelta { from_revision: 5, to_revision: 6, ..Default::default() };
-        assert_eq!(map.apply(&delta), Err(MapError::RevisionGap { delta_from: 5, map: 0 }));
+        let delta = SceneMapDelta {
+            from_revision: 5,
+            to_revision: 6,
+            ..Default::default()
+        };
+        assert_eq!(
+            map.apply(&delta),
+            Err(MapError::RevisionGap {
+                delta_from: 5,
+                map: 0
+            })
+        );
     }
 
     #[test]
     fn validate_finds_dangling_observation_and_nan() {
-        let mut map = SceneMap { revision: 1, keyframes: vec![keyframe(0, 1)].into(), points: vec![point(0, 7, 1)].into(), removed: RVec::new() };
-        assert_eq!(map.validate(), Err(MapError::UnknownKeyframe { point: 0, keyframe: 7 }));
+        let mut map = SceneMap {
+            revision: 1,
+            keyframes: vec![keyframe(0, 1)].into(),
+            points: vec![point(0, 7, 1)].into(),
+            removed: RVec::new(),
+        };
+        assert_eq!(
+            map.validate(),
+            Err(MapError::UnknownKeyframe {
+                point: 0,
+                keyframe: 7
+            })
+        );
         map.points[0] = point(0, 0, 1);
         map.points[0].position[2] = f64::NAN;
         assert!(map.validate().unwrap_err().to_string().contains("position"));

@@ -27,9 +27,17 @@ pub struct TexturedMesh {
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum MeshError {
     #[error("mesh has {positions} vertices but {what} has {len} entries")]
-    AttributeLength { what: &'static str, positions: usize, len: usize },
+    AttributeLength {
+        what: &'static str,
+        positions: usize,
+        len: usize,
+    },
     #[error("triangle {triangle} names vertex {vertex}, but the mesh has {count} vertices")]
-    IndexOutOfRange { triangle: usize, vertex: u32, count: usize },
+    IndexOutOfRange {
+        triangle: usize,
+        vertex: u32,
+        count: usize,
+    },
     #[error("vertex {0} has a non-finite coordinate")]
     NotFinite(usize),
 }
@@ -41,17 +49,32 @@ impl Mesh {
 
     pub fn validate(&self) -> Result<(), MeshError> {
         let count = self.positions.len();
-        for (what, len) in [("normals", self.normals.len()), ("colours", self.colours.len())] {
+        for (what, len) in [
+            ("normals", self.normals.len()),
+            ("colours", self.colours.len()),
+        ] {
             if len != 0 && len != count {
-                return Err(MeshError::AttributeLength { what, positions: count, len });
+                return Err(MeshError::AttributeLength {
+                    what,
+                    positions: count,
+                    len,
+                });
             }
         }
-        if let Some(i) = self.positions.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
+        if let Some(i) = self
+            .positions
+            .iter()
+            .position(|p| !p.iter().all(|v| v.is_finite()))
+        {
             return Err(MeshError::NotFinite(i));
         }
         for (triangle, indices) in self.triangles.iter().enumerate() {
             if let Some(&vertex) = indices.iter().find(|&&v| v as usize >= count) {
-                return Err(MeshError::IndexOutOfRange { triangle, vertex, count });
+                return Err(MeshError::IndexOutOfRange {
+                    triangle,
+                    vertex,
+                    count,
+                });
             }
         }
         Ok(())
@@ -69,12 +92,23 @@ mod tests {
             triangles: vec![[0, 1, 3]].into(),
             ..Default::default()
         };
-        assert_eq!(mesh.validate(), Err(MeshError::IndexOutOfRange { triangle: 0, vertex: 3, count: 3 }));
+        assert_eq!(
+            mesh.validate(),
+            Err(MeshError::IndexOutOfRange {
+                triangle: 0,
+                vertex: 3,
+                count: 3
+            })
+        );
     }
 
     #[test]
     fn attribute_length_must_match() {
-        let mesh = Mesh { positions: vec![[0.0; 3]].into(), colours: vec![[0; 3], [0; 3]].into(), ..Default::default() };
+        let mesh = Mesh {
+            positions: vec![[0.0; 3]].into(),
+            colours: vec![[0; 3], [0; 3]].into(),
+            ..Default::default()
+        };
         assert!(mesh.validate().unwrap_err().to_string().contains("colours"));
     }
 }

@@ -149,7 +149,11 @@ pub trait IbrBackend: Plugin {
     fn update(&mut self, mesh: &Mesh, views: &[Keyframe]) -> Result<(), PluginError> {
         self.set_scene(mesh, views)
     }
-    fn render(&mut self, camera: &Camera, world_from_camera: &Se3) -> Result<RenderedView, PluginError>;
+    fn render(
+        &mut self,
+        camera: &Camera,
+        world_from_camera: &Se3,
+    ) -> Result<RenderedView, PluginError>;
     /// Capability `bake`.
     fn bake(&mut self) -> Result<TexturedMesh, PluginError> {
         Err(PluginError::unsupported("bake"))
@@ -176,6 +180,12 @@ pub trait DisplayBackend: Plugin {
         world_from_camera: &Se3,
         time_s: f64,
     ) -> Result<RgbImage, PluginError> {
-        self.draw_over_frame(&view.image, camera, world_from_camera, time_s, Some(&view.depth))
+        self.draw_over_frame(
+            &view.image,
+            camera,
+            world_from_camera,
+            time_s,
+            Some(&view.depth),
+        )
     }
 }

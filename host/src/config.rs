@@ -24,7 +24,12 @@ pub enum ConfigError {
     #[error("--set {assignment}: {message}")]
     Set { assignment: String, message: String },
     #[error("{origin}: line {line}: {key}: {message}")]
-    Invalid { origin: String, line: usize, key: String, message: String },
+    Invalid {
+        origin: String,
+        line: usize,
+        key: String,
+        message: String,
+    },
     #[error("{origin}: {message}")]
     Missing { origin: String, message: String },
 }
@@ -99,25 +104,48 @@ pub struct Source {
 
 impl Source {
     pub fn file(path: &Path) -> Result<Source, ConfigError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| ConfigError::Read { path: path.display().to_string(), message: e.to_string() })?;
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
         let base_dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
-        Ok(Source { text, origin: path.display().to_string(), base_dir })
+        Ok(Source {
+            text,
+            origin: path.display().to_string(),
+            base_dir,
+        })
     }
 
     pub fn default_config() -> Source {
-        Source { text: DEFAULT_CONFIG.to_string(), origin: "the built-in default config".into(), base_dir: PathBuf::new() }
+        Source {
+            text: DEFAULT_CONFIG.to_string(),
+            origin: "the built-in default config".into(),
+            base_dir: PathBuf::new(),
+        }
     }
 }
 
 /// Applies `dotted.key=value` overrides. Values are TOML (`3`, `true`, `[0, 10]`,
 /// `"text"`); a value that does not parse as TOML is taken as a string.
-pub fn apply_overrides(text: &str, origin: &str, assignments: &[String]) -> Result<String, ConfigError> {
+pub fn apply_overrides(
+    text: &str,
+    origin: &str,
+    assignments: &[String],
+) -> Result<String, ConfigError> {
     let mut document: toml_edit::DocumentMut =
-        text.parse().map_err(|e: toml_edit::TomlError| ConfigError::Toml { origin: origin.to_string(), message: e.to_string() })?;
+        text.parse()
+            .map_err(|e: toml_edit::TomlError| ConfigError::Toml {
+                origin: origin.to_string(),
+                message: e.to_string(),
+            })?;
     for assignment in assignments {
-        let fail = |message: String| ConfigError::Set { assignment: assignment.clone(), message };
-        let (key, raw_value) = assignment.split_once('=').ok_or_else(|| fail("expected dotted.key=value".into()))?;
+        let fail = |message: String| ConfigError::Set {
+            assignment: assignment.clone(),
+            message,
+        };
+        let (key, raw_value) = assignment
+            .split_once('=')
+            .ok_or_else(|| fail("expected dotted.key=value".into()))?;
         let parts: Vec<&str> = key.trim().split('.').map(str::trim).collect();
         if parts.iter().any(|p| p.is_empty()) {
             return Err(fail(format!("`{key}` is not a dotted key")));
@@ -138,7 +166,10 @@ pub fn apply_overrides(text: &str, origin: &str, assignments: &[String]) -> Resu
                 *item = toml_edit::Item::Table(inline.into_table());
             }
             table = item.as_table_mut().ok_or_else(|| {
-                fail(format!("`{}` is a value, not a table", parts[..=depth].join(".")))
+                fail(format!(
+                    "`{}` is a value, not a table",
+                    parts[..=depth].join(".")
+                ))
             })?;
         }
         table.insert(last, toml_edit::Item::Value(value));
@@ -151,10 +182,21 @@ fn line_of(text: &str, offset: usize) -> usize {
 }
 
 /// Parses and validates a config against the plugins in `registry`.
-pub fn resolve(source: &Source, assignments: &[String], registry: &Registry) -> Result<Config, ConfigError> {
+pub fn resolve(
+    source: &Source,
+    assignments: &[String],
+    registry: &Registry,
+) -> Result<Config, ConfigError> {
     let text = apply_overrides(&source.text, &source.origin, assignments)?;
-    let origin = if assignments.is_empty() { source.origin.clone() } else { format!("{} (after --set)", source.origin) };
-    let raw: RawConfig = toml::from_str(&text).map_err(|e| ConfigError::Toml { origin: origin.clone(), message: e.to_string().trim_end().to_string() })?;
+    let origin = if assignments.is_empty() {
+        source.origin.clone()
+    } else {
+        format!("{} (after --set)", source.origin)
+    };
+    let raw: RawConfig = toml::from_str(&text).map_err(|e| ConfigError::Toml {
+        origin: origin.clone(),
+        message: e.to_string().trim_end().to_string(),
+    })?;
     // A value that came from --set is reported as that assignment, not as a line of text
     // the user never wrote.
     let invalid = |span: std::ops::Range<usize>, key: String, message: String| {
@@ -165,8 +207,16 @@ pub fn resolve(source: &Source, assignments: &[String], registry: &Registry) -> 
             })
         });
         match assignment {
-            Some(assignment) => ConfigError::Set { assignment: assignment.clone(), message: format!("{key}: {message}") },
-            None => ConfigError::Invalid { origin: origin.clone(), line: line_of(&text, span.start), key, message },
+            Some(assignment) => ConfigError::Set {
+                assignment: assignment.clone(),
+                message: format!("{key}: {message}"),
+            },
+            None => ConfigError::Invalid {
+                origin: origin.clone(),
+                line: line_of(&text, span.start),
+                key,
+                message,
+            },
         }
     };
 
@@ -178,7 +228,11 @@ pub fn resolve(source: &Source, assignments: &[String], registry: &Registry) -> 
     let pipeline = raw.pipeline.unwrap_or_default();
     let tables = [
         (Role::Slam, pipeline.slam, raw.slam),
-        (Role::Reconstruction, pipeline.reconstruction, raw.reconstruction),
+        (
+            Role::Reconstruction,
+            pipeline.reconstruction,
+            raw.reconstruction,
+        ),
         (Role::Ibr, pipeline.ibr, raw.ibr),
         (Role::Display, pipeline.display, raw.display),
     ];
@@ -189,7 +243,11 @@ pub fn resolve(source: &Source, assignments: &[String], registry: &Registry) -> 
         for (id, value) in &plugin_tables {
             let key = format!("{role}.{}", id.get_ref());
             if !value.is_table() {
-                return Err(invalid(id.span(), key, "must be a table of that plugin's options".into()));
+                return Err(invalid(
+                    id.span(),
+                    key,
+                    "must be a table of that plugin's options".into(),
+                ));
             }
             check_plugin(registry, role, id.get_ref()).map_err(|m| invalid(id.span(), key, m))?;
         }
@@ -198,36 +256,67 @@ pub fn resolve(source: &Source, assignments: &[String], registry: &Registry) -> 
         if id == "none" || id.is_empty() {
             continue;
         }
-        check_plugin(registry, role, id).map_err(|m| invalid(choice.span(), format!("pipeline.{role}"), m))?;
+        check_plugin(registry, role, id)
+            .map_err(|m| invalid(choice.span(), format!("pipeline.{role}"), m))?;
         let table = plugin_tables
             .iter()
             .find(|(k, _)| k.get_ref() == id)
             .and_then(|(_, v)| v.as_table().cloned())
             .unwrap_or_default();
         let config_toml = toml::to_string(&table).unwrap_or_default();
-        stages.insert(role, StageChoice { plugin: id.to_string(), config_toml });
+        stages.insert(
+            role,
+            StageChoice {
+                plugin: id.to_string(),
+                config_toml,
+            },
+        );
     }
 
     let instructions = raw.instructions.map(|i| {
         let path = i.file.get_ref();
-        if path.is_absolute() { path.clone() } else { source.base_dir.join(path) }
+        if path.is_absolute() {
+            path.clone()
+        } else {
+            source.base_dir.join(path)
+        }
     });
-    let output_dir = raw.output.and_then(|o| o.dir).unwrap_or_else(|| PathBuf::from("runs/latest"));
-    Ok(Config { text, base_dir: source.base_dir.clone(), dataset, stages, instructions, output_dir })
+    let output_dir = raw
+        .output
+        .and_then(|o| o.dir)
+        .unwrap_or_else(|| PathBuf::from("runs/latest"));
+    Ok(Config {
+        text,
+        base_dir: source.base_dir.clone(),
+        dataset,
+        stages,
+        instructions,
+        output_dir,
+    })
 }
 
 /// Checks that `id` names a plugin of `role`; the message lists what was found instead.
 fn check_plugin(registry: &Registry, role: Role, id: &str) -> Result<(), String> {
     match registry.find(id) {
         Some(plugin) if plugin.role == role => Ok(()),
-        Some(plugin) => Err(format!("plugin `{id}` is a {} plugin, not a {role} plugin", plugin.role)),
+        Some(plugin) => Err(format!(
+            "plugin `{id}` is a {} plugin, not a {role} plugin",
+            plugin.role
+        )),
         None => {
             let found = registry.ids_for(role);
-            let found = if found.is_empty() { "none".to_string() } else { found.join(", ") };
+            let found = if found.is_empty() {
+                "none".to_string()
+            } else {
+                found.join(", ")
+            };
             let failures = if registry.failures.is_empty() {
                 String::new()
             } else {
-                format!("; {} libraries failed to load (see `remar plugins`)", registry.failures.len())
+                format!(
+                    "; {} libraries failed to load (see `remar plugins`)",
+                    registry.failures.len()
+                )
             };
             Err(format!(
                 "no {role} plugin `{id}`; {role} plugins found: {found} (searched: {}){failures}; \

@@ -36,14 +36,21 @@ impl LoadedPlugin {
             role: header.role,
             version: header.version.into_string(),
             abi_version: header.abi_version.into_string(),
-            capabilities: header.capabilities.into_iter().map(|c| c.into_string()).collect(),
+            capabilities: header
+                .capabilities
+                .into_iter()
+                .map(|c| c.into_string())
+                .collect(),
             path,
             module,
         }
     }
 
     pub fn location(&self) -> String {
-        self.path.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "(in-process)".to_string())
+        self.path
+            .as_ref()
+            .map(|p| p.display().to_string())
+            .unwrap_or_else(|| "(in-process)".to_string())
     }
 }
 
@@ -71,7 +78,12 @@ pub enum LoadError {
         "{path} was built against remar plugin ABI {found}, but this remar speaks ABI {expected}: \
          rebuild the plugin against remar-core with ABI {expected_major}.x (update its remar-core dependency, then cargo build --release)"
     )]
-    AbiVersion { path: String, found: String, expected: String, expected_major: String },
+    AbiVersion {
+        path: String,
+        found: String,
+        expected: String,
+        expected_major: String,
+    },
     #[error(
         "{path}: its plugin interface does not match this remar's (both say ABI {version}, but the types differ; \
          it was built from a different remar-core): rebuild it against this remar-core. \
@@ -81,7 +93,11 @@ pub enum LoadError {
     #[error("{path}: the plugin failed while starting: {message}")]
     Init { path: String, message: String },
     #[error("{path}: plugin id `{id}` is already provided by {first}")]
-    Duplicate { path: String, id: String, first: String },
+    Duplicate {
+        path: String,
+        id: String,
+        first: String,
+    },
 }
 
 /// The folders to search, in order: `--plugin-dir` folders, then `REMAR_PLUGIN_PATH`, then
@@ -92,7 +108,10 @@ pub fn search_path(cli_dirs: &[PathBuf]) -> Vec<PathBuf> {
     if let Some(value) = std::env::var_os(PLUGIN_PATH_VAR) {
         dirs.extend(std::env::split_paths(&value).filter(|p| !p.as_os_str().is_empty()));
     }
-    if let Some(exe_dir) = std::env::current_exe().ok().and_then(|e| e.parent().map(Path::to_path_buf)) {
+    if let Some(exe_dir) = std::env::current_exe()
+        .ok()
+        .and_then(|e| e.parent().map(Path::to_path_buf))
+    {
         dirs.push(exe_dir);
     }
     let mut unique = Vec::new();
@@ -107,7 +126,9 @@ pub fn search_path(cli_dirs: &[PathBuf]) -> Vec<PathBuf> {
 
 /// True for file names the platform gives a library built from a `remar-plugin-*` crate.
 pub fn is_plugin_file_name(name: &str) -> bool {
-    let stem = name.strip_prefix(std::env::consts::DLL_PREFIX).unwrap_or(name);
+    let stem = name
+        .strip_prefix(std::env::consts::DLL_PREFIX)
+        .unwrap_or(name);
     stem.starts_with(FILE_STEM_PREFIX) && name.ends_with(std::env::consts::DLL_SUFFIX)
 }
 
@@ -116,42 +137,78 @@ pub fn is_plugin_file_name(name: &str) -> bool {
 pub fn load_library(path: &Path) -> Result<LoadedPlugin, LoadError> {
     let shown = path.display().to_string();
     let header = lib_header_from_path(path).map_err(|e| match e {
-        LibraryError::OpenError { err, .. } => LoadError::Open { path: shown.clone(), message: err.to_string() },
-        LibraryError::GetSymbolError { .. } => LoadError::NotAPlugin { path: shown.clone() },
-        other => LoadError::Open { path: shown.clone(), message: other.to_string() },
-    })?;
-    let module = header.init_root_module::<PluginModuleRef>().map_err(|e| match e {
-        LibraryError::IncompatibleVersionNumber { actual_version, expected_version, .. } => LoadError::AbiVersion {
+        LibraryError::OpenError { err, .. } => LoadError::Open {
             path: shown.clone(),
-            found: actual_version.to_string(),
-            expected: expected_version.to_string(),
-            expected_major: expected_version.major.to_string(),
+            message: err.to_string(),
         },
-        LibraryError::AbiInstability(details) => {
-            tracing::debug!(target: "remar::loader", "layout mismatch in {shown}:\n{details}");
-            LoadError::Layout { path: shown.clone(), version: PluginModuleRef::VERSION_STRINGS.version.to_string() }
-        }
-        LibraryError::RootModule { err, .. } => LoadError::Init { path: shown.clone(), message: err.to_string() },
-        other => LoadError::Init { path: shown.clone(), message: other.to_string() },
+        LibraryError::GetSymbolError { .. } => LoadError::NotAPlugin {
+            path: shown.clone(),
+        },
+        other => LoadError::Open {
+            path: shown.clone(),
+            message: other.to_string(),
+        },
     })?;
+    let module = header
+        .init_root_module::<PluginModuleRef>()
+        .map_err(|e| match e {
+            LibraryError::IncompatibleVersionNumber {
+                actual_version,
+                expected_version,
+                ..
+            } => LoadError::AbiVersion {
+                path: shown.clone(),
+                found: actual_version.to_string(),
+                expected: expected_version.to_string(),
+                expected_major: expected_version.major.to_string(),
+            },
+            LibraryError::AbiInstability(details) => {
+                tracing::debug!(target: "remar::loader", "layout mismatch in {shown}:\n{details}");
+                LoadError::Layout {
+                    path: shown.clone(),
+                    version: PluginModuleRef::VERSION_STRINGS.version.to_string(),
+                }
+            }
+            LibraryError::RootModule { err, .. } => LoadError::Init {
+                path: shown.clone(),
+                message: err.to_string(),
+            },
+            other => LoadError::Init {
+                path: shown.clone(),
+                message: other.to_string(),
+            },
+        })?;
     Ok(LoadedPlugin::from_module(module, Some(path.to_path_buf())))
 }
 
 impl Registry {
     /// Loads every plugin library in the folders, in order; the first plugin with an id wins.
     pub fn discover(dirs: &[PathBuf]) -> Registry {
-        let mut registry = Registry { searched: dirs.to_vec(), ..Default::default() };
+        let mut registry = Registry {
+            searched: dirs.to_vec(),
+            ..Default::default()
+        };
         for dir in dirs {
-            let Ok(entries) = std::fs::read_dir(dir) else { continue };
+            let Ok(entries) = std::fs::read_dir(dir) else {
+                continue;
+            };
             let mut files: Vec<PathBuf> = entries
                 .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| p.is_file() && p.file_name().and_then(|n| n.to_str()).is_some_and(is_plugin_file_name))
+                .filter(|p| {
+                    p.is_file()
+                        && p.file_name()
+                            .and_then(|n| n.to_str())
+                            .is_some_and(is_plugin_file_name)
+                })
                 .collect();
             files.sort();
             for file in files {
                 match load_library(&file) {
                     Ok(plugin) => registry.add(plugin),
-                    Err(e) => registry.failures.push(LoadFailure { path: file, reason: e.to_string() }),
+                    Err(e) => registry.failures.push(LoadFailure {
+                        path: file,
+                        reason: e.to_string(),
+                    }),
                 }
             }
         }
@@ -162,8 +219,15 @@ impl Registry {
     /// recorded as a failure.
     pub fn add(&mut self, plugin: LoadedPlugin) {
         if let Some(first) = self.plugins.iter().find(|p| p.id == plugin.id) {
-            let error = LoadError::Duplicate { path: plugin.location(), id: plugin.id.clone(), first: first.location() };
-            self.failures.push(LoadFailure { path: plugin.path.clone().unwrap_or_default(), reason: error.to_string() });
+            let error = LoadError::Duplicate {
+                path: plugin.location(),
+                id: plugin.id.clone(),
+                first: first.location(),
+            };
+            self.failures.push(LoadFailure {
+                path: plugin.path.clone().unwrap_or_default(),
+                reason: error.to_string(),
+            });
             return;
         }
         self.plugins.push(plugin);
@@ -174,14 +238,22 @@ impl Registry {
     }
 
     pub fn ids_for(&self, role: Role) -> Vec<String> {
-        self.plugins.iter().filter(|p| p.role == role).map(|p| p.id.clone()).collect()
+        self.plugins
+            .iter()
+            .filter(|p| p.role == role)
+            .map(|p| p.id.clone())
+            .collect()
     }
 
     pub fn searched_text(&self) -> String {
         if self.searched.is_empty() {
             return "no folders".to_string();
         }
-        self.searched.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+        self.searched
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
     }
 }
 

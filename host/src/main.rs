@@ -8,7 +8,12 @@ use remar::{
     pipeline::{self, RunOptions},
 };
 
-const LONG_VERSION: &str = concat!(env!("CARGO_PKG_VERSION"), " (plugin ABI ", remar_core::abi_version!(), ")");
+const LONG_VERSION: &str = concat!(
+    env!("CARGO_PKG_VERSION"),
+    " (plugin ABI ",
+    remar_core::abi_version!(),
+    ")"
+);
 
 #[derive(Parser)]
 #[command(name = "remar", version, long_version = LONG_VERSION, about = "Remote AR instructions: SLAM, reconstruction, image-based rendering, overlay")]
@@ -48,7 +53,9 @@ enum Command {
 
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
@@ -82,7 +89,14 @@ fn execute(cli: Cli) -> anyhow::Result<ExitCode> {
             };
             let config = config::resolve(&source, &sets, &registry)?;
             let output_dir = out.unwrap_or_else(|| config.output_dir.clone());
-            let outcome = pipeline::run(&config, &registry, &RunOptions { output_dir, quiet: cli.quiet })?;
+            let outcome = pipeline::run(
+                &config,
+                &registry,
+                &RunOptions {
+                    output_dir,
+                    quiet: cli.quiet,
+                },
+            )?;
             let report = &outcome.report;
             if !cli.quiet {
                 eprintln!(
@@ -98,7 +112,11 @@ fn execute(cli: Cli) -> anyhow::Result<ExitCode> {
             for note in &report.errors {
                 eprintln!("error in stage {}: {}", note.stage, note.message);
             }
-            Ok(if report.errors.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+            Ok(if report.errors.is_empty() {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(1)
+            })
         }
     }
 }
@@ -106,16 +124,40 @@ fn execute(cli: Cli) -> anyhow::Result<ExitCode> {
 fn plugins(registry: &Registry, defaults: Option<&str>) -> anyhow::Result<ExitCode> {
     if let Some(id) = defaults {
         let Some(plugin) = registry.find(id) else {
-            anyhow::bail!("no plugin `{id}`; found: {} (searched: {})", registry.plugins.iter().map(|p| p.id.as_str()).collect::<Vec<_>>().join(", "), registry.searched_text());
+            anyhow::bail!(
+                "no plugin `{id}`; found: {} (searched: {})",
+                registry
+                    .plugins
+                    .iter()
+                    .map(|p| p.id.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                registry.searched_text()
+            );
         };
         let text = remar_core::abi::module_defaults(plugin.module)?;
         println!("[{}.{}]\n{}", plugin.role, plugin.id, text.trim_end());
         return Ok(ExitCode::SUCCESS);
     }
-    println!("{:<16} {:<15} {:<9} {:<6} {:<24} path", "id", "role", "version", "abi", "capabilities");
+    println!(
+        "{:<16} {:<15} {:<9} {:<6} {:<24} path",
+        "id", "role", "version", "abi", "capabilities"
+    );
     for p in &registry.plugins {
-        let caps = if p.capabilities.is_empty() { "-".to_string() } else { p.capabilities.join(",") };
-        println!("{:<16} {:<15} {:<9} {:<6} {:<24} {}", p.id, p.role.key(), p.version, p.abi_version, caps, p.location());
+        let caps = if p.capabilities.is_empty() {
+            "-".to_string()
+        } else {
+            p.capabilities.join(",")
+        };
+        println!(
+            "{:<16} {:<15} {:<9} {:<6} {:<24} {}",
+            p.id,
+            p.role.key(),
+            p.version,
+            p.abi_version,
+            caps,
+            p.location()
+        );
     }
     if registry.plugins.is_empty() {
         println!("(no plugins found; searched: {})", registry.searched_text());
@@ -123,6 +165,10 @@ fn plugins(registry: &Registry, defaults: Option<&str>) -> anyhow::Result<ExitCo
     for failure in &registry.failures {
         println!("not loaded: {}", failure.reason);
     }
-    println!("host ABI {}; searched: {}", loader::host_abi(), registry.searched_text());
+    println!(
+        "host ABI {}; searched: {}",
+        loader::host_abi(),
+        registry.searched_text()
+    );
     Ok(ExitCode::SUCCESS)
 }

@@ -22,7 +22,10 @@ use remar_core::{
 use crate::{
     config::Config,
     loader::Registry,
-    report::{peak_rss_bytes, DatasetSection, MeshSection, PipelineSection, Report, SlamSection, StageNote, StagesMs, Timing},
+    report::{
+        peak_rss_bytes, DatasetSection, MeshSection, PipelineSection, Report, SlamSection,
+        StageNote, StagesMs, Timing,
+    },
 };
 
 pub struct RunOptions {
@@ -48,12 +51,22 @@ fn instantiate<T>(
     role: Role,
     make: impl Fn(remar_core::abi::PluginModuleRef, &str) -> Result<T, PluginError>,
 ) -> anyhow::Result<Option<T>> {
-    let Some(choice) = config.stage(role) else { return Ok(None) };
-    let plugin = registry
-        .find(&choice.plugin)
-        .with_context(|| format!("{role} plugin `{}` is no longer in the registry", choice.plugin))?;
+    let Some(choice) = config.stage(role) else {
+        return Ok(None);
+    };
+    let plugin = registry.find(&choice.plugin).with_context(|| {
+        format!(
+            "{role} plugin `{}` is no longer in the registry",
+            choice.plugin
+        )
+    })?;
     let handle = make(plugin.module, &choice.config_toml).map_err(|e| {
-        anyhow::anyhow!("{role} plugin `{}` ({}) could not start from its table [{role}.{}]: {e}", plugin.id, plugin.location(), plugin.id)
+        anyhow::anyhow!(
+            "{role} plugin `{}` ({}) could not start from its table [{role}.{}]: {e}",
+            plugin.id,
+            plugin.location(),
+            plugin.id
+        )
     })?;
     Ok(Some(handle))
 }
@@ -98,23 +111,41 @@ pub fn prepare(config: &Config, registry: &Registry) -> anyhow::Result<Prepared>
     };
     let stages = Stages {
         slam: instantiate(config, registry, Role::Slam, SlamHandle::new)?,
-        reconstruction: instantiate(config, registry, Role::Reconstruction, ReconstructionHandle::new)?,
+        reconstruction: instantiate(
+            config,
+            registry,
+            Role::Reconstruction,
+            ReconstructionHandle::new,
+        )?,
         ibr: instantiate(config, registry, Role::Ibr, IbrHandle::new)?,
         display: instantiate(config, registry, Role::Display, DisplayHandle::new)?,
     };
-    Ok(Prepared { dataset, instructions, stages })
+    Ok(Prepared {
+        dataset,
+        instructions,
+        stages,
+    })
 }
 
 /// Runs the pipeline. Problems found before any output is written (a missing dataset, an
 /// unreadable instructions file, a plugin refusing its config) are errors and leave the
 /// output folder untouched; a stage failing later is recorded in the report.
-pub fn run(config: &Config, registry: &Registry, options: &RunOptions) -> anyhow::Result<RunOutcome> {
-    let Prepared { mut dataset, instructions, mut stages } = prepare(config, registry)?;
+pub fn run(
+    config: &Config,
+    registry: &Registry,
+    options: &RunOptions,
+) -> anyhow::Result<RunOutcome> {
+    let Prepared {
+        mut dataset,
+        instructions,
+        mut stages,
+    } = prepare(config, registry)?;
     let out = &options.output_dir;
     if out.exists() && !out.is_dir() {
         bail!("output {} exists and is not a folder", out.display());
     }
-    std::fs::create_dir_all(out).map_err(|e| anyhow::anyhow!("cannot create output folder {}: {e}", out.display()))?;
+    std::fs::create_dir_all(out)
+        .map_err(|e| anyhow::anyhow!("cannot create output folder {}: {e}", out.display()))?;
     let config_path = out.join("config.toml");
     formats::write_text(&config_path, &config.text).map_err(write_error(&config_path))?;
 
@@ -123,7 +154,10 @@ pub fn run(config: &Config, registry: &Registry, options: &RunOptions) -> anyhow
     let mut errors = Vec::new();
     let mut skipped = Vec::new();
     let mut stages_ms = StagesMs::default();
-    let stage_error = |stage: Role, e: &PluginError| StageNote { stage: stage.key().into(), message: e.to_string() };
+    let stage_error = |stage: Role, e: &PluginError| StageNote {
+        stage: stage.key().into(),
+        message: e.to_string(),
+    };
 
     if let Some(slam) = stages.slam.as_mut() {
         if let Err(e) = slam.start(&camera) {
@@ -138,7 +172,10 @@ pub fn run(config: &Config, registry: &Registry, options: &RunOptions) -> anyhow
         }
     }
     if stages.display.is_some() && instructions.is_none() {
-        skipped.push(StageNote { stage: "display".into(), message: "no [instructions] file in the config".into() });
+        skipped.push(StageNote {
+            stage: "display".into(),
+            message: "no [instructions] file in the config".into(),
+        });
         stages.display = None;
     }
     let overlay_dir = out.join("overlay");
@@ -169,7 +206,9 @@ pub fn run(config: &Config, registry: &Registry, options: &RunOptions) -> anyhow
         };
         frames_read += 1;
         bar.inc(1);
-        let Some(slam) = stages.slam.as_mut() else { continue };
+        let Some(slam) = stages.slam.as_mut() else {
+            continue;
+        };
         let start = Instant::now();
         let tracked = slam.track(&frame);
         let ms = elapsed_ms(start);
@@ -178,24 +217,47 @@ pub fn run(config: &Config, registry: &Registry, options: &RunOptions) -> anyhow
         let output = match tracked {
             Ok(output) => output,
             Err(e) => {
-                errors.push(StageNote { stage: "slam".into(), message: format!("frame {}: {e}", frame.index) });
+                errors.push(StageNote {
+                    stage: "slam".into(),
+                    message: format!("frame {}: {e}", frame.index),
+                });
                 stages.slam = None;
                 continue;
             }
         };
         relocalisations += usize::from(output.relocalised);
-        let pose = output.world_from_camera.into_option().filter(|_| output.state.is_tracked());
-        let Some(world_from_camera) = pose else { continue };
+        let pose = output
+            .world_from_camera
+            .into_option()
+            .filter(|_| output.state.is_tracked());
+        let Some(world_from_camera) = pose else {
+            continue;
+        };
         if !world_from_camera.is_valid() {
-            errors.push(StageNote { stage: "slam".into(), message: format!("frame {}: the plugin returned a non-finite pose", frame.index) });
+            errors.push(StageNote {
+                stage: "slam".into(),
+                message: format!(
+                    "frame {}: the plugin returned a non-finite pose",
+                    frame.index
+                ),
+            });
             stages.slam = None;
             continue;
         }
         initialised_at.get_or_insert(frame.index);
-        trajectory.push(StampedPose { timestamp: frame.timestamp, world_from_camera: world_from_camera.to_isometry() });
+        trajectory.push(StampedPose {
+            timestamp: frame.timestamp,
+            world_from_camera: world_from_camera.to_isometry(),
+        });
         if let Some(display) = stages.display.as_mut() {
             let start = Instant::now();
-            match display.draw_over_frame(&frame.image, &camera, &world_from_camera, frame.timestamp - info.timestamps.first().copied().unwrap_or(0.0), None) {
+            match display.draw_over_frame(
+                &frame.image,
+                &camera,
+                &world_from_camera,
+                frame.timestamp - info.timestamps.first().copied().unwrap_or(0.0),
+                None,
+            ) {
                 Ok(image) => {
                     let path = overlay_dir.join(format!("{:06}.png", frame.index));
                     image.write_png(&path)?;
@@ -211,19 +273,27 @@ pub fn run(config: &Config, registry: &Registry, options: &RunOptions) -> anyhow
     bar.finish_and_clear();
     stages_ms.dataset = Some(elapsed_ms(loop_start) - slam_ms - display_ms);
     if let Some(message) = dataset_error {
-        errors.push(StageNote { stage: "dataset".into(), message });
+        errors.push(StageNote {
+            stage: "dataset".into(),
+            message,
+        });
     }
 
     // The map, once the sequence has ended.
     let mut snapshot: Option<SceneMap> = None;
     if let Some(slam) = stages.slam.as_mut() {
         let start = Instant::now();
-        let result = slam.command(SlamCommand::Finish).and_then(|()| slam.snapshot());
+        let result = slam
+            .command(SlamCommand::Finish)
+            .and_then(|()| slam.snapshot());
         slam_ms += elapsed_ms(start);
         match result {
             Ok(map) => match map.validate() {
                 Ok(()) => snapshot = Some(map),
-                Err(e) => errors.push(StageNote { stage: "slam".into(), message: format!("the map snapshot is inconsistent: {e}") }),
+                Err(e) => errors.push(StageNote {
+                    stage: "slam".into(),
+                    message: format!("the map snapshot is inconsistent: {e}"),
+                }),
             },
             Err(e) => errors.push(stage_error(Role::Slam, &e)),
         }
@@ -233,7 +303,10 @@ pub fn run(config: &Config, registry: &Registry, options: &RunOptions) -> anyhow
         let path = out.join("trajectory.tum");
         formats::tum::write_tum(&path, &trajectory)?;
     } else {
-        skipped.push(StageNote { stage: "slam".into(), message: "no SLAM plugin configured (pipeline.slam)".into() });
+        skipped.push(StageNote {
+            stage: "slam".into(),
+            message: "no SLAM plugin configured (pipeline.slam)".into(),
+        });
     }
     if let Some(map) = &snapshot {
         ply::write_points(&out.join("points.ply"), &map.points)?;
@@ -242,13 +315,32 @@ pub fn run(config: &Config, registry: &Registry, options: &RunOptions) -> anyhow
         stages_ms.display = Some(display_ms);
     }
 
-    let mesh = run_reconstruction(&mut stages, snapshot.as_ref(), out, &mut stages_ms, &mut errors, &mut skipped)?;
-    run_ibr(&mut stages, snapshot.as_ref(), mesh.as_ref(), out, &mut stages_ms, &mut errors, &mut skipped)?;
+    let mesh = run_reconstruction(
+        &mut stages,
+        snapshot.as_ref(),
+        out,
+        &mut stages_ms,
+        &mut errors,
+        &mut skipped,
+    )?;
+    run_ibr(
+        &mut stages,
+        snapshot.as_ref(),
+        mesh.as_ref(),
+        out,
+        &mut stages_ms,
+        &mut errors,
+        &mut skipped,
+    )?;
 
     let slam_section = had_slam.then(|| SlamSection {
         frames: frames_read,
         frames_tracked: trajectory.len(),
-        tracked_fraction: if frames_read == 0 { 0.0 } else { trajectory.len() as f64 / frames_read as f64 },
+        tracked_fraction: if frames_read == 0 {
+            0.0
+        } else {
+            trajectory.len() as f64 / frames_read as f64
+        },
         initialised_at_frame: initialised_at,
         keyframes: snapshot.as_ref().map_or(0, |m| m.keyframes.len()),
         points: snapshot.as_ref().map_or(0, |m| m.points.len()),
@@ -274,7 +366,10 @@ pub fn run(config: &Config, registry: &Registry, options: &RunOptions) -> anyhow
             display: name(Role::Display),
         },
         slam: slam_section,
-        mesh: mesh.as_ref().map(|m| MeshSection { vertices: m.positions.len(), triangles: m.triangles.len() }),
+        mesh: mesh.as_ref().map(|m| MeshSection {
+            vertices: m.positions.len(),
+            triangles: m.triangles.len(),
+        }),
         stages_ms,
         peak_rss_bytes: peak_rss_bytes(),
         skipped,
@@ -284,7 +379,10 @@ pub fn run(config: &Config, registry: &Registry, options: &RunOptions) -> anyhow
     formats::write_text(&json_path, &report.to_json()).map_err(write_error(&json_path))?;
     let md_path = out.join("report.md");
     formats::write_text(&md_path, &report.to_markdown()).map_err(write_error(&md_path))?;
-    Ok(RunOutcome { report, output_dir: out.clone() })
+    Ok(RunOutcome {
+        report,
+        output_dir: out.clone(),
+    })
 }
 
 fn run_reconstruction(
@@ -296,23 +394,36 @@ fn run_reconstruction(
     skipped: &mut Vec<StageNote>,
 ) -> anyhow::Result<Option<Mesh>> {
     let Some(reconstruction) = stages.reconstruction.as_mut() else {
-        skipped.push(StageNote { stage: "reconstruction".into(), message: "no reconstruction plugin configured".into() });
+        skipped.push(StageNote {
+            stage: "reconstruction".into(),
+            message: "no reconstruction plugin configured".into(),
+        });
         return Ok(None);
     };
     let Some(map) = snapshot else {
-        skipped.push(StageNote { stage: "reconstruction".into(), message: "no map: the SLAM stage did not run or failed".into() });
+        skipped.push(StageNote {
+            stage: "reconstruction".into(),
+            message: "no map: the SLAM stage did not run or failed".into(),
+        });
         return Ok(None);
     };
     let start = Instant::now();
     let result = reconstruction.build(map);
     stages_ms.reconstruction = Some(elapsed_ms(start));
-    match result.and_then(|mesh| mesh.validate().map(|()| mesh).map_err(|e| PluginError::internal(format!("the plugin returned a broken mesh: {e}")))) {
+    match result.and_then(|mesh| {
+        mesh.validate()
+            .map(|()| mesh)
+            .map_err(|e| PluginError::internal(format!("the plugin returned a broken mesh: {e}")))
+    }) {
         Ok(mesh) => {
             ply::write_mesh(&out.join("mesh.ply"), &mesh)?;
             Ok(Some(mesh))
         }
         Err(e) => {
-            errors.push(StageNote { stage: "reconstruction".into(), message: e.to_string() });
+            errors.push(StageNote {
+                stage: "reconstruction".into(),
+                message: e.to_string(),
+            });
             Ok(None)
         }
     }
@@ -328,11 +439,17 @@ fn run_ibr(
     skipped: &mut Vec<StageNote>,
 ) -> anyhow::Result<()> {
     let Some(ibr) = stages.ibr.as_mut() else {
-        skipped.push(StageNote { stage: "ibr".into(), message: "no IBR plugin configured".into() });
+        skipped.push(StageNote {
+            stage: "ibr".into(),
+            message: "no IBR plugin configured".into(),
+        });
         return Ok(());
     };
     let (Some(map), Some(mesh)) = (snapshot, mesh) else {
-        skipped.push(StageNote { stage: "ibr".into(), message: "no mesh: the reconstruction stage did not run or failed".into() });
+        skipped.push(StageNote {
+            stage: "ibr".into(),
+            message: "no mesh: the reconstruction stage did not run or failed".into(),
+        });
         return Ok(());
     };
     let start = Instant::now();
@@ -350,7 +467,10 @@ fn run_ibr(
     });
     stages_ms.ibr = Some(elapsed_ms(start));
     if let Err(e) = result {
-        errors.push(StageNote { stage: "ibr".into(), message: e.to_string() });
+        errors.push(StageNote {
+            stage: "ibr".into(),
+            message: e.to_string(),
+        });
     }
     Ok(())
 }

@@ -73,7 +73,11 @@ impl Timing {
         let mut sorted = samples_ms.to_vec();
         sorted.sort_by(f64::total_cmp);
         let at = |q: f64| sorted[((sorted.len() - 1) as f64 * q).round() as usize];
-        Timing { median: at(0.5), p95: at(0.95), max: sorted[sorted.len() - 1] }
+        Timing {
+            median: at(0.5),
+            p95: at(0.95),
+            max: sorted[sorted.len() - 1],
+        }
     }
 }
 
@@ -111,7 +115,12 @@ impl Report {
         md += &format!("| kind | {} |\n| path | `{}` |\n| frames | {} |\n| size | {}×{} |\n| ground truth | {} frames |\n\n", d.kind, d.path, d.frames, d.width, d.height, d.ground_truth_frames);
         md += "## Pipeline\n\n| stage | plugin |\n| --- | --- |\n";
         let p = &self.pipeline;
-        for (stage, plugin) in [("slam", &p.slam), ("reconstruction", &p.reconstruction), ("ibr", &p.ibr), ("display", &p.display)] {
+        for (stage, plugin) in [
+            ("slam", &p.slam),
+            ("reconstruction", &p.reconstruction),
+            ("ibr", &p.ibr),
+            ("display", &p.display),
+        ] {
             md += &format!("| {stage} | {} |\n", plugin.as_deref().unwrap_or("—"));
         }
         if let Some(s) = &self.slam {
@@ -130,11 +139,20 @@ impl Report {
             );
         }
         if let Some(m) = &self.mesh {
-            md += &format!("\n## Mesh\n\n{} vertices, {} triangles\n", m.vertices, m.triangles);
+            md += &format!(
+                "\n## Mesh\n\n{} vertices, {} triangles\n",
+                m.vertices, m.triangles
+            );
         }
         md += "\n## Cost\n\n| stage | ms |\n| --- | --- |\n";
         let t = &self.stages_ms;
-        for (stage, ms) in [("dataset", t.dataset), ("slam", t.slam), ("reconstruction", t.reconstruction), ("ibr", t.ibr), ("display", t.display)] {
+        for (stage, ms) in [
+            ("dataset", t.dataset),
+            ("slam", t.slam),
+            ("reconstruction", t.reconstruction),
+            ("ibr", t.ibr),
+            ("display", t.display),
+        ] {
             if let Some(ms) = ms {
                 md += &format!("| {stage} | {ms:.1} |\n");
             }

@@ -11,8 +11,9 @@ use abi_stable::{
 use super::{
     config::parse_plugin_config,
     mirror::{FfiDisplay, FfiIbr, FfiReconstruction, FfiSlam},
-    Describe, FfiDisplayBox, FfiDisplay_TO, FfiIbrBox, FfiIbr_TO, FfiReconstructionBox, FfiReconstruction_TO,
-    FfiSlamBox, FfiSlam_TO, PluginHeader, PluginModule, PluginModuleRef, ABI_VERSION,
+    Describe, FfiDisplayBox, FfiDisplay_TO, FfiIbrBox, FfiIbr_TO, FfiReconstructionBox,
+    FfiReconstruction_TO, FfiSlamBox, FfiSlam_TO, PluginHeader, PluginModule, PluginModuleRef,
+    ABI_VERSION,
 };
 use crate::{
     camera::Camera,
@@ -23,8 +24,8 @@ use crate::{
     map::{Frame, Keyframe, SceneMap},
     mesh::{Mesh, TexturedMesh},
     roles::{
-        DisplayBackend, IbrBackend, Plugin, ReconstructionBackend, RenderedView, Role, SlamBackend, SlamCommand,
-        TrackOutput,
+        DisplayBackend, IbrBackend, Plugin, ReconstructionBackend, RenderedView, Role, SlamBackend,
+        SlamCommand, TrackOutput,
     },
 };
 
@@ -38,7 +39,10 @@ fn guard<T>(call: impl FnOnce() -> Result<T, PluginError>) -> RResult<T, PluginE
                 .map(|s| s.to_string())
                 .or_else(|| payload.downcast_ref::<String>().cloned())
                 .unwrap_or_else(|| "a panic with a non-text payload".to_string());
-            RResult::RErr(PluginError::new(ErrorKind::Panic, format!("the plugin panicked: {message}")))
+            RResult::RErr(PluginError::new(
+                ErrorKind::Panic,
+                format!("the plugin panicked: {message}"),
+            ))
         }
     }
 }
@@ -49,7 +53,10 @@ fn header<B: Describe>(role: Role) -> PluginHeader {
         role,
         version: B::VERSION.into(),
         abi_version: ABI_VERSION.into(),
-        capabilities: B::CAPABILITIES.iter().map(|c| RString::from(*c)).collect::<RVec<_>>(),
+        capabilities: B::CAPABILITIES
+            .iter()
+            .map(|c| RString::from(*c))
+            .collect::<RVec<_>>(),
     }
 }
 
@@ -58,7 +65,9 @@ pub fn default_config<B: Plugin>() -> RResult<RString, PluginError> {
     guard(|| {
         toml::to_string(&B::Config::default())
             .map(RString::from)
-            .map_err(|e| PluginError::internal(format!("cannot write the default config as TOML: {e}")))
+            .map_err(|e| {
+                PluginError::internal(format!("cannot write the default config as TOML: {e}"))
+            })
     })
 }
 
@@ -68,7 +77,9 @@ fn construct<B: Plugin + Describe>(config: RStr<'_>) -> Result<B, PluginError> {
 }
 
 fn wrong_role<T>(id: &str, asked: Role) -> RResult<T, PluginError> {
-    RResult::RErr(PluginError::config(format!("plugin `{id}` is not a {asked} plugin")))
+    RResult::RErr(PluginError::config(format!(
+        "plugin `{id}` is not a {asked} plugin"
+    )))
 }
 
 struct SlamAdapter<B>(B);
@@ -113,7 +124,11 @@ impl<B: IbrBackend> FfiIbr for IbrAdapter<B> {
     fn update(&mut self, mesh: &Mesh, views: RSlice<'_, Keyframe>) -> RResult<(), PluginError> {
         guard(|| self.0.update(mesh, views.as_slice()))
     }
-    fn render(&mut self, camera: &Camera, world_from_camera: &Se3) -> RResult<RenderedView, PluginError> {
+    fn render(
+        &mut self,
+        camera: &Camera,
+        world_from_camera: &Se3,
+    ) -> RResult<RenderedView, PluginError> {
         guard(|| self.0.render(camera, world_from_camera))
     }
     fn bake(&mut self) -> RResult<TexturedMesh, PluginError> {
@@ -124,8 +139,9 @@ impl<B: IbrBackend> FfiIbr for IbrAdapter<B> {
 impl<B: DisplayBackend> FfiDisplay for DisplayAdapter<B> {
     fn set_instructions(&mut self, json: RStr<'_>) -> RResult<(), PluginError> {
         guard(|| {
-            let instructions = Instructions::parse(json.as_str(), "instructions passed by the host")
-                .map_err(|e| PluginError::input(e.to_string()))?;
+            let instructions =
+                Instructions::parse(json.as_str(), "instructions passed by the host")
+                    .map_err(|e| PluginError::input(e.to_string()))?;
             self.0.set_instructions(&instructions)
         })
     }
@@ -137,7 +153,15 @@ impl<B: DisplayBackend> FfiDisplay for DisplayAdapter<B> {
         time_s: f64,
         depth: ROption<&DepthImage>,
     ) -> RResult<RgbImage, PluginError> {
-        guard(|| self.0.draw_over_frame(image, camera, world_from_camera, time_s, depth.into_option()))
+        guard(|| {
+            self.0.draw_over_frame(
+                image,
+                camera,
+                world_from_camera,
+                time_s,
+                depth.into_option(),
+            )
+        })
     }
     fn draw_over_view(
         &mut self,
@@ -146,25 +170,42 @@ impl<B: DisplayBackend> FfiDisplay for DisplayAdapter<B> {
         world_from_camera: &Se3,
         time_s: f64,
     ) -> RResult<RgbImage, PluginError> {
-        guard(|| self.0.draw_over_view(view, camera, world_from_camera, time_s))
+        guard(|| {
+            self.0
+                .draw_over_view(view, camera, world_from_camera, time_s)
+        })
     }
 }
 
-extern "C" fn new_slam<B: SlamBackend + Describe>(config: RStr<'_>) -> RResult<FfiSlamBox, PluginError> {
-    guard(|| construct::<B>(config).map(|b| FfiSlam_TO::from_ptr(RBox::new(SlamAdapter(b)), TD_Opaque)))
+extern "C" fn new_slam<B: SlamBackend + Describe>(
+    config: RStr<'_>,
+) -> RResult<FfiSlamBox, PluginError> {
+    guard(|| {
+        construct::<B>(config).map(|b| FfiSlam_TO::from_ptr(RBox::new(SlamAdapter(b)), TD_Opaque))
+    })
 }
 extern "C" fn new_reconstruction<B: ReconstructionBackend + Describe>(
     config: RStr<'_>,
 ) -> RResult<FfiReconstructionBox, PluginError> {
     guard(|| {
-        construct::<B>(config).map(|b| FfiReconstruction_TO::from_ptr(RBox::new(ReconstructionAdapter(b)), TD_Opaque))
+        construct::<B>(config)
+            .map(|b| FfiReconstruction_TO::from_ptr(RBox::new(ReconstructionAdapter(b)), TD_Opaque))
     })
 }
-extern "C" fn new_ibr<B: IbrBackend + Describe>(config: RStr<'_>) -> RResult<FfiIbrBox, PluginError> {
-    guard(|| construct::<B>(config).map(|b| FfiIbr_TO::from_ptr(RBox::new(IbrAdapter(b)), TD_Opaque)))
+extern "C" fn new_ibr<B: IbrBackend + Describe>(
+    config: RStr<'_>,
+) -> RResult<FfiIbrBox, PluginError> {
+    guard(|| {
+        construct::<B>(config).map(|b| FfiIbr_TO::from_ptr(RBox::new(IbrAdapter(b)), TD_Opaque))
+    })
 }
-extern "C" fn new_display<B: DisplayBackend + Describe>(config: RStr<'_>) -> RResult<FfiDisplayBox, PluginError> {
-    guard(|| construct::<B>(config).map(|b| FfiDisplay_TO::from_ptr(RBox::new(DisplayAdapter(b)), TD_Opaque)))
+extern "C" fn new_display<B: DisplayBackend + Describe>(
+    config: RStr<'_>,
+) -> RResult<FfiDisplayBox, PluginError> {
+    guard(|| {
+        construct::<B>(config)
+            .map(|b| FfiDisplay_TO::from_ptr(RBox::new(DisplayAdapter(b)), TD_Opaque))
+    })
 }
 
 extern "C" fn header_of<B: Describe, const ROLE: u8>() -> PluginHeader {
@@ -180,7 +221,10 @@ const fn role_index(role: Role) -> u8 {
 }
 
 fn role_from_index(index: u8) -> Role {
-    Role::ALL.into_iter().find(|r| *r as u8 == index).unwrap_or(Role::Slam)
+    Role::ALL
+        .into_iter()
+        .find(|r| *r as u8 == index)
+        .unwrap_or(Role::Slam)
 }
 
 macro_rules! refuse {
@@ -191,7 +235,11 @@ macro_rules! refuse {
     };
 }
 refuse!(refuse_slam, FfiSlamBox, Role::Slam);
-refuse!(refuse_reconstruction, FfiReconstructionBox, Role::Reconstruction);
+refuse!(
+    refuse_reconstruction,
+    FfiReconstructionBox,
+    Role::Reconstruction
+);
 refuse!(refuse_ibr, FfiIbrBox, Role::Ibr);
 refuse!(refuse_display, FfiDisplayBox, Role::Display);
 

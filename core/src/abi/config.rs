@@ -8,7 +8,11 @@ use crate::error::PluginError;
 pub fn toml_keys(text: &str) -> Vec<String> {
     fn walk(prefix: &str, table: &toml::Table, out: &mut Vec<String>) {
         for (key, value) in table {
-            let dotted = if prefix.is_empty() { key.clone() } else { format!("{prefix}.{key}") };
+            let dotted = if prefix.is_empty() {
+                key.clone()
+            } else {
+                format!("{prefix}.{key}")
+            };
             match value {
                 toml::Value::Table(inner) => walk(&dotted, inner, out),
                 _ => out.push(dotted),
@@ -24,16 +28,29 @@ pub fn toml_keys(text: &str) -> Vec<String> {
 
 /// Parses the plugin's table. Unknown keys are refused even when the config type would
 /// ignore them; missing keys take the type's defaults where it has `#[serde(default)]`.
-pub fn parse_plugin_config<C: DeserializeOwned + Serialize + Default>(text: &str, plugin_id: &str) -> Result<C, PluginError> {
+pub fn parse_plugin_config<C: DeserializeOwned + Serialize + Default>(
+    text: &str,
+    plugin_id: &str,
+) -> Result<C, PluginError> {
     let mut unknown = Vec::new();
-    let deserializer = toml::Deserializer::parse(text)
-        .map_err(|e| PluginError::config(format!("plugin `{plugin_id}`: its config is not valid TOML: {e}")))?;
-    let parsed: Result<C, _> = serde_ignored::deserialize(deserializer, |path| unknown.push(path.to_string()));
-    let known = toml::to_string(&C::default()).map(|t| toml_keys(&t)).unwrap_or_default();
+    let deserializer = toml::Deserializer::parse(text).map_err(|e| {
+        PluginError::config(format!(
+            "plugin `{plugin_id}`: its config is not valid TOML: {e}"
+        ))
+    })?;
+    let parsed: Result<C, _> =
+        serde_ignored::deserialize(deserializer, |path| unknown.push(path.to_string()));
+    let known = toml::to_string(&C::default())
+        .map(|t| toml_keys(&t))
+        .unwrap_or_default();
     if let Some(key) = unknown.first() {
         return Err(PluginError::config(format!(
             "plugin `{plugin_id}`: unknown key `{key}`; known keys: {}",
-            if known.is_empty() { "none".to_string() } else { known.join(", ") }
+            if known.is_empty() {
+                "none".to_string()
+            } else {
+                known.join(", ")
+            }
         )));
     }
     parsed.map_err(|e| {
@@ -57,21 +74,36 @@ mod tests {
 
     impl Default for Options {
         fn default() -> Self {
-            Options { threshold: 0.5, levels: 4 }
+            Options {
+                threshold: 0.5,
+                levels: 4,
+            }
         }
     }
 
     #[test]
     fn missing_keys_take_defaults() {
         let options: Options = parse_plugin_config("levels = 3", "p").unwrap();
-        assert_eq!(options, Options { threshold: 0.5, levels: 3 });
+        assert_eq!(
+            options,
+            Options {
+                threshold: 0.5,
+                levels: 3
+            }
+        );
     }
 
     #[test]
     fn unknown_key_names_plugin_key_and_known_keys() {
-        let error = parse_plugin_config::<Options>("levels = 3\nthreshhold = 1.0", "ptam").unwrap_err();
+        let error =
+            parse_plugin_config::<Options>("levels = 3\nthreshhold = 1.0", "ptam").unwrap_err();
         let message = error.to_string();
-        assert!(message.contains("`ptam`") && message.contains("`threshhold`") && message.contains("levels, threshold"), "{message}");
+        assert!(
+            message.contains("`ptam`")
+                && message.contains("`threshhold`")
+                && message.contains("levels, threshold"),
+            "{message}"
+        );
     }
 
     #[test]

@@ -3,7 +3,9 @@
 //! and tests above them do not care which.
 use abi_stable::std_types::{ROption, RSlice, RStr};
 
-use super::{FfiDisplayBox, FfiIbrBox, FfiReconstructionBox, FfiSlamBox, PluginHeader, PluginModuleRef};
+use super::{
+    FfiDisplayBox, FfiIbrBox, FfiReconstructionBox, FfiSlamBox, PluginHeader, PluginModuleRef,
+};
 use crate::{
     camera::Camera,
     error::PluginError,
@@ -22,7 +24,9 @@ pub fn module_header(module: PluginModuleRef) -> PluginHeader {
 
 /// The module's default config as TOML text.
 pub fn module_defaults(module: PluginModuleRef) -> Result<String, PluginError> {
-    (module.default_config())().into_result().map(|s| s.into_string())
+    (module.default_config())()
+        .into_result()
+        .map(|s| s.into_string())
 }
 
 pub struct SlamHandle {
@@ -31,7 +35,9 @@ pub struct SlamHandle {
 
 impl SlamHandle {
     pub fn new(module: PluginModuleRef, config_toml: &str) -> Result<Self, PluginError> {
-        (module.new_slam())(RStr::from(config_toml)).into_result().map(|inner| SlamHandle { inner })
+        (module.new_slam())(RStr::from(config_toml))
+            .into_result()
+            .map(|inner| SlamHandle { inner })
     }
     pub fn start(&mut self, camera: &Camera) -> Result<(), PluginError> {
         self.inner.start(camera).into_result()
@@ -59,7 +65,9 @@ pub struct ReconstructionHandle {
 
 impl ReconstructionHandle {
     pub fn new(module: PluginModuleRef, config_toml: &str) -> Result<Self, PluginError> {
-        (module.new_reconstruction())(RStr::from(config_toml)).into_result().map(|inner| ReconstructionHandle { inner })
+        (module.new_reconstruction())(RStr::from(config_toml))
+            .into_result()
+            .map(|inner| ReconstructionHandle { inner })
     }
     pub fn build(&mut self, map: &SceneMap) -> Result<Mesh, PluginError> {
         self.inner.build(map).into_result()
@@ -75,15 +83,25 @@ pub struct IbrHandle {
 
 impl IbrHandle {
     pub fn new(module: PluginModuleRef, config_toml: &str) -> Result<Self, PluginError> {
-        (module.new_ibr())(RStr::from(config_toml)).into_result().map(|inner| IbrHandle { inner })
+        (module.new_ibr())(RStr::from(config_toml))
+            .into_result()
+            .map(|inner| IbrHandle { inner })
     }
     pub fn set_scene(&mut self, mesh: &Mesh, views: &[Keyframe]) -> Result<(), PluginError> {
-        self.inner.set_scene(mesh, RSlice::from_slice(views)).into_result()
+        self.inner
+            .set_scene(mesh, RSlice::from_slice(views))
+            .into_result()
     }
     pub fn update(&mut self, mesh: &Mesh, views: &[Keyframe]) -> Result<(), PluginError> {
-        self.inner.update(mesh, RSlice::from_slice(views)).into_result()
+        self.inner
+            .update(mesh, RSlice::from_slice(views))
+            .into_result()
     }
-    pub fn render(&mut self, camera: &Camera, world_from_camera: &Se3) -> Result<RenderedView, PluginError> {
+    pub fn render(
+        &mut self,
+        camera: &Camera,
+        world_from_camera: &Se3,
+    ) -> Result<RenderedView, PluginError> {
         self.inner.render(camera, world_from_camera).into_result()
     }
     pub fn bake(&mut self) -> Result<TexturedMesh, PluginError> {
@@ -97,10 +115,14 @@ pub struct DisplayHandle {
 
 impl DisplayHandle {
     pub fn new(module: PluginModuleRef, config_toml: &str) -> Result<Self, PluginError> {
-        (module.new_display())(RStr::from(config_toml)).into_result().map(|inner| DisplayHandle { inner })
+        (module.new_display())(RStr::from(config_toml))
+            .into_result()
+            .map(|inner| DisplayHandle { inner })
     }
     pub fn set_instructions(&mut self, instructions: &Instructions) -> Result<(), PluginError> {
-        self.inner.set_instructions(RStr::from(instructions.to_json().as_str())).into_result()
+        self.inner
+            .set_instructions(RStr::from(instructions.to_json().as_str()))
+            .into_result()
     }
     pub fn draw_over_frame(
         &mut self,
@@ -110,7 +132,15 @@ impl DisplayHandle {
         time_s: f64,
         depth: Option<&DepthImage>,
     ) -> Result<RgbImage, PluginError> {
-        self.inner.draw_over_frame(image, camera, world_from_camera, time_s, ROption::from(depth)).into_result()
+        self.inner
+            .draw_over_frame(
+                image,
+                camera,
+                world_from_camera,
+                time_s,
+                ROption::from(depth),
+            )
+            .into_result()
     }
     pub fn draw_over_view(
         &mut self,
@@ -119,6 +149,8 @@ impl DisplayHandle {
         world_from_camera: &Se3,
         time_s: f64,
     ) -> Result<RgbImage, PluginError> {
-        self.inner.draw_over_view(view, camera, world_from_camera, time_s).into_result()
+        self.inner
+            .draw_over_view(view, camera, world_from_camera, time_s)
+            .into_result()
     }
 }

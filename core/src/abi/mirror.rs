@@ -37,7 +37,11 @@ pub trait FfiReconstruction: Send {
 pub trait FfiIbr: Send {
     fn set_scene(&mut self, mesh: &Mesh, views: RSlice<'_, Keyframe>) -> RResult<(), PluginError>;
     fn update(&mut self, mesh: &Mesh, views: RSlice<'_, Keyframe>) -> RResult<(), PluginError>;
-    fn render(&mut self, camera: &Camera, world_from_camera: &Se3) -> RResult<RenderedView, PluginError>;
+    fn render(
+        &mut self,
+        camera: &Camera,
+        world_from_camera: &Se3,
+    ) -> RResult<RenderedView, PluginError>;
     #[sabi(last_prefix_field)]
     fn bake(&mut self) -> RResult<TexturedMesh, PluginError>;
 }
@@ -68,4 +72,3 @@ pub type FfiSlamBox = FfiSlam_TO<'static, RBox<()>>;
 pub type FfiReconstructionBox = FfiReconstruction_TO<'static, RBox<()>>;
 pub type FfiIbrBox = FfiIbr_TO<'static, RBox<()>>;
 pub type FfiDisplayBox = FfiDisplay_TO<'static, RBox<()>>;
-

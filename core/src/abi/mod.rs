@@ -19,12 +19,16 @@ use abi_stable::{
     StableAbi,
 };
 
-pub use adapters::{default_config, display_module, ibr_module, reconstruction_module, slam_module};
+pub use adapters::{
+    default_config, display_module, ibr_module, reconstruction_module, slam_module,
+};
 pub use config::{parse_plugin_config, toml_keys};
-pub use handles::{module_defaults, module_header, DisplayHandle, IbrHandle, ReconstructionHandle, SlamHandle};
+pub use handles::{
+    module_defaults, module_header, DisplayHandle, IbrHandle, ReconstructionHandle, SlamHandle,
+};
 pub use mirror::{
-    FfiDisplay, FfiDisplayBox, FfiDisplay_TO, FfiIbr, FfiIbrBox, FfiIbr_TO, FfiReconstruction, FfiReconstructionBox,
-    FfiReconstruction_TO, FfiSlam, FfiSlamBox, FfiSlam_TO,
+    FfiDisplay, FfiDisplayBox, FfiDisplay_TO, FfiIbr, FfiIbrBox, FfiIbr_TO, FfiReconstruction,
+    FfiReconstructionBox, FfiReconstruction_TO, FfiSlam, FfiSlamBox, FfiSlam_TO,
 };
 
 use crate::{error::PluginError, roles::Role};
@@ -66,7 +70,8 @@ pub struct PluginModule {
     /// The plugin's defaults as TOML text.
     pub default_config: extern "C" fn() -> RResult<RString, PluginError>,
     pub new_slam: extern "C" fn(config: RStr<'_>) -> RResult<FfiSlamBox, PluginError>,
-    pub new_reconstruction: extern "C" fn(config: RStr<'_>) -> RResult<FfiReconstructionBox, PluginError>,
+    pub new_reconstruction:
+        extern "C" fn(config: RStr<'_>) -> RResult<FfiReconstructionBox, PluginError>,
     pub new_ibr: extern "C" fn(config: RStr<'_>) -> RResult<FfiIbrBox, PluginError>,
     #[sabi(last_prefix_field)]
     pub new_display: extern "C" fn(config: RStr<'_>) -> RResult<FfiDisplayBox, PluginError>,
@@ -126,6 +131,9 @@ mod tests {
 
     #[test]
     fn symbol_name_is_the_one_abi_stable_looks_for() {
-        assert_eq!(ROOT_MODULE_SYMBOL, abi_stable::library::ROOT_MODULE_LOADER_NAME);
+        assert_eq!(
+            ROOT_MODULE_SYMBOL,
+            abi_stable::library::ROOT_MODULE_LOADER_NAME
+        );
     }
 }

@@ -11,13 +11,21 @@ pub(super) fn list(
     ground_truth: Option<&Path>,
     fps: Option<f64>,
 ) -> Result<FileListing, DatasetError> {
-    let camera = camera.ok_or_else(|| DatasetError::Camera("an image folder needs [dataset.camera] with its intrinsics".into()))?;
+    let camera = camera.ok_or_else(|| {
+        DatasetError::Camera("an image folder needs [dataset.camera] with its intrinsics".into())
+    })?;
     let fps = fps.unwrap_or(30.0);
     if !(fps.is_finite() && fps > 0.0) {
-        return Err(DatasetError::Malformed { path: "dataset.fps".into(), message: format!("{fps} must be a positive number") });
+        return Err(DatasetError::Malformed {
+            path: "dataset.fps".into(),
+            message: format!("{fps} must be a positive number"),
+        });
     }
     let mut files: Vec<PathBuf> = std::fs::read_dir(folder)
-        .map_err(|e| DatasetError::Malformed { path: folder.display().to_string(), message: e.to_string() })?
+        .map_err(|e| DatasetError::Malformed {
+            path: folder.display().to_string(),
+            message: e.to_string(),
+        })?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| {
             p.extension()
@@ -27,14 +35,30 @@ pub(super) fn list(
         .collect();
     files.sort();
     if files.is_empty() {
-        return Err(DatasetError::Malformed { path: folder.display().to_string(), message: "holds no .png or .jpg images".into() });
+        return Err(DatasetError::Malformed {
+            path: folder.display().to_string(),
+            message: "holds no .png or .jpg images".into(),
+        });
     }
-    let entries: Vec<FileEntry> =
-        files.into_iter().enumerate().map(|(i, image)| FileEntry { timestamp: i as f64 / fps, image, depth: None }).collect();
+    let entries: Vec<FileEntry> = files
+        .into_iter()
+        .enumerate()
+        .map(|(i, image)| FileEntry {
+            timestamp: i as f64 / fps,
+            image,
+            depth: None,
+        })
+        .collect();
     let times: Vec<f64> = entries.iter().map(|e| e.timestamp).collect();
     let ground_truth = match ground_truth {
         Some(file) => associate_ground_truth(&times, &read_tum(file)?),
         None => vec![None; entries.len()],
     };
-    Ok(FileListing { kind: DatasetKind::Images, path: folder.to_path_buf(), camera, entries, ground_truth })
+    Ok(FileListing {
+        kind: DatasetKind::Images,
+        path: folder.to_path_buf(),
+        camera,
+        entries,
+        ground_truth,
+    })
 }

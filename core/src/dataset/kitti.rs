@@ -32,12 +32,18 @@ fn read_poses(file: &Path) -> Result<Vec<Isometry3<f64>>, DatasetError> {
             return Err(DatasetError::BadLine {
                 path: file.display().to_string(),
                 line: index + 1,
-                message: format!("expected 12 finite numbers (a 3×4 matrix), found {}", m.len()),
+                message: format!(
+                    "expected 12 finite numbers (a 3×4 matrix), found {}",
+                    m.len()
+                ),
             });
         }
         let rotation = Matrix3::new(m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10]);
         let rotation = Rotation3::from_matrix(&rotation);
-        poses.push(Isometry3::from_parts(Translation3::new(m[3], m[7], m[11]), UnitQuaternion::from_rotation_matrix(&rotation)));
+        poses.push(Isometry3::from_parts(
+            Translation3::new(m[3], m[7], m[11]),
+            UnitQuaternion::from_rotation_matrix(&rotation),
+        ));
     }
     Ok(poses)
 }
@@ -54,13 +60,19 @@ pub(super) fn list(
         return Err(DatasetError::Missing(image_folder.display().to_string()));
     }
     let mut files: Vec<PathBuf> = std::fs::read_dir(&image_folder)
-        .map_err(|e| DatasetError::Malformed { path: image_folder.display().to_string(), message: e.to_string() })?
+        .map_err(|e| DatasetError::Malformed {
+            path: image_folder.display().to_string(),
+            message: e.to_string(),
+        })?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|e| e == "png"))
         .collect();
     files.sort();
     if files.is_empty() {
-        return Err(DatasetError::Malformed { path: image_folder.display().to_string(), message: "holds no .png images".into() });
+        return Err(DatasetError::Malformed {
+            path: image_folder.display().to_string(),
+            message: "holds no .png images".into(),
+        });
     }
     let times_file = folder.join("times.txt");
     let times: Vec<f64> = read_text(&times_file)?
@@ -72,7 +84,11 @@ pub(super) fn list(
     if times.len() != files.len() {
         return Err(DatasetError::Malformed {
             path: times_file.display().to_string(),
-            message: format!("{} timestamps for {} images in {image_folder_name}", times.len(), files.len()),
+            message: format!(
+                "{} timestamps for {} images in {image_folder_name}",
+                times.len(),
+                files.len()
+            ),
         });
     }
     let camera = match camera {
@@ -85,20 +101,36 @@ pub(super) fn list(
                 .lines()
                 .enumerate()
                 .find(|(_, l)| l.starts_with(&key))
-                .ok_or_else(|| DatasetError::Malformed { path: calib.display().to_string(), message: format!("no `{key}` line") })?;
+                .ok_or_else(|| DatasetError::Malformed {
+                    path: calib.display().to_string(),
+                    message: format!("no `{key}` line"),
+                })?;
             let p = numbers(&line[key.len()..], &calib, index)?;
             if p.len() != 12 {
-                return Err(DatasetError::BadLine { path: calib.display().to_string(), line: index + 1, message: "expected 12 numbers".into() });
+                return Err(DatasetError::BadLine {
+                    path: calib.display().to_string(),
+                    line: index + 1,
+                    message: "expected 12 numbers".into(),
+                });
             }
             let (width, height) = image_size(&files[0])?;
             Camera::pinhole(width, height, Pinhole::ideal(p[0], p[5], p[2], p[6]))
         }
     };
-    let sequence = folder.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
-    let official = folder.parent().and_then(Path::parent).map(|root| root.join("poses").join(format!("{sequence}.txt")));
+    let sequence = folder
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default();
+    let official = folder
+        .parent()
+        .and_then(Path::parent)
+        .map(|root| root.join("poses").join(format!("{sequence}.txt")));
     let pose_file = match ground_truth {
         Some(file) => Some(file.to_path_buf()),
-        None => [Some(folder.join("poses.txt")), official].into_iter().flatten().find(|p| p.exists()),
+        None => [Some(folder.join("poses.txt")), official]
+            .into_iter()
+            .flatten()
+            .find(|p| p.exists()),
     };
     let ground_truth = match pose_file {
         Some(file) => {
@@ -113,6 +145,20 @@ pub(super) fn list(
         }
         None => vec![None; files.len()],
     };
-    let entries = files.into_iter().zip(&times).map(|(image, &timestamp)| FileEntry { timestamp, image, depth: None }).collect();
-    Ok(FileListing { kind: DatasetKind::Kitti, path: folder.to_path_buf(), camera, entries, ground_truth })
+    let entries = files
+        .into_iter()
+        .zip(&times)
+        .map(|(image, &timestamp)| FileEntry {
+            timestamp,
+            image,
+            depth: None,
+        })
+        .collect();
+    Ok(FileListing {
+        kind: DatasetKind::Kitti,
+        path: folder.to_path_buf(),
+        camera,
+        entries,
+        ground_truth,
+    })
 }

@@ -34,11 +34,19 @@ pub enum DatasetError {
     #[error("{path}: {message}")]
     Malformed { path: String, message: String },
     #[error("{path}: line {line}: {message}")]
-    BadLine { path: String, line: usize, message: String },
+    BadLine {
+        path: String,
+        line: usize,
+        message: String,
+    },
     #[error("dataset.camera: {0}")]
     Camera(String),
     #[error("dataset.range [{start}, {end}) selects no frames of the {frames} there are")]
-    EmptyRange { start: usize, end: usize, frames: usize },
+    EmptyRange {
+        start: usize,
+        end: usize,
+        frames: usize,
+    },
     #[error("{0}")]
     Image(#[from] crate::image::ImageError),
     #[error("{0}")]
@@ -96,7 +104,13 @@ impl Iterator for Dataset {
 /// Opens the dataset a spec describes. Relative paths are taken from `base` (the folder the
 /// config was read in, or the working directory).
 pub fn open(spec: &DatasetSpec, base: &Path) -> Result<Dataset, DatasetError> {
-    let path = spec.path.as_ref().map(|p| if p.is_absolute() { p.clone() } else { base.join(p) });
+    let path = spec.path.as_ref().map(|p| {
+        if p.is_absolute() {
+            p.clone()
+        } else {
+            base.join(p)
+        }
+    });
     let require_path = |kind: &'static str| -> Result<PathBuf, DatasetError> {
         let path = path.clone().ok_or(DatasetError::NoPath { kind })?;
         if !path.exists() {
@@ -104,15 +118,45 @@ pub fn open(spec: &DatasetSpec, base: &Path) -> Result<Dataset, DatasetError> {
         }
         Ok(path)
     };
-    let camera = spec.camera.as_ref().map(|c| c.to_camera()).transpose().map_err(DatasetError::Camera)?;
-    let ground_truth = spec.ground_truth.as_ref().map(|p| if p.is_absolute() { p.clone() } else { base.join(p) });
+    let camera = spec
+        .camera
+        .as_ref()
+        .map(|c| c.to_camera())
+        .transpose()
+        .map_err(DatasetError::Camera)?;
+    let ground_truth = spec.ground_truth.as_ref().map(|p| {
+        if p.is_absolute() {
+            p.clone()
+        } else {
+            base.join(p)
+        }
+    });
     let listing = match spec.kind {
         DatasetKind::Tum => tum::list(&require_path("tum")?, camera, ground_truth.as_deref())?,
-        DatasetKind::Euroc => euroc::list(&require_path("euroc")?, camera, ground_truth.as_deref())?,
-        DatasetKind::Kitti => kitti::list(&require_path("kitti")?, camera, ground_truth.as_deref(), spec.images.as_deref())?,
-        DatasetKind::Images => images::list(&require_path("images")?, camera, ground_truth.as_deref(), spec.fps)?,
+        DatasetKind::Euroc => {
+            euroc::list(&require_path("euroc")?, camera, ground_truth.as_deref())?
+        }
+        DatasetKind::Kitti => kitti::list(
+            &require_path("kitti")?,
+            camera,
+            ground_truth.as_deref(),
+            spec.images.as_deref(),
+        )?,
+        DatasetKind::Images => images::list(
+            &require_path("images")?,
+            camera,
+            ground_truth.as_deref(),
+            spec.fps,
+        )?,
         #[cfg(feature = "opencv")]
-        DatasetKind::Video => return video::open_file(spec, &require_path("video")?, camera, ground_truth.as_deref()),
+        DatasetKind::Video => {
+            return video::open_file(
+                spec,
+                &require_path("video")?,
+                camera,
+                ground_truth.as_deref(),
+            )
+        }
         #[cfg(feature = "opencv")]
         DatasetKind::Camera => return video::open_camera(spec, camera),
         #[cfg(not(feature = "opencv"))]
@@ -148,7 +192,11 @@ impl FileListing {
         };
         let end = requested_end.min(total);
         if start >= end {
-            return Err(DatasetError::EmptyRange { start, end: requested_end, frames: total });
+            return Err(DatasetError::EmptyRange {
+                start,
+                end: requested_end,
+                frames: total,
+            });
         }
         self.entries = self.entries[start..end].to_vec();
         self.ground_truth = self.ground_truth[start..end].to_vec();
@@ -161,8 +209,16 @@ impl FileListing {
             ground_truth: self.ground_truth,
             has_depth: self.entries.iter().any(|e| e.depth.is_some()),
         };
-        let source = FileSource { entries: self.entries, next: 0, camera: info.camera, first_index: start as u64 };
-        Ok(Dataset { info, source: Box::new(source) })
+        let source = FileSource {
+            entries: self.entries,
+            next: 0,
+            camera: info.camera,
+            first_index: start as u64,
+        };
+        Ok(Dataset {
+            info,
+            source: Box::new(source),
+        })
     }
 }
 
@@ -200,7 +256,12 @@ fn read_frame(index: u64, entry: &FileEntry, camera: &Camera) -> Result<Frame, D
         Some(path) => ROption::RSome(DepthImage::read_png16(path, 5000.0)?),
         None => ROption::RNone,
     };
-    Ok(Frame { index, timestamp: entry.timestamp, image, depth })
+    Ok(Frame {
+        index,
+        timestamp: entry.timestamp,
+        image,
+        depth,
+    })
 }
 
 /// Associates ground-truth poses to frame times (nearest within `MAX_ASSOCIATION_S`).
@@ -218,7 +279,10 @@ pub(crate) fn associate_ground_truth(
 
 /// The size of the first image of a listing, for datasets that do not state it.
 pub(crate) fn image_size(path: &Path) -> Result<(u32, u32), DatasetError> {
-    ::image::image_dimensions(path).map_err(|e| DatasetError::Malformed { path: path.display().to_string(), message: e.to_string() })
+    ::image::image_dimensions(path).map_err(|e| DatasetError::Malformed {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })
 }
 
 /// Reads a text file, naming it in the error.
@@ -227,7 +291,10 @@ pub(crate) fn read_text(path: &Path) -> Result<String, DatasetError> {
         if e.kind() == std::io::ErrorKind::NotFound {
             DatasetError::Missing(path.display().to_string())
         } else {
-            DatasetError::Malformed { path: path.display().to_string(), message: e.to_string() }
+            DatasetError::Malformed {
+                path: path.display().to_string(),
+                message: e.to_string(),
+            }
         }
     })
 }

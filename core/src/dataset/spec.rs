@@ -126,15 +126,34 @@ impl CameraSpec {
                 })
             }
             "fov" => {
-                if [self.k1, self.k2, self.p1, self.p2, self.k3].iter().any(Option::is_some) {
+                if [self.k1, self.k2, self.p1, self.p2, self.k3]
+                    .iter()
+                    .any(Option::is_some)
+                {
                     return Err("k1 k2 p1 p2 k3 belong to model = \"pinhole\", not \"fov\"".into());
                 }
-                let omega = self.omega.ok_or("model = \"fov\" needs `omega` (radians)")?;
-                CameraModel::Fov(Fov { fx: self.fx, fy: self.fy, cx: self.cx, cy: self.cy, omega })
+                let omega = self
+                    .omega
+                    .ok_or("model = \"fov\" needs `omega` (radians)")?;
+                CameraModel::Fov(Fov {
+                    fx: self.fx,
+                    fy: self.fy,
+                    cx: self.cx,
+                    cy: self.cy,
+                    omega,
+                })
             }
-            other => return Err(format!("model = {other:?}; expected \"pinhole\" or \"fov\"")),
+            other => {
+                return Err(format!(
+                    "model = {other:?}; expected \"pinhole\" or \"fov\""
+                ))
+            }
         };
-        let camera = Camera { width: self.width, height: self.height, model };
+        let camera = Camera {
+            width: self.width,
+            height: self.height,
+            model,
+        };
         camera.validate().map_err(|e| e.to_string())?;
         Ok(camera)
     }

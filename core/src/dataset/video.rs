@@ -9,7 +9,10 @@ use opencv::{
     videoio::{self, VideoCapture},
 };
 
-use super::{associate_ground_truth, Dataset, DatasetError, DatasetInfo, DatasetKind, DatasetSpec, FrameSource};
+use super::{
+    associate_ground_truth, Dataset, DatasetError, DatasetInfo, DatasetKind, DatasetSpec,
+    FrameSource,
+};
 use crate::{camera::Camera, formats::tum::read_tum, image::RgbImage, map::Frame};
 
 fn video_error(e: opencv::Error) -> DatasetError {
@@ -39,7 +42,10 @@ impl CaptureSource {
         if (width, height) != (self.camera.width, self.camera.height) {
             return Err(DatasetError::Malformed {
                 path: self.origin.clone(),
-                message: format!("frames are {width}×{height}, but the camera is {}×{}", self.camera.width, self.camera.height),
+                message: format!(
+                    "frames are {width}×{height}, but the camera is {}×{}",
+                    self.camera.width, self.camera.height
+                ),
             });
         }
         let bytes = rgb.data_bytes().map_err(video_error)?;
@@ -48,8 +54,17 @@ impl CaptureSource {
         let index = self.next_index;
         self.next_index += 1;
         let position_ms = self.capture.get(videoio::CAP_PROP_POS_MSEC).unwrap_or(0.0);
-        let timestamp = if position_ms > 0.0 { position_ms / 1000.0 } else { index as f64 / self.fps };
-        Ok(Some(Frame { index, timestamp, image, depth: ROption::RNone }))
+        let timestamp = if position_ms > 0.0 {
+            position_ms / 1000.0
+        } else {
+            index as f64 / self.fps
+        };
+        Ok(Some(Frame {
+            index,
+            timestamp,
+            image,
+            depth: ROption::RNone,
+        }))
     }
 }
 
@@ -88,14 +103,27 @@ pub(super) fn open_file(
     camera: Option<Camera>,
     ground_truth: Option<&Path>,
 ) -> Result<Dataset, DatasetError> {
-    let camera = camera.ok_or_else(|| DatasetError::Camera("a video needs [dataset.camera] with its intrinsics".into()))?;
+    let camera = camera.ok_or_else(|| {
+        DatasetError::Camera("a video needs [dataset.camera] with its intrinsics".into())
+    })?;
     let origin = path.display().to_string();
     let capture = VideoCapture::from_file(&origin, videoio::CAP_ANY).map_err(video_error)?;
     if !capture.is_opened().map_err(video_error)? {
-        return Err(DatasetError::Malformed { path: origin, message: "OpenCV cannot open this video".into() });
+        return Err(DatasetError::Malformed {
+            path: origin,
+            message: "OpenCV cannot open this video".into(),
+        });
     }
-    let fps = capture.get(videoio::CAP_PROP_FPS).ok().filter(|f| *f > 0.0).unwrap_or(30.0);
-    let count = capture.get(videoio::CAP_PROP_FRAME_COUNT).ok().filter(|c| *c > 0.0).map(|c| c as u64);
+    let fps = capture
+        .get(videoio::CAP_PROP_FPS)
+        .ok()
+        .filter(|f| *f > 0.0)
+        .unwrap_or(30.0);
+    let count = capture
+        .get(videoio::CAP_PROP_FRAME_COUNT)
+        .ok()
+        .filter(|c| *c > 0.0)
+        .map(|c| c as u64);
     let (start, end) = range_of(spec);
     let end = match (end, count) {
         (Some(e), Some(c)) => Some(e.min(c)),
@@ -103,9 +131,15 @@ pub(super) fn open_file(
     };
     let frame_count = end.map(|e| e.saturating_sub(start) as usize);
     if frame_count == Some(0) {
-        return Err(DatasetError::EmptyRange { start: start as usize, end: end.unwrap_or(0) as usize, frames: count.unwrap_or(0) as usize });
+        return Err(DatasetError::EmptyRange {
+            start: start as usize,
+            end: end.unwrap_or(0) as usize,
+            frames: count.unwrap_or(0) as usize,
+        });
     }
-    let timestamps: Vec<f64> = frame_count.map(|n| (0..n).map(|i| (start as usize + i) as f64 / fps).collect()).unwrap_or_default();
+    let timestamps: Vec<f64> = frame_count
+        .map(|n| (0..n).map(|i| (start as usize + i) as f64 / fps).collect())
+        .unwrap_or_default();
     let ground_truth = match ground_truth {
         Some(file) => associate_ground_truth(&timestamps, &read_tum(file)?),
         None => vec![None; timestamps.len()],
@@ -119,21 +153,44 @@ pub(super) fn open_file(
         ground_truth,
         has_depth: false,
     };
-    let source = CaptureSource { capture, camera, fps, next_index: 0, skip: start, end, origin };
-    Ok(Dataset { info, source: Box::new(source) })
+    let source = CaptureSource {
+        capture,
+        camera,
+        fps,
+        next_index: 0,
+        skip: start,
+        end,
+        origin,
+    };
+    Ok(Dataset {
+        info,
+        source: Box::new(source),
+    })
 }
 
-pub(super) fn open_camera(spec: &DatasetSpec, camera: Option<Camera>) -> Result<Dataset, DatasetError> {
-    let camera = camera.ok_or_else(|| DatasetError::Camera("a live camera needs [dataset.camera] with its intrinsics".into()))?;
+pub(super) fn open_camera(
+    spec: &DatasetSpec,
+    camera: Option<Camera>,
+) -> Result<Dataset, DatasetError> {
+    let camera = camera.ok_or_else(|| {
+        DatasetError::Camera("a live camera needs [dataset.camera] with its intrinsics".into())
+    })?;
     let device = spec.device.unwrap_or(0);
     let origin = format!("camera device {device}");
     let mut capture = VideoCapture::new(device, videoio::CAP_ANY).map_err(video_error)?;
     if !capture.is_opened().map_err(video_error)? {
-        return Err(DatasetError::Malformed { path: origin, message: "OpenCV cannot open this camera".into() });
+        return Err(DatasetError::Malformed {
+            path: origin,
+            message: "OpenCV cannot open this camera".into(),
+        });
     }
     let _ = capture.set(videoio::CAP_PROP_FRAME_WIDTH, f64::from(camera.width));
     let _ = capture.set(videoio::CAP_PROP_FRAME_HEIGHT, f64::from(camera.height));
-    let fps = capture.get(videoio::CAP_PROP_FPS).ok().filter(|f| *f > 0.0).unwrap_or(30.0);
+    let fps = capture
+        .get(videoio::CAP_PROP_FPS)
+        .ok()
+        .filter(|f| *f > 0.0)
+        .unwrap_or(30.0);
     let (start, end) = range_of(spec);
     let info = DatasetInfo {
         kind: DatasetKind::Camera,
@@ -144,6 +201,17 @@ pub(super) fn open_camera(spec: &DatasetSpec, camera: Option<Camera>) -> Result<
         ground_truth: Vec::new(),
         has_depth: false,
     };
-    let source = CaptureSource { capture, camera, fps, next_index: 0, skip: start, end, origin };
-    Ok(Dataset { info, source: Box::new(source) })
+    let source = CaptureSource {
+        capture,
+        camera,
+        fps,
+        next_index: 0,
+        skip: start,
+        end,
+        origin,
+    };
+    Ok(Dataset {
+        info,
+        source: Box::new(source),
+    })
 }

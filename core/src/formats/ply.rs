@@ -23,7 +23,10 @@ pub struct PlyPoint {
 }
 
 fn write_error(path: &Path) -> impl Fn(std::io::Error) -> PlyError + '_ {
-    move |e| PlyError::Write { path: path.display().to_string(), message: e.to_string() }
+    move |e| PlyError::Write {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    }
 }
 
 /// Writes map points: x y z (float), red green blue (uchar), observations (uint).
@@ -51,37 +54,63 @@ pub fn write_points(path: &Path, points: &[MapPoint]) -> Result<(), PlyError> {
 
 /// Reads a point cloud written by `write_points`.
 pub fn read_points(path: &Path) -> Result<Vec<PlyPoint>, PlyError> {
-    let fail = |message: String| PlyError::Read { path: path.display().to_string(), message };
+    let fail = |message: String| PlyError::Read {
+        path: path.display().to_string(),
+        message,
+    };
     let file = std::fs::File::open(path).map_err(|e| fail(e.to_string()))?;
     let mut reader = BufReader::new(file);
     let mut count = None;
     let mut properties = Vec::new();
     loop {
         let mut line = String::new();
-        if reader.read_line(&mut line).map_err(|e| fail(e.to_string()))? == 0 {
+        if reader
+            .read_line(&mut line)
+            .map_err(|e| fail(e.to_string()))?
+            == 0
+        {
             return Err(fail("header ends before end_header".into()));
         }
         let line = line.trim();
         if let Some(n) = line.strip_prefix("element vertex ") {
-            count = Some(n.trim().parse::<usize>().map_err(|_| fail(format!("bad vertex count `{n}`")))?);
+            count = Some(
+                n.trim()
+                    .parse::<usize>()
+                    .map_err(|_| fail(format!("bad vertex count `{n}`")))?,
+            );
         } else if let Some(p) = line.strip_prefix("property ") {
             properties.push(p.to_string());
         } else if line.starts_with("format") && line != "format binary_little_endian 1.0" {
-            return Err(fail(format!("unsupported `{line}`; expected binary_little_endian 1.0")));
+            return Err(fail(format!(
+                "unsupported `{line}`; expected binary_little_endian 1.0"
+            )));
         } else if line == "end_header" {
             break;
         }
     }
-    let expected = ["float x", "float y", "float z", "uchar red", "uchar green", "uchar blue", "uint observations"];
+    let expected = [
+        "float x",
+        "float y",
+        "float z",
+        "uchar red",
+        "uchar green",
+        "uchar blue",
+        "uint observations",
+    ];
     if properties != expected {
-        return Err(fail(format!("vertex properties {properties:?} are not {expected:?}")));
+        return Err(fail(format!(
+            "vertex properties {properties:?} are not {expected:?}"
+        )));
     }
     let count = count.ok_or_else(|| fail("no `element vertex` line".into()))?;
     let mut points = Vec::with_capacity(count);
     let mut record = [0u8; 19];
     for i in 0..count {
-        reader.read_exact(&mut record).map_err(|e| fail(format!("vertex {i}: {e}")))?;
-        let f = |o: usize| f32::from_le_bytes([record[o], record[o + 1], record[o + 2], record[o + 3]]);
+        reader
+            .read_exact(&mut record)
+            .map_err(|e| fail(format!("vertex {i}: {e}")))?;
+        let f =
+            |o: usize| f32::from_le_bytes([record[o], record[o + 1], record[o + 2], record[o + 3]]);
         points.push(PlyPoint {
             position: [f(0), f(4), f(8)],
             colour: [record[12], record[13], record[14]],
@@ -133,7 +162,14 @@ mod tests {
             id: 3,
             position: [1.0, -2.0, 0.25],
             colour: [9, 8, 7],
-            observations: vec![Observation { keyframe_id: 0, pixel: [0.0, 0.0] }; 4].into(),
+            observations: vec![
+                Observation {
+                    keyframe_id: 0,
+                    pixel: [0.0, 0.0]
+                };
+                4
+            ]
+            .into(),
             inliers: 0,
             outliers: 0,
             created_at: 0.0,
@@ -142,7 +178,14 @@ mod tests {
         write_points(&path, &[point.clone(), point]).unwrap();
         let back = read_points(&path).unwrap();
         assert_eq!(back.len(), 2);
-        assert_eq!(back[1], PlyPoint { position: [1.0, -2.0, 0.25], colour: [9, 8, 7], observations: 4 });
+        assert_eq!(
+            back[1],
+            PlyPoint {
+                position: [1.0, -2.0, 0.25],
+                colour: [9, 8, 7],
+                observations: 4
+            }
+        );
     }
 
     #[test]

@@ -20,7 +20,10 @@ pub struct Options {
 
 impl Default for Options {
     fn default() -> Self {
-        Options { colour: [255, 32, 32], arm_px: 8 }
+        Options {
+            colour: [255, 32, 32],
+            arm_px: 8,
+        }
     }
 }
 
@@ -39,15 +42,25 @@ impl Plugin for Crosshair {
 
     fn new(options: Options) -> Result<Self, PluginError> {
         if options.arm_px == 0 || options.arm_px > 256 {
-            return Err(PluginError::config(format!("arm_px = {} must lie in 1..=256", options.arm_px)));
+            return Err(PluginError::config(format!(
+                "arm_px = {} must lie in 1..=256",
+                options.arm_px
+            )));
         }
-        Ok(Crosshair { options, anchors_in_world: Vec::new() })
+        Ok(Crosshair {
+            options,
+            anchors_in_world: Vec::new(),
+        })
     }
 }
 
 impl DisplayBackend for Crosshair {
     fn set_instructions(&mut self, instructions: &Instructions) -> Result<(), PluginError> {
-        self.anchors_in_world = instructions.elements.iter().map(|e| e.anchor.position).collect();
+        self.anchors_in_world = instructions
+            .elements
+            .iter()
+            .map(|e| e.anchor.position)
+            .collect();
         Ok(())
     }
 
@@ -72,7 +85,9 @@ impl DisplayBackend for Crosshair {
         let mut out = image.clone();
         for anchor in &self.anchors_in_world {
             let point_in_camera = camera_from_world * remar_core::nalgebra::Point3::from(*anchor);
-            let Some(pixel) = camera.project(&point_in_camera.coords) else { continue };
+            let Some(pixel) = camera.project(&point_in_camera.coords) else {
+                continue;
+            };
             let (x, y) = (pixel.x.round() as i64, pixel.y.round() as i64);
             let arm = i64::from(self.options.arm_px);
             for d in -arm..=arm {

@@ -28,16 +28,25 @@ pub fn artifacts() -> &'static Artifacts {
     BUILT.get_or_init(|| {
         let release = !cfg!(debug_assertions);
         let mut command = Command::new(env!("CARGO"));
-        command.current_dir(WORKSPACE).args(["build", "--quiet", "-p", "remar"]);
+        command
+            .current_dir(WORKSPACE)
+            .args(["build", "--quiet", "-p", "remar"]);
         for name in PLUGIN_CRATES {
             command.args(["-p", name]);
         }
         if release {
             command.arg("--release");
         }
-        let status = command.status().expect("run cargo build for the test plugins");
-        assert!(status.success(), "cargo build of the host and the test plugins failed");
-        let target = std::env::var_os("CARGO_TARGET_DIR").map(PathBuf::from).unwrap_or_else(|| Path::new(WORKSPACE).join("target"));
+        let status = command
+            .status()
+            .expect("run cargo build for the test plugins");
+        assert!(
+            status.success(),
+            "cargo build of the host and the test plugins failed"
+        );
+        let target = std::env::var_os("CARGO_TARGET_DIR")
+            .map(PathBuf::from)
+            .unwrap_or_else(|| Path::new(WORKSPACE).join("target"));
         let bin_dir = target.join(if release { "release" } else { "debug" });
         Artifacts { bin_dir }
     })
@@ -45,7 +54,12 @@ pub fn artifacts() -> &'static Artifacts {
 
 /// Path of a built library by crate name.
 pub fn library(crate_name: &str) -> PathBuf {
-    let file = format!("{}{}{}", std::env::consts::DLL_PREFIX, crate_name.replace('-', "_"), std::env::consts::DLL_SUFFIX);
+    let file = format!(
+        "{}{}{}",
+        std::env::consts::DLL_PREFIX,
+        crate_name.replace('-', "_"),
+        std::env::consts::DLL_SUFFIX
+    );
     artifacts().bin_dir.join(file)
 }
 
@@ -54,7 +68,12 @@ pub fn library(crate_name: &str) -> PathBuf {
 pub fn plugin_dir(libraries: &[(&str, &str)]) -> tempfile::TempDir {
     let dir = tempfile::tempdir().expect("temporary plugin folder");
     for (crate_name, name) in libraries {
-        let file = format!("{}remar_plugin_{}{}", std::env::consts::DLL_PREFIX, name, std::env::consts::DLL_SUFFIX);
+        let file = format!(
+            "{}remar_plugin_{}{}",
+            std::env::consts::DLL_PREFIX,
+            name,
+            std::env::consts::DLL_SUFFIX
+        );
         std::fs::copy(library(crate_name), dir.path().join(file)).expect("copy test plugin");
     }
     dir
@@ -73,13 +92,25 @@ pub fn remar(args: &[&str]) -> Output {
 }
 
 pub fn text(output: &Output) -> String {
-    format!("{}{}", String::from_utf8_lossy(&output.stdout), String::from_utf8_lossy(&output.stderr))
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&output.stdout),
+        String::from_utf8_lossy(&output.stderr)
+    )
 }
 
 /// A dataset from ../shared/datasets; a test that needs one fails, naming the path, when it
 /// is not there.
 pub fn shared_dataset(name: &str) -> PathBuf {
-    let path = Path::new(WORKSPACE).join("..").join("shared").join("datasets").join(name);
-    assert!(path.is_dir(), "dataset {} is missing: the tests need ../shared/datasets beside the repository", path.display());
+    let path = Path::new(WORKSPACE)
+        .join("..")
+        .join("shared")
+        .join("datasets")
+        .join(name);
+    assert!(
+        path.is_dir(),
+        "dataset {} is missing: the tests need ../shared/datasets beside the repository",
+        path.display()
+    );
     path
 }

@@ -2,8 +2,8 @@
 //! 2.0.0. The host must refuse it, naming both versions, before running any of its code.
 #![allow(non_local_definitions)]
 use abi_stable::{
-    declare_root_module_statics, export_root_module, library::RootModule, prefix_type::PrefixTypeTrait,
-    sabi_types::VersionStrings, std_types::RString, StableAbi,
+    declare_root_module_statics, export_root_module, library::RootModule,
+    prefix_type::PrefixTypeTrait, sabi_types::VersionStrings, std_types::RString, StableAbi,
 };
 
 #[repr(C)]

@@ -37,7 +37,10 @@ impl Plugin for Faulty {
             panic!("deliberate panic in the constructor");
         }
         if options.min_parallax_deg < 0.0 {
-            return Err(PluginError::config(format!("min_parallax_deg = {} must be zero or more", options.min_parallax_deg)));
+            return Err(PluginError::config(format!(
+                "min_parallax_deg = {} must be zero or more",
+                options.min_parallax_deg
+            )));
         }
         Ok(Faulty { options })
     }
@@ -51,7 +54,12 @@ impl SlamBackend for Faulty {
         if self.options.panic_at_frame == Some(frame.index) {
             panic!("deliberate panic at frame {}", frame.index);
         }
-        Ok(TrackOutput { state: TrackingState::Initialising, world_from_camera: None.into(), keyframe_added: false, relocalised: false })
+        Ok(TrackOutput {
+            state: TrackingState::Initialising,
+            world_from_camera: None.into(),
+            keyframe_added: false,
+            relocalised: false,
+        })
     }
     fn command(&mut self, _command: SlamCommand) -> Result<(), PluginError> {
         Ok(())

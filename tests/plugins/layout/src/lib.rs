@@ -2,8 +2,8 @@
 //! as a plugin built from a modified remar-core would. The layout check must refuse it.
 #![allow(non_local_definitions)]
 use abi_stable::{
-    declare_root_module_statics, export_root_module, library::RootModule, prefix_type::PrefixTypeTrait,
-    sabi_types::VersionStrings, std_types::RString, StableAbi,
+    declare_root_module_statics, export_root_module, library::RootModule,
+    prefix_type::PrefixTypeTrait, sabi_types::VersionStrings, std_types::RString, StableAbi,
 };
 
 #[repr(C)]

@@ -1,0 +1,184 @@
+//! The `remar` command as a user types it.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+mod support;
+
+use support::{remar, shared_dataset, text};
+
+fn report(dir: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn dataset_check_on_the_tum_window() {
+    let tum = shared_dataset("tum_fr1_rpy_330_529");
+    let out = tempfile::tempdir().unwrap();
+    let output = remar(&[
+        "run",
+        "--quiet",
+        "--out",
+        out.path().to_str().unwrap(),
+        "--set",
+        "dataset.kind=tum",
+        "--set",
+        &format!("dataset.path={}", tum.display()),
+    ]);
+    assert!(output.status.success(), "{}", text(&output));
+    let json = report(out.path());
+    assert_eq!(json["format"], "remar-report/1");
+    let dataset = &json["dataset"];
+    assert_eq!(
+        (
+            dataset["kind"].as_str(),
+            dataset["frames"].as_u64(),
+            dataset["width"].as_u64(),
+            dataset["height"].as_u64()
+        ),
+        (Some("tum"), Some(200), Some(640), Some(480))
+    );
+    assert_eq!(dataset["ground_truth_frames"], 197);
+    assert_eq!(dataset["camera"]["k1"], 0.262383);
+    assert_eq!(dataset["camera"]["k3"], 1.163314);
+    assert!(json["errors"].as_array().unwrap().is_empty());
+    assert_eq!(json["skipped"][0]["stage"], "slam");
+    for file in ["config.toml", "report.json", "report.md"] {
+        assert!(out.path().join(file).is_file(), "{file} missing");
+    }
+    // A run without SLAM writes no trajectory and no points, and says why.
+    assert!(!out.path().join("trajectory.tum").exists());
+}
+
+#[test]
+fn dataset_check_on_the_euroc_start() {
+    let euroc = shared_dataset("euroc_v101_start");
+    let out = tempfile::tempdir().unwrap();
+    let output = remar(&[
+        "run",
+        "--quiet",
+        "--out",
+        out.path().to_str().unwrap(),
+        "--set",
+        "dataset.kind=euroc",
+        "--set",
+        &format!("dataset.path={}", euroc.display()),
+    ]);
+    assert!(output.status.success(), "{}", text(&output));
+    let dataset = &report(out.path())["dataset"];
+    assert_eq!(
+        (
+            dataset["frames"].as_u64(),
+            dataset["width"].as_u64(),
+            dataset["ground_truth_frames"].as_u64()
+        ),
+        (Some(95), Some(752), Some(74))
+    );
+    assert_eq!(dataset["camera"]["k1"], -0.28340811);
+}
+
+#[test]
+fn the_built_in_default_runs_from_the_repository_root() {
+    shared_dataset("tum_fr1_rpy_330_529");
+    let out = tempfile::tempdir().unwrap();
+    let output = remar(&["run", "--quiet", "--out", out.path().to_str().unwrap()]);
+    assert!(output.status.success(), "{}", text(&output));
+    assert_eq!(report(out.path())["dataset"]["frames"], 200);
+}
+
+#[test]
+fn missing_dataset_path_is_named_and_nothing_is_written() {
+    let parent = tempfile::tempdir().unwrap();
+    let out = parent.path().join("run");
+    let output = remar(&[
+        "run",
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+        "--set",
+        "dataset.path=/data/nowhere/fr1",
+    ]);
+    assert_eq!(output.status.code(), Some(2));
+    assert!(
+        text(&output).contains("dataset path /data/nowhere/fr1 does not exist"),
+        "{}",
+        text(&output)
+    );
+    assert!(!out.exists());
+}
+
+#[test]
+fn a_failed_run_leaves_an_earlier_report_alone() {
+    let tum = shared_dataset("tum_fr1_rpy_330_529");
+    let out = tempfile::tempdir().unwrap();
+    let dir = out.path().to_str().unwrap();
+    let good = remar(&[
+        "run",
+        "--quiet",
+        "--out",
+        dir,
+        "--set",
+        &format!("dataset.path={}", tum.display()),
+        "--set",
+        "dataset.range=[0, 3]",
+    ]);
+    assert!(good.status.success(), "{}", text(&good));
+    let before = std::fs::read(out.path().join("report.json")).unwrap();
+    let bad = remar(&[
+        "run",
+        "--quiet",
+        "--out",
+        dir,
+        "--set",
+        "dataset.kind=euroc",
+        "--set",
+        &format!("dataset.path={}", tum.display()),
+    ]);
+    assert_eq!(bad.status.code(), Some(2), "{}", text(&bad));
+    assert!(text(&bad).contains("data.csv"), "{}", text(&bad));
+    assert_eq!(
+        std::fs::read(out.path().join("report.json")).unwrap(),
+        before
+    );
+}
+
+#[test]
+fn unknown_plugin_lists_the_ids_found_and_the_folders_searched() {
+    let dir = support::plugin_dir(&[("remar-testplugin-faulty", "faulty")]);
+    let output = remar(&[
+        "--plugin-dir",
+        dir.path().to_str().unwrap(),
+        "run",
+        "--quiet",
+        "--set",
+        "pipeline.slam=ptam",
+    ]);
+    let message = text(&output);
+    assert_eq!(output.status.code(), Some(2));
+    assert!(
+        message.contains("no slam plugin `ptam`; slam plugins found: faulty"),
+        "{message}"
+    );
+    assert!(message.contains(dir.path().to_str().unwrap()), "{message}");
+}
+
+#[test]
+fn malformed_config_file_names_file_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("broken.toml");
+    std::fs::write(&file, "[dataset]\nkind = \"tum\"\npath = \n").unwrap();
+    let output = remar(&["run", "--config", file.to_str().unwrap()]);
+    assert_eq!(output.status.code(), Some(2));
+    let message = text(&output);
+    assert!(
+        message.contains("broken.toml") && message.contains("line 3"),
+        "{message}"
+    );
+}
+
+#[test]
+fn version_names_the_plugin_abi() {
+    let output = remar(&["--version"]);
+    assert!(
+        text(&output).contains(remar_core::abi::ABI_VERSION),
+        "{}",
+        text(&output)
+    );
+}
