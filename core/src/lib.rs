@@ -10,7 +10,9 @@ pub mod image;
 pub mod instructions;
 pub mod map;
 pub mod mesh;
+pub mod rng;
 pub mod roles;
+pub mod synthetic;
 
 pub use abi_stable;
 pub use camera::{Camera, CameraModel, Fov, Pinhole};

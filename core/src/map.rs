@@ -21,6 +21,9 @@ pub struct Frame {
     pub timestamp: f64,
     pub image: RgbImage,
     pub depth: ROption<DepthImage>,
+    /// The dataset's ground-truth world_from_camera for this frame, where it has one. For
+    /// oracle plugins and evaluation; a SLAM system under test must not read it.
+    pub ground_truth: ROption<Se3>,
 }
 
 /// A keyframe: a frame SLAM kept, with its camera, pose and colour image.

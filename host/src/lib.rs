@@ -4,3 +4,4 @@ pub mod config;
 pub mod loader;
 pub mod pipeline;
 pub mod report;
+pub mod synth;

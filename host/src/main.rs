@@ -47,6 +47,17 @@ enum Command {
         #[arg(long, value_name = "ID")]
         defaults: Option<String>,
     },
+    /// Write the synthetic sequence to disk in TUM layout, with mesh, instructions and camera.
+    Synth {
+        #[arg(long)]
+        out: PathBuf,
+        /// A config whose [dataset] is synthetic; without it, the default synthetic scene.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Override a key: --set dataset.synthetic.frames=60.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+    },
     /// Print the JSON Schema of the instructions file.
     Schema,
 }
@@ -72,6 +83,18 @@ fn execute(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Schema => {
             print!("{}", remar_core::instructions::generated_schema());
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Synth { out, config, sets } => {
+            let source = match &config {
+                Some(path) => Source::file(path)?,
+                None => Source { text: "[dataset]\nkind = \"synthetic\"\n".into(), origin: "the synthetic default".into(), base_dir: PathBuf::new() },
+            };
+            let config = config::resolve(&source, &sets, &Registry::default())?;
+            let frames = remar::synth::write_sequence(&config.dataset, &out, cli.quiet)?;
+            if !cli.quiet {
+                eprintln!("wrote {frames} frames to {} (TUM layout; read it with dataset.kind = \"tum\")", out.display());
+            }
             Ok(ExitCode::SUCCESS)
         }
         Command::Plugins { defaults } => {

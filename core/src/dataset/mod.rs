@@ -5,6 +5,7 @@ mod euroc;
 mod images;
 mod kitti;
 mod spec;
+mod synthetic;
 mod tum;
 #[cfg(feature = "opencv")]
 mod video;
@@ -18,6 +19,7 @@ pub use spec::{CameraSpec, DatasetKind, DatasetSpec};
 
 use crate::{
     camera::Camera,
+    geometry::Se3,
     image::{DepthImage, RgbImage},
     map::Frame,
 };
@@ -132,6 +134,7 @@ pub fn open(spec: &DatasetSpec, base: &Path) -> Result<Dataset, DatasetError> {
         }
     });
     let listing = match spec.kind {
+        DatasetKind::Synthetic => return synthetic::open(spec),
         DatasetKind::Tum => tum::list(&require_path("tum")?, camera, ground_truth.as_deref())?,
         DatasetKind::Euroc => {
             euroc::list(&require_path("euroc")?, camera, ground_truth.as_deref())?
@@ -211,6 +214,7 @@ impl FileListing {
         };
         let source = FileSource {
             entries: self.entries,
+            ground_truth: info.ground_truth.clone(),
             next: 0,
             camera: info.camera,
             first_index: start as u64,
@@ -224,6 +228,7 @@ impl FileListing {
 
 struct FileSource {
     entries: Vec<FileEntry>,
+    ground_truth: Vec<Option<Isometry3<f64>>>,
     next: usize,
     camera: Camera,
     first_index: u64,
@@ -233,12 +238,18 @@ impl FrameSource for FileSource {
     fn next_frame(&mut self) -> Option<Result<Frame, DatasetError>> {
         let entry = self.entries.get(self.next)?.clone();
         let index = self.first_index + self.next as u64;
+        let ground_truth = self.ground_truth.get(self.next).copied().flatten();
         self.next += 1;
-        Some(read_frame(index, &entry, &self.camera))
+        Some(read_frame(index, &entry, &self.camera, ground_truth))
     }
 }
 
-fn read_frame(index: u64, entry: &FileEntry, camera: &Camera) -> Result<Frame, DatasetError> {
+fn read_frame(
+    index: u64,
+    entry: &FileEntry,
+    camera: &Camera,
+    ground_truth: Option<Isometry3<f64>>,
+) -> Result<Frame, DatasetError> {
     let image = RgbImage::read(&entry.image)?;
     if (image.width(), image.height()) != (camera.width, camera.height) {
         return Err(DatasetError::Malformed {
@@ -261,6 +272,7 @@ fn read_frame(index: u64, entry: &FileEntry, camera: &Camera) -> Result<Frame, D
         timestamp: entry.timestamp,
         image,
         depth,
+        ground_truth: ground_truth.map(|g| Se3::from_isometry(&g)).into(),
     })
 }
 

@@ -3,11 +3,15 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
-use crate::camera::{Camera, CameraModel, Fov, Pinhole};
+use crate::{
+    camera::{Camera, CameraModel, Fov, Pinhole},
+    synthetic::SyntheticOptions,
+};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum DatasetKind {
+    Synthetic,
     Tum,
     Euroc,
     Kitti,
@@ -19,6 +23,7 @@ pub enum DatasetKind {
 impl DatasetKind {
     pub fn as_str(self) -> &'static str {
         match self {
+            DatasetKind::Synthetic => "synthetic",
             DatasetKind::Tum => "tum",
             DatasetKind::Euroc => "euroc",
             DatasetKind::Kitti => "kitti",
@@ -34,6 +39,7 @@ impl DatasetKind {
 pub struct DatasetSpec {
     pub kind: DatasetKind,
     /// Folder (tum, euroc, kitti, images) or file (video); relative to the config's folder.
+    /// Not used by `synthetic`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub path: Option<PathBuf>,
     /// Frames `[start, end)` of the sequence.
@@ -57,6 +63,9 @@ pub struct DatasetSpec {
     /// Live camera or video: stop after this many frames.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_frames: Option<usize>,
+    /// The synthetic scene's options (`kind = "synthetic"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub synthetic: Option<SyntheticOptions>,
 }
 
 impl DatasetSpec {
@@ -71,6 +80,7 @@ impl DatasetSpec {
             images: None,
             device: None,
             max_frames: None,
+            synthetic: None,
         }
     }
 }

@@ -13,13 +13,17 @@ use super::{
     associate_ground_truth, Dataset, DatasetError, DatasetInfo, DatasetKind, DatasetSpec,
     FrameSource,
 };
-use crate::{camera::Camera, formats::tum::read_tum, image::RgbImage, map::Frame};
+use nalgebra::Isometry3;
+
+use crate::{
+    geometry::Se3,camera::Camera, formats::tum::read_tum, image::RgbImage, map::Frame};
 
 fn video_error(e: opencv::Error) -> DatasetError {
     DatasetError::Video(e.to_string())
 }
 
 struct CaptureSource {
+    ground_truth: Vec<Option<Isometry3<f64>>>,
     capture: VideoCapture,
     camera: Camera,
     fps: f64,
@@ -64,6 +68,11 @@ impl CaptureSource {
             timestamp,
             image,
             depth: ROption::RNone,
+            ground_truth: index
+                .checked_sub(self.skip)
+                .and_then(|i| self.ground_truth.get(i as usize).copied().flatten())
+                .map(|g| Se3::from_isometry(&g))
+                .into(),
         }))
     }
 }
@@ -154,6 +163,7 @@ pub(super) fn open_file(
         has_depth: false,
     };
     let source = CaptureSource {
+        ground_truth: info.ground_truth.clone(),
         capture,
         camera,
         fps,
@@ -202,6 +212,7 @@ pub(super) fn open_camera(
         has_depth: false,
     };
     let source = CaptureSource {
+        ground_truth: info.ground_truth.clone(),
         capture,
         camera,
         fps,

@@ -1,0 +1,159 @@
+//! The synthetic sequence with ground truth: the control-panel scene rendered along a
+//! hand-held path, with depth, the scene mesh and reference control elements. It is the
+//! built-in default of `remar run`.
+pub mod raster;
+pub mod scene;
+pub mod texture;
+pub mod trajectory;
+
+use abi_stable::std_types::ROption;
+use nalgebra::Isometry3;
+use serde::{Deserialize, Serialize};
+
+pub use trajectory::TrajectoryOptions;
+
+use crate::{
+    camera::{Camera, Pinhole},
+    geometry::Se3,
+    image::RgbImage,
+    map::Frame,
+    rng::Pcg32,
+};
+
+/// The `[dataset.synthetic]` table.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SyntheticOptions {
+    /// Seed of the textures, the path's shake and the sensor noise.
+    pub seed: u64,
+    pub frames: usize,
+    /// Pixels.
+    pub width: u32,
+    pub height: u32,
+    /// Frames per second.
+    pub fps: f64,
+    /// Focal length in pixels at 640 pixels of width (scaled with the width).
+    pub focal_px: f64,
+    /// Standard deviation of the Gaussian sensor noise, in grey levels (0 for none).
+    pub noise_sigma: f64,
+    pub trajectory: TrajectoryOptions,
+}
+
+impl Default for SyntheticOptions {
+    fn default() -> Self {
+        SyntheticOptions { seed: 1, frames: 300, width: 640, height: 480, fps: 30.0, focal_px: 525.0, noise_sigma: 2.0, trajectory: TrajectoryOptions::default() }
+    }
+}
+
+/// A rendered sequence: the scene, the camera, the poses; frames render on demand.
+pub struct SyntheticSequence {
+    pub options: SyntheticOptions,
+    pub scene: scene::Scene,
+    pub camera: Camera,
+    pub world_from_camera: Vec<Isometry3<f64>>,
+}
+
+impl SyntheticSequence {
+    pub fn new(options: SyntheticOptions) -> Result<Self, String> {
+        if options.width < 16 || options.height < 16 {
+            return Err(format!("synthetic image size {}×{} must be at least 16×16", options.width, options.height));
+        }
+        if options.frames == 0 {
+            return Err("synthetic.frames must be at least 1".into());
+        }
+        if !(options.fps.is_finite() && options.fps > 0.0) || !(options.focal_px.is_finite() && options.focal_px > 0.0) {
+            return Err(format!("synthetic.fps = {} and synthetic.focal_px = {} must be positive", options.fps, options.focal_px));
+        }
+        if !(options.noise_sigma.is_finite() && options.noise_sigma >= 0.0) {
+            return Err(format!("synthetic.noise_sigma = {} must be zero or more", options.noise_sigma));
+        }
+        let focal = options.focal_px * f64::from(options.width) / 640.0;
+        let camera = Camera::pinhole(
+            options.width,
+            options.height,
+            Pinhole::ideal(focal, focal, (f64::from(options.width) - 1.0) / 2.0, (f64::from(options.height) - 1.0) / 2.0),
+        );
+        let scene = scene::control_panel(options.seed);
+        let world_from_camera = trajectory::hand_held(options.frames, options.fps, scene::PANEL_CENTRE, &options.trajectory);
+        Ok(SyntheticSequence { options, scene, camera, world_from_camera })
+    }
+
+    pub fn timestamp(&self, index: usize) -> f64 {
+        index as f64 / self.options.fps
+    }
+
+    /// Renders frame `index` with its depth and sensor noise.
+    pub fn render(&self, index: usize) -> Frame {
+        let (fx, fy, cx, cy) = self.camera.intrinsics();
+        let pinhole = raster::Pinhole { width: self.camera.width, height: self.camera.height, fx, fy, cx, cy };
+        let camera_from_world = self.world_from_camera[index].inverse();
+        let (mut image, depth) = raster::render(&self.scene.geometry, &pinhole, &camera_from_world, [30, 30, 30]);
+        if self.options.noise_sigma > 0.0 {
+            add_noise(&mut image, self.options.noise_sigma, Pcg32::new(self.options.seed, 1000 + index as u64));
+        }
+        let ground_truth = ROption::RSome(Se3::from_isometry(&self.world_from_camera[index]));
+        Frame { index: index as u64, timestamp: self.timestamp(index), image, depth: ROption::RSome(depth), ground_truth }
+    }
+}
+
+fn add_noise(image: &mut RgbImage, sigma: f64, mut rng: Pcg32) {
+    for pixel in image.data_mut() {
+        for c in pixel.iter_mut() {
+            *c = (f64::from(*c) + sigma * rng.gaussian()).round().clamp(0.0, 255.0) as u8;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Point3;
+
+    fn small() -> SyntheticSequence {
+        SyntheticSequence::new(SyntheticOptions { frames: 10, width: 160, height: 120, noise_sigma: 0.0, ..Default::default() }).unwrap()
+    }
+
+    #[test]
+    fn depth_agrees_with_the_pose() {
+        let sequence = small();
+        let frame = sequence.render(3);
+        let depth = frame.depth.into_option().unwrap();
+        // Back-project a pixel with its depth; it must land on the scene's surface, which
+        // seen from another frame is at the depth rendered there.
+        let (x, y) = (80u32, 60u32);
+        let z = f64::from(*depth.get(x, y).unwrap());
+        assert!(z > 0.3 && z < 2.0, "{z}");
+        let ray = sequence.camera.unproject(&nalgebra::Point2::new(f64::from(x), f64::from(y))).unwrap();
+        let world = sequence.world_from_camera[3] * Point3::from(ray * z);
+        let other = sequence.render(8);
+        let in_other = sequence.world_from_camera[8].inverse() * world;
+        let pixel = sequence.camera.project(&in_other.coords).unwrap();
+        let seen = other.depth.into_option().unwrap();
+        let z_other = f64::from(*seen.get(pixel.x.round() as u32, pixel.y.round() as u32).unwrap());
+        assert!((z_other - in_other.z).abs() < 0.01, "{z_other} vs {}", in_other.z);
+    }
+
+    #[test]
+    fn frames_are_deterministic_and_noise_is_seeded() {
+        let options = SyntheticOptions { frames: 3, width: 64, height: 48, ..Default::default() };
+        let a = SyntheticSequence::new(options.clone()).unwrap().render(2);
+        let b = SyntheticSequence::new(options).unwrap().render(2);
+        assert_eq!(a.image, b.image);
+    }
+
+    #[test]
+    fn the_panel_fills_the_middle_of_the_view() {
+        let sequence = small();
+        let frame = sequence.render(0);
+        let depth = frame.depth.into_option().unwrap();
+        let covered = depth.data().iter().filter(|d| **d > 0.0).count();
+        assert_eq!(covered, depth.data().len(), "the room must enclose the camera");
+        assert!(f64::from(*depth.get(80, 60).unwrap()) < 1.0);
+    }
+
+    #[test]
+    fn bad_options_are_refused() {
+        let error = SyntheticSequence::new(SyntheticOptions { frames: 0, ..Default::default() }).err().unwrap();
+        assert!(error.contains("frames"));
+    }
+}

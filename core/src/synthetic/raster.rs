@@ -1,0 +1,268 @@
+//! A deterministic CPU rasteriser: perspective-correct textured triangles, z-buffer,
+//! bilinear texture sampling, near-plane clipping. Renders colour and depth through an
+//! ideal pinhole.
+use nalgebra::{Isometry3, Point3, Vector3};
+
+use crate::image::{DepthImage, RgbImage};
+
+/// One triangle of a textured scene: vertex indices, per-corner texture coordinates (in
+/// texture repeats), the texture, and a shade factor from its orientation.
+#[derive(Clone, Debug)]
+pub struct SceneTriangle {
+    pub vertices: [u32; 3],
+    pub uvs: [[f64; 2]; 3],
+    pub texture: u16,
+    pub shade: f64,
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct TexturedScene {
+    pub vertices: Vec<[f64; 3]>,
+    pub triangles: Vec<SceneTriangle>,
+    pub textures: Vec<RgbImage>,
+}
+
+/// An ideal pinhole in pixels, pixel centres at integers.
+#[derive(Clone, Copy, Debug)]
+pub struct Pinhole {
+    pub width: u32,
+    pub height: u32,
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+}
+
+const NEAR: f64 = 0.02;
+
+#[derive(Clone, Copy)]
+struct ClipVertex {
+    position: Vector3<f64>,
+    uv: [f64; 2],
+}
+
+fn lerp(a: &ClipVertex, b: &ClipVertex, t: f64) -> ClipVertex {
+    ClipVertex {
+        position: a.position + (b.position - a.position) * t,
+        uv: [a.uv[0] + (b.uv[0] - a.uv[0]) * t, a.uv[1] + (b.uv[1] - a.uv[1]) * t],
+    }
+}
+
+/// Sutherland–Hodgman against z ≥ NEAR.
+fn clip_near(polygon: &[ClipVertex]) -> Vec<ClipVertex> {
+    let mut out = Vec::with_capacity(polygon.len() + 2);
+    for i in 0..polygon.len() {
+        let (a, b) = (&polygon[i], &polygon[(i + 1) % polygon.len()]);
+        let (a_in, b_in) = (a.position.z >= NEAR, b.position.z >= NEAR);
+        if a_in {
+            out.push(*a);
+        }
+        if a_in != b_in {
+            let t = (NEAR - a.position.z) / (b.position.z - a.position.z);
+            out.push(lerp(a, b, t));
+        }
+    }
+    out
+}
+
+fn sample_bilinear(texture: &RgbImage, u: f64, v: f64) -> [f64; 3] {
+    let (w, h) = (texture.width() as i64, texture.height() as i64);
+    let x = u.rem_euclid(1.0) * w as f64 - 0.5;
+    let y = v.rem_euclid(1.0) * h as f64 - 0.5;
+    let (x0, y0) = (x.floor(), y.floor());
+    let (fx, fy) = (x - x0, y - y0);
+    let data = texture.data();
+    let at = |xi: i64, yi: i64| {
+        let (xi, yi) = (xi.rem_euclid(w), yi.rem_euclid(h));
+        data[(yi * w + xi) as usize]
+    };
+    let (x0, y0) = (x0 as i64, y0 as i64);
+    let (p00, p10, p01, p11) = (at(x0, y0), at(x0 + 1, y0), at(x0, y0 + 1), at(x0 + 1, y0 + 1));
+    let mut out = [0.0; 3];
+    for c in 0..3 {
+        let top = f64::from(p00[c]) * (1.0 - fx) + f64::from(p10[c]) * fx;
+        let bottom = f64::from(p01[c]) * (1.0 - fx) + f64::from(p11[c]) * fx;
+        out[c] = top * (1.0 - fy) + bottom * fy;
+    }
+    out
+}
+
+/// Renders colour and depth (along the optical axis, metres; 0 where empty) of the scene
+/// seen from `camera_from_world`; pixels nothing covers get `background`.
+pub fn render(scene: &TexturedScene, camera: &Pinhole, camera_from_world: &Isometry3<f64>, background: [u8; 3]) -> (RgbImage, DepthImage) {
+    let (w, h) = (camera.width as usize, camera.height as usize);
+    let mut colour = vec![[0.0f64; 3]; w * h];
+    let mut inverse_depth = vec![0.0f64; w * h];
+    let in_camera: Vec<Vector3<f64>> = scene.vertices.iter().map(|v| (camera_from_world * Point3::from(*v)).coords).collect();
+    for triangle in &scene.triangles {
+        let corners: Vec<ClipVertex> =
+            (0..3).map(|i| ClipVertex { position: in_camera[triangle.vertices[i] as usize], uv: triangle.uvs[i] }).collect();
+        if corners.iter().all(|c| c.position.z < NEAR) {
+            continue;
+        }
+        let polygon = if corners.iter().all(|c| c.position.z >= NEAR) { corners } else { clip_near(&corners) };
+        if polygon.len() < 3 {
+            continue;
+        }
+        let texture = &scene.textures[triangle.texture as usize];
+        // Screen position, 1/z, u/z, v/z for each polygon corner.
+        let projected: Vec<[f64; 5]> = polygon
+            .iter()
+            .map(|c| {
+                let iz = 1.0 / c.position.z;
+                [camera.fx * c.position.x * iz + camera.cx, camera.fy * c.position.y * iz + camera.cy, iz, c.uv[0] * iz, c.uv[1] * iz]
+            })
+            .collect();
+        for k in 1..projected.len() - 1 {
+            draw_triangle(
+                [&projected[0], &projected[k], &projected[k + 1]],
+                texture,
+                triangle.shade,
+                (w, h),
+                &mut colour,
+                &mut inverse_depth,
+            );
+        }
+    }
+    let mut image = RgbImage::filled(camera.width, camera.height, background);
+    let mut depth = DepthImage::filled(camera.width, camera.height, 0.0);
+    for (i, (c, iz)) in colour.iter().zip(&inverse_depth).enumerate() {
+        if *iz > 0.0 {
+            image.data_mut()[i] = [c[0].round().clamp(0.0, 255.0) as u8, c[1].round().clamp(0.0, 255.0) as u8, c[2].round().clamp(0.0, 255.0) as u8];
+            depth.data_mut()[i] = (1.0 / iz) as f32;
+        }
+    }
+    (image, depth)
+}
+
+fn draw_triangle(
+    v: [&[f64; 5]; 3],
+    texture: &RgbImage,
+    shade: f64,
+    (w, h): (usize, usize),
+    colour: &mut [[f64; 3]],
+    inverse_depth: &mut [f64],
+) {
+    let edge = |a: &[f64; 5], b: &[f64; 5], x: f64, y: f64| (b[0] - a[0]) * (y - a[1]) - (b[1] - a[1]) * (x - a[0]);
+    let area = edge(v[0], v[1], v[2][0], v[2][1]);
+    if area.abs() < 1e-12 {
+        return;
+    }
+    let min_x = v.iter().map(|p| p[0]).fold(f64::INFINITY, f64::min).ceil().max(0.0) as usize;
+    let max_x = v.iter().map(|p| p[0]).fold(f64::NEG_INFINITY, f64::max).floor().min(w as f64 - 1.0);
+    let min_y = v.iter().map(|p| p[1]).fold(f64::INFINITY, f64::min).ceil().max(0.0) as usize;
+    let max_y = v.iter().map(|p| p[1]).fold(f64::NEG_INFINITY, f64::max).floor().min(h as f64 - 1.0);
+    if max_x < 0.0 || max_y < 0.0 {
+        return;
+    }
+    let (max_x, max_y) = (max_x as usize, max_y as usize);
+    for y in min_y..=max_y {
+        for x in min_x..=max_x {
+            let (px, py) = (x as f64, y as f64);
+            let w0 = edge(v[1], v[2], px, py) / area;
+            let w1 = edge(v[2], v[0], px, py) / area;
+            let w2 = 1.0 - w0 - w1;
+            // Shared edges: a pixel exactly on one belongs to the triangle with the larger index
+            // of the tie, which the depth test resolves; small negative slack closes cracks.
+            if w0 < -1e-9 || w1 < -1e-9 || w2 < -1e-9 {
+                continue;
+            }
+            let iz = w0 * v[0][2] + w1 * v[1][2] + w2 * v[2][2];
+            let index = y * w + x;
+            if iz <= inverse_depth[index] {
+                continue;
+            }
+            let u = (w0 * v[0][3] + w1 * v[1][3] + w2 * v[2][3]) / iz;
+            let t = (w0 * v[0][4] + w1 * v[1][4] + w2 * v[2][4]) / iz;
+            let sample = sample_bilinear(texture, u, t);
+            inverse_depth[index] = iz;
+            colour[index] = [sample[0] * shade, sample[1] * shade, sample[2] * shade];
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn plane_scene(z: f64) -> TexturedScene {
+        let texture = RgbImage::filled(4, 4, [100, 150, 200]);
+        TexturedScene {
+            vertices: vec![[-1.0, -1.0, z], [1.0, -1.0, z], [1.0, 1.0, z], [-1.0, 1.0, z]],
+            triangles: vec![
+                SceneTriangle { vertices: [0, 1, 2], uvs: [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]], texture: 0, shade: 1.0 },
+                SceneTriangle { vertices: [0, 2, 3], uvs: [[0.0, 0.0], [1.0, 1.0], [0.0, 1.0]], texture: 0, shade: 1.0 },
+            ],
+            textures: vec![texture],
+        }
+    }
+
+    const CAMERA: Pinhole = Pinhole { width: 40, height: 30, fx: 20.0, fy: 20.0, cx: 19.5, cy: 14.5 };
+
+    #[test]
+    fn plane_in_front_fills_the_view_with_exact_depth() {
+        let (image, depth) = render(&plane_scene(0.5), &CAMERA, &Isometry3::identity(), [0, 0, 0]);
+        assert!(image.data().iter().all(|p| *p == [100, 150, 200]));
+        assert!(depth.data().iter().all(|d| (*d - 0.5).abs() < 1e-6));
+    }
+
+    #[test]
+    fn nearer_surface_wins_and_behind_camera_is_empty() {
+        let mut scene = plane_scene(2.0);
+        let near = plane_scene(1.0);
+        let offset = scene.vertices.len() as u32;
+        scene.vertices.extend(near.vertices);
+        scene.textures.push(RgbImage::filled(2, 2, [9, 9, 9]));
+        for mut t in near.triangles {
+            t.vertices = t.vertices.map(|i| i + offset);
+            t.texture = 1;
+            scene.triangles.push(t);
+        }
+        let (image, depth) = render(&scene, &CAMERA, &Isometry3::identity(), [0, 0, 0]);
+        assert_eq!(image.get(20, 15), Some(&[9, 9, 9]));
+        assert!((depth.get(20, 15).unwrap() - 1.0).abs() < 1e-6);
+
+        let behind = render(&plane_scene(-1.0), &CAMERA, &Isometry3::identity(), [1, 2, 3]);
+        assert!(behind.0.data().iter().all(|p| *p == [1, 2, 3]));
+        assert!(behind.1.data().iter().all(|d| *d == 0.0));
+    }
+
+    #[test]
+    fn plane_crossing_the_near_plane_is_clipped_not_dropped() {
+        // A floor under the camera runs from behind it to far ahead.
+        let texture = RgbImage::filled(2, 2, [50, 50, 50]);
+        let scene = TexturedScene {
+            vertices: vec![[-5.0, 0.5, -2.0], [5.0, 0.5, -2.0], [5.0, 0.5, 10.0], [-5.0, 0.5, 10.0]],
+            triangles: vec![
+                SceneTriangle { vertices: [0, 1, 2], uvs: [[0.0; 2]; 3], texture: 0, shade: 1.0 },
+                SceneTriangle { vertices: [0, 2, 3], uvs: [[0.0; 2]; 3], texture: 0, shade: 1.0 },
+            ],
+            textures: vec![texture],
+        };
+        let (_, depth) = render(&scene, &CAMERA, &Isometry3::identity(), [0, 0, 0]);
+        // Bottom row sees the floor at z = fy·0.5/(29 − cy) = 10/14.5.
+        let z = depth.get(20, 29).unwrap();
+        assert!((f64::from(*z) - 10.0 / 14.5).abs() < 1e-4, "{z}");
+        assert_eq!(*depth.get(20, 5).unwrap(), 0.0);
+    }
+
+    #[test]
+    fn texture_coordinates_are_perspective_correct() {
+        // A plane tilted in depth: the texture's middle must land where the plane's middle projects.
+        let mut texture = RgbImage::filled(2, 1, [0, 0, 0]);
+        texture.set(1, 0, [255, 255, 255]);
+        let scene = TexturedScene {
+            vertices: vec![[-1.0, -1.0, 1.0], [1.0, -1.0, 3.0], [1.0, 1.0, 3.0], [-1.0, 1.0, 1.0]],
+            triangles: vec![
+                SceneTriangle { vertices: [0, 1, 2], uvs: [[0.25, 0.5], [0.75, 0.5], [0.75, 0.5]], texture: 0, shade: 1.0 },
+                SceneTriangle { vertices: [0, 2, 3], uvs: [[0.25, 0.5], [0.75, 0.5], [0.25, 0.5]], texture: 0, shade: 1.0 },
+            ],
+            textures: vec![texture],
+        };
+        let camera = Pinhole { width: 201, height: 3, fx: 100.0, fy: 100.0, cx: 100.0, cy: 1.0 };
+        let (image, _) = render(&scene, &camera, &Isometry3::identity(), [0, 0, 0]);
+        // The plane's midpoint (0, 0, 2) projects to x = 100; u there is 0.5 → grey 127.5.
+        let middle = image.get(100, 1).unwrap()[0];
+        assert!((i32::from(middle) - 128).abs() <= 2, "{middle}");
+    }
+}
