@@ -4,6 +4,7 @@ pub mod abi;
 pub mod camera;
 pub mod dataset;
 pub mod error;
+pub mod features;
 pub mod formats;
 pub mod geometry;
 pub mod image;

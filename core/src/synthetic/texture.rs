@@ -41,10 +41,10 @@ pub struct Material {
 /// Makes a `size`×`size` texture; the same seed gives the same texture.
 pub fn make_texture(size: u32, material: Material, seed: u64) -> RgbImage {
     let mut rng = Pcg32::new(seed, 0x7e57);
-    let octaves: Vec<(ValueNoise, f64)> = (0..5)
+    let octaves: Vec<(ValueNoise, f64)> = (0..6)
         .map(|o| {
             let period = 4usize << o;
-            (ValueNoise::new(period, &mut rng), 0.55f64.powi(o as i32))
+            (ValueNoise::new(period, &mut rng), 0.75f64.powi(o as i32))
         })
         .collect();
     let norm: f64 = octaves.iter().map(|(_, w)| w).sum();
@@ -53,7 +53,7 @@ pub fn make_texture(size: u32, material: Material, seed: u64) -> RgbImage {
         for x in 0..size {
             let (u, v) = (f64::from(x) / f64::from(size), f64::from(y) / f64::from(size));
             let n: f64 = octaves.iter().map(|(noise, w)| w * noise.at(u * noise.period as f64, v * noise.period as f64)).sum::<f64>() / norm;
-            let t = ((n - 0.5) * 2.2 + 0.5).clamp(0.0, 1.0);
+            let t = ((n - 0.5) * 1.6 + 0.5).clamp(0.0, 1.0);
             let c = |i: usize| (material.dark[i] * (1.0 - t) + material.light[i] * t).clamp(0.0, 255.0) as u8;
             image.set(x, y, [c(0), c(1), c(2)]);
         }
