@@ -11,6 +11,7 @@ pub mod image;
 pub mod instructions;
 pub mod map;
 pub mod mesh;
+pub mod metrics;
 pub mod rng;
 pub mod roles;
 pub mod synthetic;

@@ -9,10 +9,12 @@ use std::{
 use anyhow::{bail, Context};
 use indicatif::{ProgressBar, ProgressStyle};
 use remar_core::{
+    nalgebra::Isometry3,
     abi::{DisplayHandle, IbrHandle, ReconstructionHandle, SlamHandle},
     dataset::{self, CameraSpec},
     formats::{self, ply, tum::StampedPose},
     instructions::Instructions,
+    metrics::{self, trajectory::Alignment},
     map::SceneMap,
     mesh::Mesh,
     roles::{Role, SlamCommand},
@@ -189,6 +191,7 @@ pub fn run(
     let loop_start = Instant::now();
     let mut frames_read = 0usize;
     let mut trajectory = Vec::new();
+    let mut evaluated_pairs: Vec<(Isometry3<f64>, Isometry3<f64>)> = Vec::new();
     let mut track_ms = Vec::new();
     let mut initialised_at = None;
     let mut relocalisations = 0usize;
@@ -249,6 +252,9 @@ pub fn run(
             timestamp: frame.timestamp,
             world_from_camera: world_from_camera.to_isometry(),
         });
+        if let Some(truth) = frame.ground_truth.into_option() {
+            evaluated_pairs.push((world_from_camera.to_isometry(), truth.to_isometry()));
+        }
         if let Some(display) = stages.display.as_mut() {
             let start = Instant::now();
             match display.draw_over_frame(
@@ -333,6 +339,22 @@ pub fn run(
         &mut skipped,
     )?;
 
+    let trajectory_section = if had_slam && !evaluated_pairs.is_empty() {
+        let (estimated, truth): (Vec<_>, Vec<_>) = evaluated_pairs.iter().copied().unzip();
+        match metrics::trajectory::evaluate(&estimated, &truth, Alignment::Sim3) {
+            Ok(errors) => Some(errors),
+            Err(e) => {
+                skipped.push(StageNote { stage: "trajectory".into(), message: format!("not evaluated: {e}") });
+                None
+            }
+        }
+    } else {
+        if had_slam {
+            skipped.push(StageNote { stage: "trajectory".into(), message: "not evaluated: no tracked frame has ground truth".into() });
+        }
+        None
+    };
+    let reprojection = snapshot.as_ref().and_then(|m| metrics::reprojection::map_reprojection(m).ok());
     let slam_section = had_slam.then(|| SlamSection {
         frames: frames_read,
         frames_tracked: trajectory.len(),
@@ -346,6 +368,7 @@ pub fn run(
         points: snapshot.as_ref().map_or(0, |m| m.points.len()),
         relocalisations,
         track_ms: Timing::of(&track_ms),
+        reprojection_px: reprojection,
     });
     let name = |role: Role| config.stage(role).map(|s| s.plugin.clone());
     let report = Report {
@@ -366,6 +389,7 @@ pub fn run(
             display: name(Role::Display),
         },
         slam: slam_section,
+        trajectory: trajectory_section,
         mesh: mesh.as_ref().map(|m| MeshSection {
             vertices: m.positions.len(),
             triangles: m.triangles.len(),

@@ -1,5 +1,6 @@
 //! The run report: `report.json` for machines (format `remar-report/1`) and `report.md` for
 //! a person.
+use remar_core::metrics::{trajectory::TrajectoryErrors, Summary};
 use serde::Serialize;
 
 pub const FORMAT: &str = "remar-report/1";
@@ -11,6 +12,8 @@ pub struct Report {
     pub pipeline: PipelineSection,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub slam: Option<SlamSection>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub trajectory: Option<TrajectoryErrors>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mesh: Option<MeshSection>,
     pub stages_ms: StagesMs,
@@ -50,6 +53,8 @@ pub struct SlamSection {
     pub points: usize,
     pub relocalisations: usize,
     pub track_ms: Timing,
+    /// Reprojection error of the map's points in their observing keyframes (pixels).
+    pub reprojection_px: Option<Summary>,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -136,6 +141,15 @@ impl Report {
                 s.track_ms.median,
                 s.track_ms.p95,
                 s.track_ms.max
+            );
+        }
+        if let Some(s) = self.slam.as_ref().and_then(|s| s.reprojection_px) {
+            md += &format!("| map reprojection px (median / p95 / max) | {:.2} / {:.2} / {:.2} |\n", s.median, s.p95, s.max);
+        }
+        if let Some(t) = &self.trajectory {
+            md += &format!(
+                "\n## Trajectory\n\n| | |\n| --- | --- |\n| alignment | {:?} (scale {:.4}) |\n| ATE RMSE | {:.4} m |\n| ATE of a motionless estimate | {:.4} m |\n| rotation RMSE | {:.3}° |\n| RPE per frame | {:.4} m, {:.3}° |\n| frames evaluated | {} |\n",
+                t.alignment, t.scale, t.ate_rmse_m, t.ate_static_m, t.rot_rmse_deg, t.rpe_trans, t.rpe_rot_deg, t.evaluated_frames
             );
         }
         if let Some(m) = &self.mesh {

@@ -1,0 +1,35 @@
+//! Metrics of DESIGN §9: trajectory (ATE after Sim(3)/SE(3) Umeyama alignment, rotation
+//! error, RPE), map reprojection, image similarity. Degenerate inputs are errors, never NaN.
+pub mod images;
+pub mod reprojection;
+pub mod trajectory;
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum MetricError {
+    #[error("{what}: needs at least {needed}, got {got}")]
+    TooFew { what: &'static str, needed: usize, got: usize },
+    #[error("{0}")]
+    Degenerate(String),
+    #[error("{what}: sizes differ ({a} and {b})")]
+    SizeMismatch { what: &'static str, a: String, b: String },
+}
+
+/// Median, 95th percentile and maximum of a sample.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct Summary {
+    pub median: f64,
+    pub p95: f64,
+    pub max: f64,
+}
+
+impl Summary {
+    pub fn of(values: &[f64]) -> Option<Summary> {
+        if values.is_empty() {
+            return None;
+        }
+        let mut sorted = values.to_vec();
+        sorted.sort_by(f64::total_cmp);
+        let at = |q: f64| sorted[((sorted.len() - 1) as f64 * q).round() as usize];
+        Some(Summary { median: at(0.5), p95: at(0.95), max: sorted[sorted.len() - 1] })
+    }
+}
