@@ -14,6 +14,8 @@ fn dataset_check_on_the_tum_window() {
     let out = tempfile::tempdir().unwrap();
     let output = remar(&[
         "run",
+        "--set",
+        "pipeline.slam=none",
         "--quiet",
         "--out",
         out.path().to_str().unwrap(),
@@ -53,6 +55,8 @@ fn dataset_check_on_the_euroc_start() {
     let out = tempfile::tempdir().unwrap();
     let output = remar(&[
         "run",
+        "--set",
+        "pipeline.slam=none",
         "--quiet",
         "--out",
         out.path().to_str().unwrap(),
@@ -75,12 +79,19 @@ fn dataset_check_on_the_euroc_start() {
 }
 
 #[test]
-fn the_built_in_default_runs_from_the_repository_root() {
-    shared_dataset("tum_fr1_rpy_330_529");
+fn the_built_in_default_is_the_synthetic_scene_through_the_oracle() {
     let out = tempfile::tempdir().unwrap();
     let output = remar(&["run", "--quiet", "--out", out.path().to_str().unwrap()]);
     assert!(output.status.success(), "{}", text(&output));
-    assert_eq!(report(out.path())["dataset"]["frames"], 200);
+    let json = report(out.path());
+    assert_eq!(json["dataset"]["kind"], "synthetic");
+    assert_eq!((json["dataset"]["frames"].as_u64(), json["dataset"]["width"].as_u64(), json["dataset"]["height"].as_u64()), (Some(300), Some(640), Some(480)));
+    assert_eq!(json["pipeline"]["slam"], "oracle");
+    assert!(json["trajectory"]["ate_rmse_m"].as_f64().unwrap() < 1e-6, "{}", json["trajectory"]);
+    assert!(json["slam"]["points"].as_u64().unwrap() > 5000, "{}", json["slam"]);
+    assert_eq!(json["slam"]["frames_tracked"], 300);
+    let points = remar_core::formats::ply::read_points(&out.path().join("points.ply")).unwrap();
+    assert_eq!(points.len() as u64, json["slam"]["points"].as_u64().unwrap());
 }
 
 #[test]
@@ -94,6 +105,8 @@ fn missing_dataset_path_is_named_and_nothing_is_written() {
         out.to_str().unwrap(),
         "--set",
         "dataset.path=/data/nowhere/fr1",
+        "--set",
+        "dataset.kind=tum",
     ]);
     assert_eq!(output.status.code(), Some(2));
     assert!(
@@ -111,9 +124,13 @@ fn a_failed_run_leaves_an_earlier_report_alone() {
     let dir = out.path().to_str().unwrap();
     let good = remar(&[
         "run",
+        "--set",
+        "pipeline.slam=none",
         "--quiet",
         "--out",
         dir,
+        "--set",
+        "dataset.kind=tum",
         "--set",
         &format!("dataset.path={}", tum.display()),
         "--set",

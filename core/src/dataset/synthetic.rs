@@ -27,6 +27,12 @@ impl FrameSource for SyntheticSource {
 pub(super) fn open(spec: &DatasetSpec) -> Result<Dataset, DatasetError> {
     let options = spec.synthetic.clone().unwrap_or_default();
     let sequence = SyntheticSequence::new(options).map_err(|message| DatasetError::Malformed { path: "dataset.synthetic".into(), message })?;
+    if let Some(path) = &spec.path {
+        return Err(DatasetError::Malformed {
+            path: "dataset.path".into(),
+            message: format!("{} is not used by kind = \"synthetic\" (the scene is generated); did you mean another kind?", path.display()),
+        });
+    }
     if spec.camera.is_some() {
         return Err(DatasetError::Camera("the synthetic scene has its own camera: set synthetic.width, height and focal_px instead".into()));
     }

@@ -12,6 +12,7 @@ pub const WORKSPACE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
 /// The libraries the tests load, by crate name.
 pub const PLUGIN_CRATES: &[&str] = &[
     "remar-plugin-crosshair",
+    "remar-plugin-slam-oracle",
     "remar-testplugin-faulty",
     "remar-testplugin-abi2",
     "remar-testplugin-layout",

@@ -1,0 +1,57 @@
+//! The oracle SLAM plugin on the synthetic default and the real sequences, run in-process.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+mod support;
+
+use std::path::PathBuf;
+
+use remar::{
+    config::{self, Source},
+    loader::{LoadedPlugin, Registry},
+    pipeline::{self, RunOptions},
+};
+use remar_core::abi::slam_module;
+use remar_plugin_slam_oracle::Oracle;
+
+fn run(dataset: &str) -> remar::report::Report {
+    let mut registry = Registry::default();
+    registry.add(LoadedPlugin::from_module(slam_module::<Oracle>(), None));
+    let text = format!("{dataset}\n[pipeline]\nslam = \"oracle\"\n");
+    let config = config::resolve(&Source { text, origin: "test".into(), base_dir: PathBuf::new() }, &[], &registry).unwrap();
+    let out = tempfile::tempdir().unwrap();
+    pipeline::run(&config, &registry, &RunOptions { output_dir: out.path().to_path_buf(), quiet: true }).unwrap().report
+}
+
+#[test]
+fn synthetic_default_maps_from_depth_with_exact_poses() {
+    let report = run("[dataset]\nkind = \"synthetic\"");
+    assert!(report.errors.is_empty(), "{:?}", report.errors);
+    let slam = report.slam.unwrap();
+    assert_eq!(slam.frames_tracked, 300);
+    assert!(slam.points > 5000, "{} points", slam.points);
+    assert!(report.trajectory.unwrap().ate_rmse_m < 1e-6);
+    // Points come from the rendered depth: they reproject exactly where they were seen.
+    assert!(slam.reprojection_px.unwrap().p95 < 0.01);
+}
+
+#[test]
+fn tum_window_is_triangulated_with_small_reprojection_error() {
+    let tum = support::shared_dataset("tum_fr1_rpy_330_529");
+    let report = run(&format!("[dataset]\nkind = \"tum\"\npath = {tum:?}"));
+    assert!(report.errors.is_empty(), "{:?}", report.errors);
+    let slam = report.slam.unwrap();
+    assert!(slam.points > 300, "{} points", slam.points);
+    let reprojection = slam.reprojection_px.unwrap();
+    assert!(reprojection.median <= 1.5, "median reprojection {} px", reprojection.median);
+    let trajectory = report.trajectory.unwrap();
+    assert_eq!(trajectory.evaluated_frames, 197);
+    assert!((trajectory.ate_static_m - 0.05).abs() < 0.005, "{}", trajectory.ate_static_m);
+}
+
+#[test]
+fn euroc_start_reports_no_parallax() {
+    let euroc = support::shared_dataset("euroc_v101_start");
+    let report = run(&format!("[dataset]\nkind = \"euroc\"\npath = {euroc:?}"));
+    assert_eq!(report.errors.len(), 1, "{:?}", report.errors);
+    assert!(report.errors[0].message.contains("no parallax"), "{:?}", report.errors);
+    assert_eq!(report.slam.unwrap().points, 0);
+}
