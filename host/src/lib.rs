@@ -1,6 +1,7 @@
 //! The `remar` host as a library: config resolution, plugin loading, the pipeline and its
 //! reports. `main.rs` is the command line over it; tests drive it directly.
 pub mod config;
+pub mod eval;
 pub mod loader;
 pub mod pipeline;
 pub mod report;

@@ -60,6 +60,25 @@ enum Command {
     },
     /// Print the JSON Schema of the instructions file.
     Schema,
+    /// Metrics on files.
+    #[command(subcommand)]
+    Eval(Eval),
+}
+
+#[derive(Subcommand)]
+enum Eval {
+    /// Trajectory accuracy of an estimate (TUM format) against ground truth (TUM format).
+    Traj {
+        #[arg(long)]
+        gt: PathBuf,
+        #[arg(long)]
+        est: PathBuf,
+        /// sim3 for monocular estimates (scale unknown), se3 where the scale is metric.
+        #[arg(long, default_value = "sim3")]
+        align: String,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn main() -> ExitCode {
@@ -81,6 +100,13 @@ fn main() -> ExitCode {
 
 fn execute(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
+        Command::Eval(Eval::Traj { gt, est, align, json }) => {
+            let alignment = remar_core::metrics::trajectory::Alignment::parse(&align)
+                .ok_or_else(|| anyhow::anyhow!("--align {align}: expected sim3 or se3"))?;
+            let errors = remar::eval::trajectory(&gt, &est, alignment)?;
+            println!("{}", remar::eval::print_trajectory(&errors, json));
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Schema => {
             print!("{}", remar_core::instructions::generated_schema());
             Ok(ExitCode::SUCCESS)

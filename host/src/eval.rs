@@ -1,0 +1,43 @@
+//! `remar eval`: the metrics on files, printed for a person or as JSON with the key names of
+//! the matching `report.json` section.
+use std::path::Path;
+
+use anyhow::{bail, Context};
+use remar_core::{
+    formats::tum::{associate, read_tum},
+    metrics::trajectory::{evaluate, Alignment, TrajectoryErrors},
+};
+
+/// Associates the estimate to the ground truth by timestamp (nearest within 20 ms, each
+/// ground-truth pose used once, as the TUM tools do) and evaluates it.
+pub fn trajectory(gt: &Path, est: &Path, alignment: Alignment) -> anyhow::Result<TrajectoryErrors> {
+    let mut truth = read_tum(gt)?;
+    let estimate = read_tum(est)?;
+    truth.sort_by(|a, b| a.timestamp.total_cmp(&b.timestamp));
+    let times: Vec<f64> = estimate.iter().map(|p| p.timestamp).collect();
+    let matches = associate(&times, &truth, remar_core::dataset::MAX_ASSOCIATION_S);
+    let mut used = std::collections::HashSet::new();
+    let (mut estimated, mut reference) = (Vec::new(), Vec::new());
+    for (pose, matched) in estimate.iter().zip(matches) {
+        if let Some(i) = matched {
+            if used.insert(i) {
+                estimated.push(pose.world_from_camera);
+                reference.push(truth[i].world_from_camera);
+            }
+        }
+    }
+    if estimated.len() < 3 {
+        bail!("only {} poses of {} lie within 20 ms of a pose in {}; need at least 3", estimated.len(), est.display(), gt.display());
+    }
+    evaluate(&estimated, &reference, alignment).with_context(|| format!("evaluating {} against {}", est.display(), gt.display()))
+}
+
+pub fn print_trajectory(errors: &TrajectoryErrors, json: bool) -> String {
+    if json {
+        return serde_json::to_string_pretty(&serde_json::json!({ "trajectory": errors })).unwrap_or_default();
+    }
+    format!(
+        "frames evaluated   {}\nalignment          {:?}, scale {:.6}\nATE RMSE           {:.6} m\nATE if motionless  {:.6} m\nrotation RMSE      {:.4}°\nRPE per frame      {:.6} m, {:.4}°",
+        errors.evaluated_frames, errors.alignment, errors.scale, errors.ate_rmse_m, errors.ate_static_m, errors.rot_rmse_deg, errors.rpe_trans, errors.rpe_rot_deg
+    )
+}
