@@ -226,16 +226,35 @@ impl DepthImage {
 impl DepthImage {
     /// Writes a 16-bit PNG of `depth · scale` (TUM: 5000 per metre); 0 stays "no depth".
     pub fn write_png16(&self, path: &Path, scale: f32) -> Result<(), ImageError> {
-        let values: Vec<u16> = self.data().iter().map(|&d| if d > 0.0 { (d * scale).round().clamp(1.0, 65535.0) as u16 } else { 0 }).collect();
-        let buffer = ::image::ImageBuffer::<::image::Luma<u16>, Vec<u16>>::from_raw(self.width, self.height, values).ok_or_else(|| {
-            ImageError::Write { path: path.display().to_string(), message: "buffer size does not match".into() }
+        let values: Vec<u16> = self
+            .data()
+            .iter()
+            .map(|&d| {
+                if d > 0.0 {
+                    (d * scale).round().clamp(1.0, 65535.0) as u16
+                } else {
+                    0
+                }
+            })
+            .collect();
+        let buffer = ::image::ImageBuffer::<::image::Luma<u16>, Vec<u16>>::from_raw(
+            self.width,
+            self.height,
+            values,
+        )
+        .ok_or_else(|| ImageError::Write {
+            path: path.display().to_string(),
+            message: "buffer size does not match".into(),
         })?;
         crate::formats::write_atomically(path, |file| {
             ::image::DynamicImage::ImageLuma16(buffer)
                 .write_to(file, ::image::ImageFormat::Png)
                 .map_err(|e| std::io::Error::other(e.to_string()))
         })
-        .map_err(|e| ImageError::Write { path: path.display().to_string(), message: e.to_string() })
+        .map_err(|e| ImageError::Write {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })
     }
 }
 

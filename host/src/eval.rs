@@ -27,14 +27,21 @@ pub fn trajectory(gt: &Path, est: &Path, alignment: Alignment) -> anyhow::Result
         }
     }
     if estimated.len() < 3 {
-        bail!("only {} poses of {} lie within 20 ms of a pose in {}; need at least 3", estimated.len(), est.display(), gt.display());
+        bail!(
+            "only {} poses of {} lie within 20 ms of a pose in {}; need at least 3",
+            estimated.len(),
+            est.display(),
+            gt.display()
+        );
     }
-    evaluate(&estimated, &reference, alignment).with_context(|| format!("evaluating {} against {}", est.display(), gt.display()))
+    evaluate(&estimated, &reference, alignment)
+        .with_context(|| format!("evaluating {} against {}", est.display(), gt.display()))
 }
 
 pub fn print_trajectory(errors: &TrajectoryErrors, json: bool) -> String {
     if json {
-        return serde_json::to_string_pretty(&serde_json::json!({ "trajectory": errors })).unwrap_or_default();
+        return serde_json::to_string_pretty(&serde_json::json!({ "trajectory": errors }))
+            .unwrap_or_default();
     }
     format!(
         "frames evaluated   {}\nalignment          {:?}, scale {:.6}\nATE RMSE           {:.6} m\nATE if motionless  {:.6} m\nrotation RMSE      {:.4}°\nRPE per frame      {:.6} m, {:.4}°",

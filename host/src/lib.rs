@@ -1,8 +1,10 @@
 //! The `remar` host as a library: config resolution, plugin loading, the pipeline and its
 //! reports. `main.rs` is the command line over it; tests drive it directly.
+pub mod compare;
 pub mod config;
 pub mod eval;
 pub mod loader;
 pub mod pipeline;
+pub mod plots;
 pub mod report;
 pub mod synth;

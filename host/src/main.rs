@@ -63,6 +63,29 @@ enum Command {
     /// Metrics on files.
     #[command(subcommand)]
     Eval(Eval),
+    /// Every combination of the listed backends on the listed datasets, side by side.
+    #[command(args_conflicts_with_subcommands = true)]
+    Compare {
+        #[command(subcommand)]
+        action: Option<CompareAction>,
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Run only the i-th of n slices of the matrix (1 ≤ i ≤ n).
+        #[arg(long, value_name = "i/n")]
+        shard: Option<String>,
+        #[arg(long, default_value = "runs/compare")]
+        out: PathBuf,
+    },
+}
+
+#[derive(Subcommand)]
+enum CompareAction {
+    /// Join the reports of shards (folders holding compare.json) into one.
+    Merge {
+        dirs: Vec<PathBuf>,
+        #[arg(long, default_value = "runs/compare")]
+        out: PathBuf,
+    },
 }
 
 #[derive(Subcommand)]
@@ -100,11 +123,54 @@ fn main() -> ExitCode {
 
 fn execute(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
-        Command::Eval(Eval::Traj { gt, est, align, json }) => {
+        Command::Eval(Eval::Traj {
+            gt,
+            est,
+            align,
+            json,
+        }) => {
             let alignment = remar_core::metrics::trajectory::Alignment::parse(&align)
                 .ok_or_else(|| anyhow::anyhow!("--align {align}: expected sim3 or se3"))?;
             let errors = remar::eval::trajectory(&gt, &est, alignment)?;
             println!("{}", remar::eval::print_trajectory(&errors, json));
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Compare {
+            action: Some(CompareAction::Merge { dirs, out }),
+            ..
+        } => {
+            let report = remar::compare::merge(&dirs, &out)?;
+            eprintln!(
+                "merged {} rows of {} into {}",
+                report.rows.len(),
+                report.combinations,
+                out.join("compare.md").display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Compare {
+            action: None,
+            config,
+            shard,
+            out,
+        } => {
+            let config = config.ok_or_else(|| {
+                anyhow::anyhow!("remar compare needs --config F (or `remar compare merge DIR…`)")
+            })?;
+            let shard = shard
+                .as_deref()
+                .map(remar::compare::parse_shard)
+                .transpose()?
+                .unwrap_or((1, 1));
+            let registry = Registry::discover(&loader::search_path(&cli.plugin_dirs));
+            let report = remar::compare::run(&config, shard, &out, &registry, cli.quiet)?;
+            let failed = report.rows.iter().filter(|r| r.status != "ok").count();
+            eprintln!(
+                "{} combinations run ({} failed); wrote {}",
+                report.rows.len(),
+                failed,
+                out.join("compare.md").display()
+            );
             Ok(ExitCode::SUCCESS)
         }
         Command::Schema => {
@@ -114,12 +180,19 @@ fn execute(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Synth { out, config, sets } => {
             let source = match &config {
                 Some(path) => Source::file(path)?,
-                None => Source { text: "[dataset]\nkind = \"synthetic\"\n".into(), origin: "the synthetic default".into(), base_dir: PathBuf::new() },
+                None => Source {
+                    text: "[dataset]\nkind = \"synthetic\"\n".into(),
+                    origin: "the synthetic default".into(),
+                    base_dir: PathBuf::new(),
+                },
             };
             let config = config::resolve(&source, &sets, &Registry::default())?;
             let frames = remar::synth::write_sequence(&config.dataset, &out, cli.quiet)?;
             if !cli.quiet {
-                eprintln!("wrote {frames} frames to {} (TUM layout; read it with dataset.kind = \"tum\")", out.display());
+                eprintln!(
+                    "wrote {frames} frames to {} (TUM layout; read it with dataset.kind = \"tum\")",
+                    out.display()
+                );
             }
             Ok(ExitCode::SUCCESS)
         }

@@ -9,14 +9,14 @@ use std::{
 use anyhow::{bail, Context};
 use indicatif::{ProgressBar, ProgressStyle};
 use remar_core::{
-    nalgebra::Isometry3,
     abi::{DisplayHandle, IbrHandle, ReconstructionHandle, SlamHandle},
     dataset::{self, CameraSpec},
     formats::{self, ply, tum::StampedPose},
     instructions::Instructions,
-    metrics::{self, trajectory::Alignment},
     map::SceneMap,
     mesh::Mesh,
+    metrics::{self, trajectory::Alignment},
+    nalgebra::{self, Isometry3},
     roles::{Role, SlamCommand},
     PluginError,
 };
@@ -192,6 +192,7 @@ pub fn run(
     let mut frames_read = 0usize;
     let mut trajectory = Vec::new();
     let mut evaluated_pairs: Vec<(Isometry3<f64>, Isometry3<f64>)> = Vec::new();
+    let mut evaluated_times = Vec::new();
     let mut track_ms = Vec::new();
     let mut initialised_at = None;
     let mut relocalisations = 0usize;
@@ -254,6 +255,7 @@ pub fn run(
         });
         if let Some(truth) = frame.ground_truth.into_option() {
             evaluated_pairs.push((world_from_camera.to_isometry(), truth.to_isometry()));
+            evaluated_times.push(frame.timestamp);
         }
         if let Some(display) = stages.display.as_mut() {
             let start = Instant::now();
@@ -342,19 +344,30 @@ pub fn run(
     let trajectory_section = if had_slam && !evaluated_pairs.is_empty() {
         let (estimated, truth): (Vec<_>, Vec<_>) = evaluated_pairs.iter().copied().unzip();
         match metrics::trajectory::evaluate(&estimated, &truth, Alignment::Sim3) {
-            Ok(errors) => Some(errors),
+            Ok(errors) => {
+                write_trajectory_plots(out, &evaluated_pairs, &evaluated_times)?;
+                Some(errors)
+            }
             Err(e) => {
-                skipped.push(StageNote { stage: "trajectory".into(), message: format!("not evaluated: {e}") });
+                skipped.push(StageNote {
+                    stage: "trajectory".into(),
+                    message: format!("not evaluated: {e}"),
+                });
                 None
             }
         }
     } else {
         if had_slam {
-            skipped.push(StageNote { stage: "trajectory".into(), message: "not evaluated: no tracked frame has ground truth".into() });
+            skipped.push(StageNote {
+                stage: "trajectory".into(),
+                message: "not evaluated: no tracked frame has ground truth".into(),
+            });
         }
         None
     };
-    let reprojection = snapshot.as_ref().and_then(|m| metrics::reprojection::map_reprojection(m).ok());
+    let reprojection = snapshot
+        .as_ref()
+        .and_then(|m| metrics::reprojection::map_reprojection(m).ok());
     let slam_section = had_slam.then(|| SlamSection {
         frames: frames_read,
         frames_tracked: trajectory.len(),
@@ -407,6 +420,44 @@ pub fn run(
         report,
         output_dir: out.clone(),
     })
+}
+
+/// `trajectory.svg` (top-down, estimate aligned onto the truth) and `trajectory-error.svg`.
+fn write_trajectory_plots(
+    out: &Path,
+    pairs: &[(Isometry3<f64>, Isometry3<f64>)],
+    times: &[f64],
+) -> anyhow::Result<()> {
+    let (estimated, truth): (Vec<_>, Vec<_>) = pairs.iter().copied().unzip();
+    let Ok((truth_from_estimate, errors)) =
+        metrics::trajectory::aligned_position_errors(&estimated, &truth, Alignment::Sim3)
+    else {
+        return Ok(());
+    };
+    let truth_positions: Vec<[f64; 3]> =
+        truth.iter().map(|p| p.translation.vector.into()).collect();
+    let estimate_positions: Vec<[f64; 3]> = estimated
+        .iter()
+        .map(|p| {
+            (truth_from_estimate * nalgebra::Point3::from(p.translation.vector))
+                .coords
+                .into()
+        })
+        .collect();
+    let top = crate::plots::top_down(
+        "Trajectory, top-down (x–y, metres)",
+        &[
+            ("ground truth", "#333333", truth_positions),
+            ("estimate (Sim(3))", "#c0392b", estimate_positions),
+        ],
+    );
+    formats::write_text(&out.join("trajectory.svg"), &top)
+        .map_err(write_error(&out.join("trajectory.svg")))?;
+    let samples: Vec<(f64, f64)> = times.iter().copied().zip(errors).collect();
+    let error = crate::plots::over_time("Position error after Sim(3) alignment", "m", &samples);
+    formats::write_text(&out.join("trajectory-error.svg"), &error)
+        .map_err(write_error(&out.join("trajectory-error.svg")))?;
+    Ok(())
 }
 
 fn run_reconstruction(

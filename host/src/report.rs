@@ -144,11 +144,14 @@ impl Report {
             );
         }
         if let Some(s) = self.slam.as_ref().and_then(|s| s.reprojection_px) {
-            md += &format!("| map reprojection px (median / p95 / max) | {:.2} / {:.2} / {:.2} |\n", s.median, s.p95, s.max);
+            md += &format!(
+                "| map reprojection px (median / p95 / max) | {:.2} / {:.2} / {:.2} |\n",
+                s.median, s.p95, s.max
+            );
         }
         if let Some(t) = &self.trajectory {
             md += &format!(
-                "\n## Trajectory\n\n| | |\n| --- | --- |\n| alignment | {:?} (scale {:.4}) |\n| ATE RMSE | {:.4} m |\n| ATE of a motionless estimate | {:.4} m |\n| rotation RMSE | {:.3}° |\n| RPE per frame | {:.4} m, {:.3}° |\n| frames evaluated | {} |\n",
+                "\n## Trajectory\n\n| | |\n| --- | --- |\n| alignment | {:?} (scale {:.4}) |\n| ATE RMSE | {:.4} m |\n| ATE of a motionless estimate | {:.4} m |\n| rotation RMSE | {:.3}° |\n| RPE per frame | {:.4} m, {:.3}° |\n| frames evaluated | {} |\n\n![trajectory](trajectory.svg)\n\n![position error](trajectory-error.svg)\n",
                 t.alignment, t.scale, t.ate_rmse_m, t.ate_static_m, t.rot_rmse_deg, t.rpe_trans, t.rpe_rot_deg, t.evaluated_frames
             );
         }

@@ -85,13 +85,31 @@ fn the_built_in_default_is_the_synthetic_scene_through_the_oracle() {
     assert!(output.status.success(), "{}", text(&output));
     let json = report(out.path());
     assert_eq!(json["dataset"]["kind"], "synthetic");
-    assert_eq!((json["dataset"]["frames"].as_u64(), json["dataset"]["width"].as_u64(), json["dataset"]["height"].as_u64()), (Some(300), Some(640), Some(480)));
+    assert_eq!(
+        (
+            json["dataset"]["frames"].as_u64(),
+            json["dataset"]["width"].as_u64(),
+            json["dataset"]["height"].as_u64()
+        ),
+        (Some(300), Some(640), Some(480))
+    );
     assert_eq!(json["pipeline"]["slam"], "oracle");
-    assert!(json["trajectory"]["ate_rmse_m"].as_f64().unwrap() < 1e-6, "{}", json["trajectory"]);
-    assert!(json["slam"]["points"].as_u64().unwrap() > 5000, "{}", json["slam"]);
+    assert!(
+        json["trajectory"]["ate_rmse_m"].as_f64().unwrap() < 1e-6,
+        "{}",
+        json["trajectory"]
+    );
+    assert!(
+        json["slam"]["points"].as_u64().unwrap() > 5000,
+        "{}",
+        json["slam"]
+    );
     assert_eq!(json["slam"]["frames_tracked"], 300);
     let points = remar_core::formats::ply::read_points(&out.path().join("points.ply")).unwrap();
-    assert_eq!(points.len() as u64, json["slam"]["points"].as_u64().unwrap());
+    assert_eq!(
+        points.len() as u64,
+        json["slam"]["points"].as_u64().unwrap()
+    );
 }
 
 #[test]

@@ -10,7 +10,15 @@ use remar_core::{
 use support::{remar, shared_dataset, text};
 
 fn eval_json(gt: &std::path::Path, est: &std::path::Path) -> serde_json::Value {
-    let output = remar(&["eval", "traj", "--gt", gt.to_str().unwrap(), "--est", est.to_str().unwrap(), "--json"]);
+    let output = remar(&[
+        "eval",
+        "traj",
+        "--gt",
+        gt.to_str().unwrap(),
+        "--est",
+        est.to_str().unwrap(),
+        "--json",
+    ]);
     assert!(output.status.success(), "{}", text(&output));
     serde_json::from_slice::<serde_json::Value>(&output.stdout).unwrap()["trajectory"].clone()
 }
@@ -19,18 +27,31 @@ fn eval_json(gt: &std::path::Path, est: &std::path::Path) -> serde_json::Value {
 fn known_similarity_is_recovered_and_noise_gives_its_rms() {
     let gt = shared_dataset("tum_fr1_rpy_330_529").join("groundtruth.txt");
     let truth = read_tum(&gt).unwrap();
-    let estimate_from_truth = Similarity3::new(Vector3::new(0.5, -2.0, 1.0), Vector3::new(0.3, 1.1, -0.4), 0.37);
+    let estimate_from_truth = Similarity3::new(
+        Vector3::new(0.5, -2.0, 1.0),
+        Vector3::new(0.3, 1.1, -0.4),
+        0.37,
+    );
     let dir = tempfile::tempdir().unwrap();
 
     let moved: Vec<StampedPose> = truth
         .iter()
-        .map(|p| StampedPose { timestamp: p.timestamp, world_from_camera: remar_core::geometry::transform_pose(&estimate_from_truth, &p.world_from_camera) })
+        .map(|p| StampedPose {
+            timestamp: p.timestamp,
+            world_from_camera: remar_core::geometry::transform_pose(
+                &estimate_from_truth,
+                &p.world_from_camera,
+            ),
+        })
         .collect();
     let exact = dir.path().join("exact.tum");
     write_tum(&exact, &moved).unwrap();
     let errors = eval_json(&gt, &exact);
     assert!(errors["ate_rmse_m"].as_f64().unwrap() < 1e-6, "{errors}");
-    assert!((errors["scale"].as_f64().unwrap() - 1.0 / 0.37).abs() < 1e-4, "{errors}");
+    assert!(
+        (errors["scale"].as_f64().unwrap() - 1.0 / 0.37).abs() < 1e-4,
+        "{errors}"
+    );
     assert!(errors["rot_rmse_deg"].as_f64().unwrap() < 1e-3, "{errors}");
 
     let mut rng = Pcg32::new(11, 3);
@@ -38,8 +59,12 @@ fn known_similarity_is_recovered_and_noise_gives_its_rms() {
         .iter()
         .map(|p| {
             let mut q = p.world_from_camera;
-            q.translation.vector += Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * 0.01;
-            StampedPose { timestamp: p.timestamp, world_from_camera: remar_core::geometry::transform_pose(&estimate_from_truth, &q) }
+            q.translation.vector +=
+                Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * 0.01;
+            StampedPose {
+                timestamp: p.timestamp,
+                world_from_camera: remar_core::geometry::transform_pose(&estimate_from_truth, &q),
+            }
         })
         .collect();
     let noisy_file = dir.path().join("noisy.tum");
@@ -64,7 +89,18 @@ fn too_few_matching_poses_is_an_error() {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("two.tum");
     std::fs::write(&file, "1.0 0 0 0 0 0 0 1\n2.0 1 0 0 0 0 0 1\n").unwrap();
-    let output = remar(&["eval", "traj", "--gt", file.to_str().unwrap(), "--est", file.to_str().unwrap()]);
+    let output = remar(&[
+        "eval",
+        "traj",
+        "--gt",
+        file.to_str().unwrap(),
+        "--est",
+        file.to_str().unwrap(),
+    ]);
     assert_eq!(output.status.code(), Some(2));
-    assert!(text(&output).contains("need at least 3"), "{}", text(&output));
+    assert!(
+        text(&output).contains("need at least 3"),
+        "{}",
+        text(&output)
+    );
 }

@@ -16,9 +16,27 @@ fn run(dataset: &str) -> remar::report::Report {
     let mut registry = Registry::default();
     registry.add(LoadedPlugin::from_module(slam_module::<Oracle>(), None));
     let text = format!("{dataset}\n[pipeline]\nslam = \"oracle\"\n");
-    let config = config::resolve(&Source { text, origin: "test".into(), base_dir: PathBuf::new() }, &[], &registry).unwrap();
+    let config = config::resolve(
+        &Source {
+            text,
+            origin: "test".into(),
+            base_dir: PathBuf::new(),
+        },
+        &[],
+        &registry,
+    )
+    .unwrap();
     let out = tempfile::tempdir().unwrap();
-    pipeline::run(&config, &registry, &RunOptions { output_dir: out.path().to_path_buf(), quiet: true }).unwrap().report
+    pipeline::run(
+        &config,
+        &registry,
+        &RunOptions {
+            output_dir: out.path().to_path_buf(),
+            quiet: true,
+        },
+    )
+    .unwrap()
+    .report
 }
 
 #[test]
@@ -41,10 +59,18 @@ fn tum_window_is_triangulated_with_small_reprojection_error() {
     let slam = report.slam.unwrap();
     assert!(slam.points > 300, "{} points", slam.points);
     let reprojection = slam.reprojection_px.unwrap();
-    assert!(reprojection.median <= 1.5, "median reprojection {} px", reprojection.median);
+    assert!(
+        reprojection.median <= 1.5,
+        "median reprojection {} px",
+        reprojection.median
+    );
     let trajectory = report.trajectory.unwrap();
     assert_eq!(trajectory.evaluated_frames, 197);
-    assert!((trajectory.ate_static_m - 0.05).abs() < 0.005, "{}", trajectory.ate_static_m);
+    assert!(
+        (trajectory.ate_static_m - 0.05).abs() < 0.005,
+        "{}",
+        trajectory.ate_static_m
+    );
 }
 
 #[test]
@@ -52,6 +78,10 @@ fn euroc_start_reports_no_parallax() {
     let euroc = support::shared_dataset("euroc_v101_start");
     let report = run(&format!("[dataset]\nkind = \"euroc\"\npath = {euroc:?}"));
     assert_eq!(report.errors.len(), 1, "{:?}", report.errors);
-    assert!(report.errors[0].message.contains("no parallax"), "{:?}", report.errors);
+    assert!(
+        report.errors[0].message.contains("no parallax"),
+        "{:?}",
+        report.errors
+    );
     assert_eq!(report.slam.unwrap().points, 0);
 }

@@ -2,10 +2,7 @@
 use std::sync::Arc;
 
 use super::{Dataset, DatasetError, DatasetInfo, DatasetKind, DatasetSpec, FrameSource};
-use crate::{
-    map::Frame,
-    synthetic::SyntheticSequence,
-};
+use crate::{map::Frame, synthetic::SyntheticSequence};
 
 struct SyntheticSource {
     sequence: Arc<SyntheticSequence>,
@@ -26,7 +23,10 @@ impl FrameSource for SyntheticSource {
 
 pub(super) fn open(spec: &DatasetSpec) -> Result<Dataset, DatasetError> {
     let options = spec.synthetic.clone().unwrap_or_default();
-    let sequence = SyntheticSequence::new(options).map_err(|message| DatasetError::Malformed { path: "dataset.synthetic".into(), message })?;
+    let sequence = SyntheticSequence::new(options).map_err(|message| DatasetError::Malformed {
+        path: "dataset.synthetic".into(),
+        message,
+    })?;
     if let Some(path) = &spec.path {
         return Err(DatasetError::Malformed {
             path: "dataset.path".into(),
@@ -40,7 +40,11 @@ pub(super) fn open(spec: &DatasetSpec) -> Result<Dataset, DatasetError> {
     let (start, requested_end) = spec.range.map_or((0, total), |[s, e]| (s, e));
     let end = requested_end.min(total);
     if start >= end {
-        return Err(DatasetError::EmptyRange { start, end: requested_end, frames: total });
+        return Err(DatasetError::EmptyRange {
+            start,
+            end: requested_end,
+            frames: total,
+        });
     }
     let info = DatasetInfo {
         kind: DatasetKind::Synthetic,
@@ -48,9 +52,19 @@ pub(super) fn open(spec: &DatasetSpec) -> Result<Dataset, DatasetError> {
         camera: sequence.camera,
         frame_count: Some(end - start),
         timestamps: (start..end).map(|i| sequence.timestamp(i)).collect(),
-        ground_truth: sequence.world_from_camera[start..end].iter().map(|p| Some(*p)).collect(),
+        ground_truth: sequence.world_from_camera[start..end]
+            .iter()
+            .map(|p| Some(*p))
+            .collect(),
         has_depth: true,
     };
     let sequence = Arc::new(sequence);
-    Ok(Dataset { info, source: Box::new(SyntheticSource { sequence, next: start, end }) })
+    Ok(Dataset {
+        info,
+        source: Box::new(SyntheticSource {
+            sequence,
+            next: start,
+            end,
+        }),
+    })
 }

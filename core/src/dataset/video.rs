@@ -15,8 +15,7 @@ use super::{
 };
 use nalgebra::Isometry3;
 
-use crate::{
-    geometry::Se3,camera::Camera, formats::tum::read_tum, image::RgbImage, map::Frame};
+use crate::{camera::Camera, formats::tum::read_tum, geometry::Se3, image::RgbImage, map::Frame};
 
 fn video_error(e: opencv::Error) -> DatasetError {
     DatasetError::Video(e.to_string())

@@ -21,7 +21,13 @@ pub struct EpipolarOptions {
 
 impl Default for EpipolarOptions {
     fn default() -> Self {
-        EpipolarOptions { min_depth: 0.1, max_depth: 10.0, patch_size: 8, max_score_per_sample: 60.0, uniqueness: 1.4 }
+        EpipolarOptions {
+            min_depth: 0.1,
+            max_depth: 10.0,
+            patch_size: 8,
+            max_score_per_sample: 60.0,
+            uniqueness: 1.4,
+        }
     }
 }
 
@@ -85,7 +91,10 @@ pub fn search(
     let mut scored: Vec<(Point2<f64>, f64)> = candidates
         .into_iter()
         .filter(|p| target_camera.contains(p))
-        .filter_map(|p| Patch::sample(target, p.x, p.y, options.patch_size).map(|patch| (p, reference.zmssd(&patch) / samples)))
+        .filter_map(|p| {
+            Patch::sample(target, p.x, p.y, options.patch_size)
+                .map(|patch| (p, reference.zmssd(&patch) / samples))
+        })
         .collect();
     if scored.is_empty() {
         return None;
@@ -100,17 +109,35 @@ pub fn search(
             return None;
         }
     }
-    refine(&reference, target, best_pixel, options.patch_size).map(|(pixel, score)| EpipolarMatch { pixel, score: score / samples })
+    refine(&reference, target, best_pixel, options.patch_size).map(|(pixel, score)| EpipolarMatch {
+        pixel,
+        score: score / samples,
+    })
 }
 
 /// Sub-pixel refinement of a match: a small 2D search by ZMSSD around `start`, then a
 /// parabola through the neighbours in x and in y.
-pub fn refine(reference: &Patch, target: &GrayImage, start: Point2<f64>, size: usize) -> Option<(Point2<f64>, f64)> {
-    let score_at = |p: Point2<f64>| Patch::sample(target, p.x, p.y, size).map(|patch| reference.zmssd(&patch));
+pub fn refine(
+    reference: &Patch,
+    target: &GrayImage,
+    start: Point2<f64>,
+    size: usize,
+) -> Option<(Point2<f64>, f64)> {
+    let score_at =
+        |p: Point2<f64>| Patch::sample(target, p.x, p.y, size).map(|patch| reference.zmssd(&patch));
     let mut best = (start, score_at(start)?);
     for _ in 0..3 {
         let mut moved = false;
-        for (dx, dy) in [(-0.5, 0.0), (0.5, 0.0), (0.0, -0.5), (0.0, 0.5), (-0.5, -0.5), (0.5, 0.5), (-0.5, 0.5), (0.5, -0.5)] {
+        for (dx, dy) in [
+            (-0.5, 0.0),
+            (0.5, 0.0),
+            (0.0, -0.5),
+            (0.0, 0.5),
+            (-0.5, -0.5),
+            (0.5, 0.5),
+            (-0.5, 0.5),
+            (0.5, -0.5),
+        ] {
             let p = Point2::new(best.0.x + dx, best.0.y + dy);
             if let Some(s) = score_at(p) {
                 if s < best.1 {
@@ -125,12 +152,22 @@ pub fn refine(reference: &Patch, target: &GrayImage, start: Point2<f64>, size: u
     }
     let h = 0.5;
     let parabola = |minus: Option<f64>, centre: f64, plus: Option<f64>| match (minus, plus) {
-        (Some(m), Some(p)) if m + p - 2.0 * centre > 1e-9 => (0.5 * h * (m - p) / (m + p - 2.0 * centre)).clamp(-h, h),
+        (Some(m), Some(p)) if m + p - 2.0 * centre > 1e-9 => {
+            (0.5 * h * (m - p) / (m + p - 2.0 * centre)).clamp(-h, h)
+        }
         _ => 0.0,
     };
     let c = best.0;
-    let dx = parabola(score_at(Point2::new(c.x - h, c.y)), best.1, score_at(Point2::new(c.x + h, c.y)));
-    let dy = parabola(score_at(Point2::new(c.x, c.y - h)), best.1, score_at(Point2::new(c.x, c.y + h)));
+    let dx = parabola(
+        score_at(Point2::new(c.x - h, c.y)),
+        best.1,
+        score_at(Point2::new(c.x + h, c.y)),
+    );
+    let dy = parabola(
+        score_at(Point2::new(c.x, c.y - h)),
+        best.1,
+        score_at(Point2::new(c.x, c.y + h)),
+    );
     let refined = Point2::new(c.x + dx, c.y + dy);
     let score = score_at(refined).unwrap_or(best.1);
     Some((refined, score))
@@ -139,13 +176,25 @@ pub fn refine(reference: &Patch, target: &GrayImage, start: Point2<f64>, size: u
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{camera::Pinhole, synthetic::texture::{make_texture, Material}};
+    use crate::{
+        camera::Pinhole,
+        synthetic::texture::{make_texture, Material},
+    };
 
     #[test]
     fn finds_a_textured_plane_point_in_a_translated_view() {
         // A fronto-parallel textured plane at depth 2 seen by two cameras 10 cm apart: the
         // view is the texture shifted by f·b/z = 100·0.1/2 = 5 px.
-        let texture = make_texture(128, Material { dark: [20.0; 3], light: [230.0; 3], mark_density: 20.0 }, 9).to_gray();
+        let texture = make_texture(
+            128,
+            Material {
+                dark: [20.0; 3],
+                light: [230.0; 3],
+                mark_density: 20.0,
+            },
+            9,
+        )
+        .to_gray();
         let mut shifted = GrayImage::filled(128, 128, 0);
         for y in 0..128 {
             for x in 0..128u32 {
@@ -160,12 +209,28 @@ mod tests {
         let (x, y) = (40..88u32)
             .flat_map(|y| (40..88u32).map(move |x| (x, y)))
             .max_by(|a, b| {
-                let v = |p: &(u32, u32)| Patch::sample(&texture, f64::from(p.0), f64::from(p.1), 8).unwrap().variance_sum();
+                let v = |p: &(u32, u32)| {
+                    Patch::sample(&texture, f64::from(p.0), f64::from(p.1), 8)
+                        .unwrap()
+                        .variance_sum()
+                };
                 v(a).total_cmp(&v(b))
             })
             .unwrap();
-        let found = search(&texture, &camera, Point2::new(f64::from(x), f64::from(y)), &shifted, &camera, &target_from_source, &EpipolarOptions::default())
-            .expect("a textured point is found");
-        assert!((found.pixel - Point2::new(f64::from(x) - 5.0, f64::from(y))).norm() < 0.3, "{:?}", found.pixel);
+        let found = search(
+            &texture,
+            &camera,
+            Point2::new(f64::from(x), f64::from(y)),
+            &shifted,
+            &camera,
+            &target_from_source,
+            &EpipolarOptions::default(),
+        )
+        .expect("a textured point is found");
+        assert!(
+            (found.pixel - Point2::new(f64::from(x) - 5.0, f64::from(y))).norm() < 0.3,
+            "{:?}",
+            found.pixel
+        );
     }
 }

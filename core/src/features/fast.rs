@@ -12,8 +12,22 @@ pub struct Corner {
 }
 
 const CIRCLE: [(i32, i32); 16] = [
-    (0, -3), (1, -3), (2, -2), (3, -1), (3, 0), (3, 1), (2, 2), (1, 3),
-    (0, 3), (-1, 3), (-2, 2), (-3, 1), (-3, 0), (-3, -1), (-2, -2), (-1, -3),
+    (0, -3),
+    (1, -3),
+    (2, -2),
+    (3, -1),
+    (3, 0),
+    (3, 1),
+    (2, 2),
+    (1, 3),
+    (0, 3),
+    (-1, 3),
+    (-2, 2),
+    (-3, 1),
+    (-3, 0),
+    (-3, -1),
+    (-2, -2),
+    (-1, -3),
 ];
 
 fn is_corner(ring: &[i16; 16], centre: i16, threshold: i16) -> bool {
@@ -40,7 +54,11 @@ fn score(ring: &[i16; 16], centre: i16, threshold: i16) -> u16 {
     let (mut low, mut high) = (threshold, 255i16);
     while low < high {
         let mid = (low + high + 1) / 2;
-        if is_corner(ring, centre, mid) { low = mid } else { high = mid - 1 }
+        if is_corner(ring, centre, mid) {
+            low = mid
+        } else {
+            high = mid - 1
+        }
     }
     low as u16
 }
@@ -94,7 +112,11 @@ pub fn detect(image: &GrayImage, threshold: u8) -> Vec<Corner> {
                 }
             }
             if is_max {
-                corners.push(Corner { x: x as u32, y: y as u32, score: s });
+                corners.push(Corner {
+                    x: x as u32,
+                    y: y as u32,
+                    score: s,
+                });
             }
         }
     }
@@ -102,7 +124,13 @@ pub fn detect(image: &GrayImage, threshold: u8) -> Vec<Corner> {
 }
 
 /// The best corners, at most `per_cell` in each `cell`×`cell` block, so they spread over the image.
-pub fn spread(corners: &[Corner], width: u32, height: u32, cell: u32, per_cell: usize) -> Vec<Corner> {
+pub fn spread(
+    corners: &[Corner],
+    width: u32,
+    height: u32,
+    cell: u32,
+    per_cell: usize,
+) -> Vec<Corner> {
     let (cols, rows) = (width.div_ceil(cell), height.div_ceil(cell));
     let mut cells: Vec<Vec<Corner>> = vec![Vec::new(); (cols * rows) as usize];
     for c in corners {
@@ -132,10 +160,18 @@ mod tests {
         assert!(!corners.is_empty());
         for c in &corners {
             let near = |v: u32, edge: u32| (v as i32 - edge as i32).abs() <= 2;
-            assert!((near(c.x, 10) || near(c.x, 29)) && (near(c.y, 10) || near(c.y, 29)), "corner at {c:?}");
+            assert!(
+                (near(c.x, 10) || near(c.x, 29)) && (near(c.y, 10) || near(c.y, 29)),
+                "corner at {c:?}"
+            );
         }
         for (x, y) in [(10, 10), (29, 10), (10, 29), (29, 29)] {
-            assert!(corners.iter().any(|c| (c.x as i32 - x).abs() <= 2 && (c.y as i32 - y).abs() <= 2), "no corner near {x},{y}");
+            assert!(
+                corners
+                    .iter()
+                    .any(|c| (c.x as i32 - x).abs() <= 2 && (c.y as i32 - y).abs() <= 2),
+                "no corner near {x},{y}"
+            );
         }
     }
 
@@ -153,8 +189,38 @@ mod tests {
 
     #[test]
     fn spread_keeps_the_best_per_cell() {
-        let corners = vec![Corner { x: 1, y: 1, score: 5 }, Corner { x: 2, y: 2, score: 9 }, Corner { x: 20, y: 2, score: 1 }];
+        let corners = vec![
+            Corner {
+                x: 1,
+                y: 1,
+                score: 5,
+            },
+            Corner {
+                x: 2,
+                y: 2,
+                score: 9,
+            },
+            Corner {
+                x: 20,
+                y: 2,
+                score: 1,
+            },
+        ];
         let kept = spread(&corners, 32, 16, 16, 1);
-        assert_eq!(kept, vec![Corner { x: 2, y: 2, score: 9 }, Corner { x: 20, y: 2, score: 1 }]);
+        assert_eq!(
+            kept,
+            vec![
+                Corner {
+                    x: 2,
+                    y: 2,
+                    score: 9
+                },
+                Corner {
+                    x: 20,
+                    y: 2,
+                    score: 1
+                }
+            ]
+        );
     }
 }

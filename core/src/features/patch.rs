@@ -27,7 +27,11 @@ impl Patch {
 
     /// Zero-mean sum of squared differences; 0 for identical patches up to brightness.
     pub fn zmssd(&self, other: &Patch) -> f64 {
-        self.values.iter().zip(&other.values).map(|(a, b)| ((a - self.mean) - (b - other.mean)).powi(2)).sum()
+        self.values
+            .iter()
+            .zip(&other.values)
+            .map(|(a, b)| ((a - self.mean) - (b - other.mean)).powi(2))
+            .sum()
     }
 
     /// Sum of squared deviations from the mean: a patch without texture cannot be matched.
@@ -58,7 +62,10 @@ mod tests {
         let b = Patch::sample(&brighter, 8.0, 8.0, 8).unwrap();
         assert!(a.zmssd(&b) < 1e-9);
         let shifted = Patch::sample(&image, 9.0, 8.0, 8).unwrap();
-        assert!(a.zmssd(&shifted) < 1e-9, "a linear ramp shifted is the same up to brightness");
+        assert!(
+            a.zmssd(&shifted) < 1e-9,
+            "a linear ramp shifted is the same up to brightness"
+        );
         assert!(Patch::sample(&image, 1.0, 8.0, 8).is_none());
     }
 }

@@ -10,7 +10,12 @@ pub struct Triangulated {
 
 /// The point nearest both rays `centre + t · direction` (world frame), in front of both
 /// cameras; `None` for near-parallel rays or a point behind either camera.
-pub fn midpoint(centre_a: &Point3<f64>, direction_a: &Vector3<f64>, centre_b: &Point3<f64>, direction_b: &Vector3<f64>) -> Option<Triangulated> {
+pub fn midpoint(
+    centre_a: &Point3<f64>,
+    direction_a: &Vector3<f64>,
+    centre_b: &Point3<f64>,
+    direction_b: &Vector3<f64>,
+) -> Option<Triangulated> {
     let (da, db) = (direction_a.normalize(), direction_b.normalize());
     let w = centre_a - centre_b;
     let (a, b, c) = (da.dot(&da), da.dot(&db), db.dot(&db));
@@ -25,9 +30,15 @@ pub fn midpoint(centre_a: &Point3<f64>, direction_a: &Vector3<f64>, centre_b: &P
         return None;
     }
     let point = Point3::from(((centre_a + da * ta).coords + (centre_b + db * tb).coords) / 2.0);
-    let (ra, rb) = ((point - centre_a).normalize(), (point - centre_b).normalize());
+    let (ra, rb) = (
+        (point - centre_a).normalize(),
+        (point - centre_b).normalize(),
+    );
     let parallax_deg = ra.dot(&rb).clamp(-1.0, 1.0).acos().to_degrees();
-    Some(Triangulated { point, parallax_deg })
+    Some(Triangulated {
+        point,
+        parallax_deg,
+    })
 }
 
 #[cfg(test)]
@@ -48,6 +59,12 @@ mod tests {
         let d = Vector3::new(0.0, 0.0, 1.0);
         assert!(midpoint(&Point3::origin(), &d, &Point3::new(1.0, 0.0, 0.0), &d).is_none());
         // Diverging rays come closest behind both cameras.
-        assert!(midpoint(&Point3::origin(), &Vector3::new(-0.2, 0.0, 1.0), &Point3::new(1.0, 0.0, 0.0), &Vector3::new(0.2, 0.0, 1.0)).is_none());
+        assert!(midpoint(
+            &Point3::origin(),
+            &Vector3::new(-0.2, 0.0, 1.0),
+            &Point3::new(1.0, 0.0, 0.0),
+            &Vector3::new(0.2, 0.0, 1.0)
+        )
+        .is_none());
     }
 }

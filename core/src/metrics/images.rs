@@ -17,10 +17,18 @@ pub fn psnr(a: &RgbImage, b: &RgbImage, mask: &GrayImage) -> Result<f64, MetricE
         count += 3;
     }
     if count == 0 {
-        return Err(MetricError::TooFew { what: "PSNR mask", needed: 1, got: 0 });
+        return Err(MetricError::TooFew {
+            what: "PSNR mask",
+            needed: 1,
+            got: 0,
+        });
     }
     let mse = sum / count as f64;
-    Ok(if mse == 0.0 { f64::INFINITY } else { 10.0 * (255.0f64 * 255.0 / mse).log10() })
+    Ok(if mse == 0.0 {
+        f64::INFINITY
+    } else {
+        10.0 * (255.0f64 * 255.0 / mse).log10()
+    })
 }
 
 /// Mean SSIM over the 8×8 windows (stride 4) that lie entirely inside the mask.
@@ -34,16 +42,28 @@ pub fn ssim(a: &RgbImage, b: &RgbImage, mask: &GrayImage) -> Result<f64, MetricE
     while y + 8 <= h {
         let mut x = 0;
         while x + 8 <= w {
-            let inside = (y..y + 8).all(|yy| (x..x + 8).all(|xx| mask.get(xx, yy).is_some_and(|m| *m > 0)));
+            let inside =
+                (y..y + 8).all(|yy| (x..x + 8).all(|xx| mask.get(xx, yy).is_some_and(|m| *m > 0)));
             if inside {
-                let values = |g: &GrayImage| (y..y + 8).flat_map(|yy| (x..x + 8).map(move |xx| (xx, yy))).map(|(xx, yy)| f64::from(*g.get(xx, yy).unwrap_or(&0))).collect::<Vec<_>>();
+                let values = |g: &GrayImage| {
+                    (y..y + 8)
+                        .flat_map(|yy| (x..x + 8).map(move |xx| (xx, yy)))
+                        .map(|(xx, yy)| f64::from(*g.get(xx, yy).unwrap_or(&0)))
+                        .collect::<Vec<_>>()
+                };
                 let (va, vb) = (values(&ga), values(&gb));
                 let n = 64.0;
                 let (ma, mb) = (va.iter().sum::<f64>() / n, vb.iter().sum::<f64>() / n);
                 let sa = va.iter().map(|v| (v - ma).powi(2)).sum::<f64>() / (n - 1.0);
                 let sb = vb.iter().map(|v| (v - mb).powi(2)).sum::<f64>() / (n - 1.0);
-                let sab = va.iter().zip(&vb).map(|(p, q)| (p - ma) * (q - mb)).sum::<f64>() / (n - 1.0);
-                total += ((2.0 * ma * mb + c1) * (2.0 * sab + c2)) / ((ma * ma + mb * mb + c1) * (sa + sb + c2));
+                let sab = va
+                    .iter()
+                    .zip(&vb)
+                    .map(|(p, q)| (p - ma) * (q - mb))
+                    .sum::<f64>()
+                    / (n - 1.0);
+                total += ((2.0 * ma * mb + c1) * (2.0 * sab + c2))
+                    / ((ma * ma + mb * mb + c1) * (sa + sb + c2));
                 windows += 1;
             }
             x += 4;
@@ -51,7 +71,11 @@ pub fn ssim(a: &RgbImage, b: &RgbImage, mask: &GrayImage) -> Result<f64, MetricE
         y += 4;
     }
     if windows == 0 {
-        return Err(MetricError::TooFew { what: "SSIM windows inside the mask", needed: 1, got: 0 });
+        return Err(MetricError::TooFew {
+            what: "SSIM windows inside the mask",
+            needed: 1,
+            got: 0,
+        });
     }
     Ok(total / windows as f64)
 }
@@ -63,8 +87,14 @@ pub fn coverage(mask: &GrayImage) -> f64 {
 
 fn same_size(a: &RgbImage, b: &RgbImage, mask: &GrayImage) -> Result<(), MetricError> {
     let size = |w: u32, h: u32| format!("{w}×{h}");
-    if (a.width(), a.height()) != (b.width(), b.height()) || (a.width(), a.height()) != (mask.width(), mask.height()) {
-        return Err(MetricError::SizeMismatch { what: "images", a: size(a.width(), a.height()), b: size(b.width(), b.height()) });
+    if (a.width(), a.height()) != (b.width(), b.height())
+        || (a.width(), a.height()) != (mask.width(), mask.height())
+    {
+        return Err(MetricError::SizeMismatch {
+            what: "images",
+            a: size(a.width(), a.height()),
+            b: size(b.width(), b.height()),
+        });
     }
     Ok(())
 }
@@ -82,7 +112,13 @@ mod tests {
         let mask = GrayImage::filled(16, 16, 255);
         assert_eq!(psnr(&a, &a, &mask).unwrap(), f64::INFINITY);
         assert!((ssim(&a, &a, &mask).unwrap() - 1.0).abs() < 1e-12);
-        let b = a.map(|p| [p[0].saturating_add(5), p[1].saturating_add(5), p[2].saturating_add(5)]);
+        let b = a.map(|p| {
+            [
+                p[0].saturating_add(5),
+                p[1].saturating_add(5),
+                p[2].saturating_add(5),
+            ]
+        });
         // Every value off by 5: MSE 25, PSNR = 10·log10(255²/25) = 34.15 dB.
         assert!((psnr(&a, &b, &mask).unwrap() - 34.1514).abs() < 1e-3);
     }

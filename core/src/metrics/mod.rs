@@ -7,11 +7,19 @@ pub mod trajectory;
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum MetricError {
     #[error("{what}: needs at least {needed}, got {got}")]
-    TooFew { what: &'static str, needed: usize, got: usize },
+    TooFew {
+        what: &'static str,
+        needed: usize,
+        got: usize,
+    },
     #[error("{0}")]
     Degenerate(String),
     #[error("{what}: sizes differ ({a} and {b})")]
-    SizeMismatch { what: &'static str, a: String, b: String },
+    SizeMismatch {
+        what: &'static str,
+        a: String,
+        b: String,
+    },
 }
 
 /// Median, 95th percentile and maximum of a sample.
@@ -30,6 +38,10 @@ impl Summary {
         let mut sorted = values.to_vec();
         sorted.sort_by(f64::total_cmp);
         let at = |q: f64| sorted[((sorted.len() - 1) as f64 * q).round() as usize];
-        Some(Summary { median: at(0.5), p95: at(0.95), max: sorted[sorted.len() - 1] })
+        Some(Summary {
+            median: at(0.5),
+            p95: at(0.95),
+            max: sorted[sorted.len() - 1],
+        })
     }
 }

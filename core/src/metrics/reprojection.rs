@@ -10,14 +10,21 @@ pub fn map_reprojection(map: &SceneMap) -> Result<Summary, MetricError> {
     let mut errors = Vec::new();
     for point in map.points.iter() {
         for observation in point.observations.iter() {
-            let Some(keyframe) = map.keyframe(observation.keyframe_id) else { continue };
-            let in_camera = keyframe.world_from_camera.to_isometry().inverse() * Point3::from(point.position);
+            let Some(keyframe) = map.keyframe(observation.keyframe_id) else {
+                continue;
+            };
+            let in_camera =
+                keyframe.world_from_camera.to_isometry().inverse() * Point3::from(point.position);
             if let Some(pixel) = keyframe.camera.project(&in_camera.coords) {
                 errors.push((pixel - Point2::from(observation.pixel)).norm());
             }
         }
     }
-    Summary::of(&errors).ok_or(MetricError::TooFew { what: "map reprojection", needed: 1, got: 0 })
+    Summary::of(&errors).ok_or(MetricError::TooFew {
+        what: "map reprojection",
+        needed: 1,
+        got: 0,
+    })
 }
 
 /// Pixel distance between each anchor drawn with `world_from_camera` and with `reference`.
@@ -28,7 +35,10 @@ pub fn anchor_reprojection(
     world_from_camera: &Isometry3<f64>,
     reference_world_from_camera: &Isometry3<f64>,
 ) -> Vec<f64> {
-    let (a, b) = (world_from_camera.inverse(), reference_world_from_camera.inverse());
+    let (a, b) = (
+        world_from_camera.inverse(),
+        reference_world_from_camera.inverse(),
+    );
     anchors_in_world
         .iter()
         .filter_map(|p| {
@@ -50,7 +60,12 @@ mod tests {
     fn shifted_pose_moves_anchors_by_focal_times_shift_over_depth() {
         let camera = Camera::pinhole(640, 480, Pinhole::ideal(500.0, 500.0, 319.5, 239.5));
         let anchors = [[0.0, 0.0, 2.0], [0.0, 0.0, -1.0]];
-        let errors = anchor_reprojection(&camera, &anchors, &Isometry3::translation(0.01, 0.0, 0.0), &Isometry3::identity());
+        let errors = anchor_reprojection(
+            &camera,
+            &anchors,
+            &Isometry3::translation(0.01, 0.0, 0.0),
+            &Isometry3::identity(),
+        );
         assert_eq!(errors.len(), 1, "the anchor behind is skipped");
         assert!((errors[0] - 2.5).abs() < 1e-9);
         let _ = Vector3::<f64>::zeros();

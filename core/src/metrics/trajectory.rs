@@ -40,12 +40,24 @@ pub struct TrajectoryErrors {
 }
 
 /// `target ≈ s · R · source + t` in the least-squares sense (Umeyama 1991).
-pub fn umeyama(source: &[Vector3<f64>], target: &[Vector3<f64>], with_scale: bool) -> Result<Similarity3<f64>, MetricError> {
+pub fn umeyama(
+    source: &[Vector3<f64>],
+    target: &[Vector3<f64>],
+    with_scale: bool,
+) -> Result<Similarity3<f64>, MetricError> {
     if source.len() != target.len() {
-        return Err(MetricError::SizeMismatch { what: "alignment", a: source.len().to_string(), b: target.len().to_string() });
+        return Err(MetricError::SizeMismatch {
+            what: "alignment",
+            a: source.len().to_string(),
+            b: target.len().to_string(),
+        });
     }
     if source.len() < 3 {
-        return Err(MetricError::TooFew { what: "trajectory alignment", needed: 3, got: source.len() });
+        return Err(MetricError::TooFew {
+            what: "trajectory alignment",
+            needed: 3,
+            got: source.len(),
+        });
     }
     let n = source.len() as f64;
     let mean_s = source.iter().sum::<Vector3<f64>>() / n;
@@ -60,7 +72,9 @@ pub fn umeyama(source: &[Vector3<f64>], target: &[Vector3<f64>], with_scale: boo
     variance_s /= n;
     let svd = covariance.svd(true, true);
     let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
-        return Err(MetricError::Degenerate("alignment: the SVD did not converge".into()));
+        return Err(MetricError::Degenerate(
+            "alignment: the SVD did not converge".into(),
+        ));
     };
     let singular = svd.singular_values;
     let spread_s: Vec<f64> = {
@@ -73,7 +87,9 @@ pub fn umeyama(source: &[Vector3<f64>], target: &[Vector3<f64>], with_scale: boo
         e
     };
     if spread_s[0] <= 1e-18 {
-        return Err(MetricError::Degenerate("alignment: the estimated positions do not move (all equal)".into()));
+        return Err(MetricError::Degenerate(
+            "alignment: the estimated positions do not move (all equal)".into(),
+        ));
     }
     if spread_s[1] <= 1e-12 * spread_s[0] {
         return Err(MetricError::Degenerate("alignment: the estimated positions are collinear; the rotation about their line is undetermined".into()));
@@ -83,17 +99,31 @@ pub fn umeyama(source: &[Vector3<f64>], target: &[Vector3<f64>], with_scale: boo
         s[(2, 2)] = -1.0;
     }
     let rotation = u * s * v_t;
-    let scale = if with_scale { (singular[0] * s[(0, 0)] + singular[1] * s[(1, 1)] + singular[2] * s[(2, 2)]) / variance_s } else { 1.0 };
+    let scale = if with_scale {
+        (singular[0] * s[(0, 0)] + singular[1] * s[(1, 1)] + singular[2] * s[(2, 2)]) / variance_s
+    } else {
+        1.0
+    };
     if !(scale.is_finite() && scale > 0.0) {
-        return Err(MetricError::Degenerate(format!("alignment: scale {scale} is not positive")));
+        return Err(MetricError::Degenerate(format!(
+            "alignment: scale {scale} is not positive"
+        )));
     }
-    let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(rotation));
+    let rotation =
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(rotation));
     let translation = mean_t - scale * (rotation * mean_s);
-    Ok(Similarity3::from_parts(Translation3::from(translation), rotation, scale))
+    Ok(Similarity3::from_parts(
+        Translation3::from(translation),
+        rotation,
+        scale,
+    ))
 }
 
 /// The rotation `R` minimising Σ ‖R·Aᵢ − Bᵢ‖² (chordal mean of `Bᵢ·Aᵢᵀ`).
-fn best_world_rotation(estimated: &[UnitQuaternion<f64>], truth: &[UnitQuaternion<f64>]) -> UnitQuaternion<f64> {
+fn best_world_rotation(
+    estimated: &[UnitQuaternion<f64>],
+    truth: &[UnitQuaternion<f64>],
+) -> UnitQuaternion<f64> {
     let mut sum = Matrix3::zeros();
     for (e, t) in estimated.iter().zip(truth) {
         sum += t.to_rotation_matrix().matrix() * e.to_rotation_matrix().matrix().transpose();
@@ -103,22 +133,51 @@ fn best_world_rotation(estimated: &[UnitQuaternion<f64>], truth: &[UnitQuaternio
 
 /// Errors of an estimated trajectory against ground truth, the pairs already associated
 /// (same frames, in time order).
-pub fn evaluate(estimated: &[Isometry3<f64>], truth: &[Isometry3<f64>], alignment: Alignment) -> Result<TrajectoryErrors, MetricError> {
+pub fn evaluate(
+    estimated: &[Isometry3<f64>],
+    truth: &[Isometry3<f64>],
+    alignment: Alignment,
+) -> Result<TrajectoryErrors, MetricError> {
     if estimated.len() != truth.len() {
-        return Err(MetricError::SizeMismatch { what: "trajectory", a: estimated.len().to_string(), b: truth.len().to_string() });
+        return Err(MetricError::SizeMismatch {
+            what: "trajectory",
+            a: estimated.len().to_string(),
+            b: truth.len().to_string(),
+        });
     }
     let positions_e: Vec<Vector3<f64>> = estimated.iter().map(|p| p.translation.vector).collect();
     let positions_t: Vec<Vector3<f64>> = truth.iter().map(|p| p.translation.vector).collect();
     let truth_from_estimate = umeyama(&positions_e, &positions_t, alignment == Alignment::Sim3)?;
     let n = estimated.len() as f64;
-    let ate = (positions_e.iter().zip(&positions_t).map(|(e, t)| (truth_from_estimate * nalgebra::Point3::from(*e) - nalgebra::Point3::from(*t)).norm_squared()).sum::<f64>() / n).sqrt();
+    let ate = (positions_e
+        .iter()
+        .zip(&positions_t)
+        .map(|(e, t)| {
+            (truth_from_estimate * nalgebra::Point3::from(*e) - nalgebra::Point3::from(*t))
+                .norm_squared()
+        })
+        .sum::<f64>()
+        / n)
+        .sqrt();
     let mean_t = positions_t.iter().sum::<Vector3<f64>>() / n;
-    let ate_static = (positions_t.iter().map(|t| (t - mean_t).norm_squared()).sum::<f64>() / n).sqrt();
+    let ate_static = (positions_t
+        .iter()
+        .map(|t| (t - mean_t).norm_squared())
+        .sum::<f64>()
+        / n)
+        .sqrt();
 
     let rotations_e: Vec<UnitQuaternion<f64>> = estimated.iter().map(|p| p.rotation).collect();
     let rotations_t: Vec<UnitQuaternion<f64>> = truth.iter().map(|p| p.rotation).collect();
     let world = best_world_rotation(&rotations_e, &rotations_t);
-    let rot = (rotations_e.iter().zip(&rotations_t).map(|(e, t)| (world * e).angle_to(t).powi(2)).sum::<f64>() / n).sqrt().to_degrees();
+    let rot = (rotations_e
+        .iter()
+        .zip(&rotations_t)
+        .map(|(e, t)| (world * e).angle_to(t).powi(2))
+        .sum::<f64>()
+        / n)
+        .sqrt()
+        .to_degrees();
 
     let scale = truth_from_estimate.scaling();
     let (mut rpe_t, mut rpe_r) = (0.0, 0.0);
@@ -143,9 +202,34 @@ pub fn evaluate(estimated: &[Isometry3<f64>], truth: &[Isometry3<f64>], alignmen
     })
 }
 
+/// The alignment `truth_from_estimate` and each frame's position error after it (for plots).
+pub fn aligned_position_errors(
+    estimated: &[Isometry3<f64>],
+    truth: &[Isometry3<f64>],
+    alignment: Alignment,
+) -> Result<(Similarity3<f64>, Vec<f64>), MetricError> {
+    let positions_e: Vec<Vector3<f64>> = estimated.iter().map(|p| p.translation.vector).collect();
+    let positions_t: Vec<Vector3<f64>> = truth.iter().map(|p| p.translation.vector).collect();
+    let truth_from_estimate = umeyama(&positions_e, &positions_t, alignment == Alignment::Sim3)?;
+    let errors = positions_e
+        .iter()
+        .zip(&positions_t)
+        .map(|(e, t)| {
+            (truth_from_estimate * nalgebra::Point3::from(*e) - nalgebra::Point3::from(*t)).norm()
+        })
+        .collect();
+    Ok((truth_from_estimate, errors))
+}
+
 /// Applies a similarity to every pose (the world moves; cameras keep their own units).
-pub fn transform_trajectory(target_from_world: &Similarity3<f64>, poses: &[Isometry3<f64>]) -> Vec<Isometry3<f64>> {
-    poses.iter().map(|p| crate::geometry::transform_pose(target_from_world, p)).collect()
+pub fn transform_trajectory(
+    target_from_world: &Similarity3<f64>,
+    poses: &[Isometry3<f64>],
+) -> Vec<Isometry3<f64>> {
+    poses
+        .iter()
+        .map(|p| crate::geometry::transform_pose(target_from_world, p))
+        .collect()
 }
 
 #[cfg(test)]
@@ -157,13 +241,20 @@ mod tests {
         (0..n)
             .map(|i| {
                 let a = i as f64 * 0.1;
-                Isometry3::new(Vector3::new(a.cos(), a.sin(), 0.1 * a), Vector3::new(0.1 * a, -0.05 * a, 0.02 * a))
+                Isometry3::new(
+                    Vector3::new(a.cos(), a.sin(), 0.1 * a),
+                    Vector3::new(0.1 * a, -0.05 * a, 0.02 * a),
+                )
             })
             .collect()
     }
 
     fn similarity() -> Similarity3<f64> {
-        Similarity3::new(Vector3::new(0.3, -1.2, 2.0), Vector3::new(0.4, -0.2, 1.1), 0.37)
+        Similarity3::new(
+            Vector3::new(0.3, -1.2, 2.0),
+            Vector3::new(0.4, -0.2, 1.1),
+            0.37,
+        )
     }
 
     #[test]
@@ -184,14 +275,23 @@ mod tests {
             .iter()
             .map(|p| {
                 let mut q = *p;
-                q.translation.vector += Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * 0.01;
+                q.translation.vector +=
+                    Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * 0.01;
                 q
             })
             .collect();
         let estimate = transform_trajectory(&similarity(), &noisy);
         let errors = evaluate(&estimate, &truth, Alignment::Sim3).unwrap();
-        assert!((errors.ate_rmse_m - 0.0173).abs() < 0.0173 * 0.1, "{}", errors.ate_rmse_m);
-        assert!(errors.rot_rmse_deg < 1e-6, "noise in positions only: {}", errors.rot_rmse_deg);
+        assert!(
+            (errors.ate_rmse_m - 0.0173).abs() < 0.0173 * 0.1,
+            "{}",
+            errors.ate_rmse_m
+        );
+        assert!(
+            errors.rot_rmse_deg < 1e-6,
+            "noise in positions only: {}",
+            errors.rot_rmse_deg
+        );
     }
 
     #[test]
@@ -206,10 +306,15 @@ mod tests {
     #[test]
     fn static_ate_is_the_spread_of_the_truth() {
         // Positions ±1 on x: a motionless estimate sits at their mean, 1 from each.
-        let truth: Vec<Isometry3<f64>> = [[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [1.0, 1e-3, 1e-3]]
-            .iter()
-            .map(|p| Isometry3::translation(p[0], p[1], p[2]))
-            .collect();
+        let truth: Vec<Isometry3<f64>> = [
+            [-1.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [-1.0, 0.0, 0.0],
+            [1.0, 1e-3, 1e-3],
+        ]
+        .iter()
+        .map(|p| Isometry3::translation(p[0], p[1], p[2]))
+        .collect();
         let errors = evaluate(&truth, &truth, Alignment::Sim3).unwrap();
         assert!((errors.ate_static_m - 1.0).abs() < 1e-3);
     }
@@ -217,11 +322,21 @@ mod tests {
     #[test]
     fn degenerate_inputs_are_errors() {
         let two = circle(2);
-        assert!(matches!(evaluate(&two, &two, Alignment::Sim3), Err(MetricError::TooFew { .. })));
-        let line: Vec<Isometry3<f64>> = (0..5).map(|i| Isometry3::translation(f64::from(i), 0.0, 0.0)).collect();
-        assert!(matches!(evaluate(&line, &line, Alignment::Sim3), Err(MetricError::Degenerate(_))));
+        assert!(matches!(
+            evaluate(&two, &two, Alignment::Sim3),
+            Err(MetricError::TooFew { .. })
+        ));
+        let line: Vec<Isometry3<f64>> = (0..5)
+            .map(|i| Isometry3::translation(f64::from(i), 0.0, 0.0))
+            .collect();
+        assert!(matches!(
+            evaluate(&line, &line, Alignment::Sim3),
+            Err(MetricError::Degenerate(_))
+        ));
         let still = vec![Isometry3::identity(); 5];
-        let error = evaluate(&still, &circle(5), Alignment::Sim3).unwrap_err().to_string();
+        let error = evaluate(&still, &circle(5), Alignment::Sim3)
+            .unwrap_err()
+            .to_string();
         assert!(error.contains("do not move"), "{error}");
     }
 }

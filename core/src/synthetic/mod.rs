@@ -41,7 +41,16 @@ pub struct SyntheticOptions {
 
 impl Default for SyntheticOptions {
     fn default() -> Self {
-        SyntheticOptions { seed: 1, frames: 300, width: 640, height: 480, fps: 30.0, focal_px: 525.0, noise_sigma: 2.0, trajectory: TrajectoryOptions::default() }
+        SyntheticOptions {
+            seed: 1,
+            frames: 300,
+            width: 640,
+            height: 480,
+            fps: 30.0,
+            focal_px: 525.0,
+            noise_sigma: 2.0,
+            trajectory: TrajectoryOptions::default(),
+        }
     }
 }
 
@@ -56,26 +65,51 @@ pub struct SyntheticSequence {
 impl SyntheticSequence {
     pub fn new(options: SyntheticOptions) -> Result<Self, String> {
         if options.width < 16 || options.height < 16 {
-            return Err(format!("synthetic image size {}×{} must be at least 16×16", options.width, options.height));
+            return Err(format!(
+                "synthetic image size {}×{} must be at least 16×16",
+                options.width, options.height
+            ));
         }
         if options.frames == 0 {
             return Err("synthetic.frames must be at least 1".into());
         }
-        if !(options.fps.is_finite() && options.fps > 0.0) || !(options.focal_px.is_finite() && options.focal_px > 0.0) {
-            return Err(format!("synthetic.fps = {} and synthetic.focal_px = {} must be positive", options.fps, options.focal_px));
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        if !(positive(options.fps) && positive(options.focal_px)) {
+            return Err(format!(
+                "synthetic.fps = {} and synthetic.focal_px = {} must be positive",
+                options.fps, options.focal_px
+            ));
         }
         if !(options.noise_sigma.is_finite() && options.noise_sigma >= 0.0) {
-            return Err(format!("synthetic.noise_sigma = {} must be zero or more", options.noise_sigma));
+            return Err(format!(
+                "synthetic.noise_sigma = {} must be zero or more",
+                options.noise_sigma
+            ));
         }
         let focal = options.focal_px * f64::from(options.width) / 640.0;
         let camera = Camera::pinhole(
             options.width,
             options.height,
-            Pinhole::ideal(focal, focal, (f64::from(options.width) - 1.0) / 2.0, (f64::from(options.height) - 1.0) / 2.0),
+            Pinhole::ideal(
+                focal,
+                focal,
+                (f64::from(options.width) - 1.0) / 2.0,
+                (f64::from(options.height) - 1.0) / 2.0,
+            ),
         );
         let scene = scene::control_panel(options.seed);
-        let world_from_camera = trajectory::hand_held(options.frames, options.fps, scene::PANEL_CENTRE, &options.trajectory);
-        Ok(SyntheticSequence { options, scene, camera, world_from_camera })
+        let world_from_camera = trajectory::hand_held(
+            options.frames,
+            options.fps,
+            scene::PANEL_CENTRE,
+            &options.trajectory,
+        );
+        Ok(SyntheticSequence {
+            options,
+            scene,
+            camera,
+            world_from_camera,
+        })
     }
 
     pub fn timestamp(&self, index: usize) -> f64 {
@@ -85,21 +119,45 @@ impl SyntheticSequence {
     /// Renders frame `index` with its depth and sensor noise.
     pub fn render(&self, index: usize) -> Frame {
         let (fx, fy, cx, cy) = self.camera.intrinsics();
-        let pinhole = raster::Pinhole { width: self.camera.width, height: self.camera.height, fx, fy, cx, cy };
+        let pinhole = raster::Pinhole {
+            width: self.camera.width,
+            height: self.camera.height,
+            fx,
+            fy,
+            cx,
+            cy,
+        };
         let camera_from_world = self.world_from_camera[index].inverse();
-        let (mut image, depth) = raster::render(&self.scene.geometry, &pinhole, &camera_from_world, [30, 30, 30]);
+        let (mut image, depth) = raster::render(
+            &self.scene.geometry,
+            &pinhole,
+            &camera_from_world,
+            [30, 30, 30],
+        );
         if self.options.noise_sigma > 0.0 {
-            add_noise(&mut image, self.options.noise_sigma, Pcg32::new(self.options.seed, 1000 + index as u64));
+            add_noise(
+                &mut image,
+                self.options.noise_sigma,
+                Pcg32::new(self.options.seed, 1000 + index as u64),
+            );
         }
         let ground_truth = ROption::RSome(Se3::from_isometry(&self.world_from_camera[index]));
-        Frame { index: index as u64, timestamp: self.timestamp(index), image, depth: ROption::RSome(depth), ground_truth }
+        Frame {
+            index: index as u64,
+            timestamp: self.timestamp(index),
+            image,
+            depth: ROption::RSome(depth),
+            ground_truth,
+        }
     }
 }
 
 fn add_noise(image: &mut RgbImage, sigma: f64, mut rng: Pcg32) {
     for pixel in image.data_mut() {
         for c in pixel.iter_mut() {
-            *c = (f64::from(*c) + sigma * rng.gaussian()).round().clamp(0.0, 255.0) as u8;
+            *c = (f64::from(*c) + sigma * rng.gaussian())
+                .round()
+                .clamp(0.0, 255.0) as u8;
         }
     }
 }
@@ -110,7 +168,14 @@ mod tests {
     use nalgebra::Point3;
 
     fn small() -> SyntheticSequence {
-        SyntheticSequence::new(SyntheticOptions { frames: 10, width: 160, height: 120, noise_sigma: 0.0, ..Default::default() }).unwrap()
+        SyntheticSequence::new(SyntheticOptions {
+            frames: 10,
+            width: 160,
+            height: 120,
+            noise_sigma: 0.0,
+            ..Default::default()
+        })
+        .unwrap()
     }
 
     #[test]
@@ -123,19 +188,35 @@ mod tests {
         let (x, y) = (80u32, 60u32);
         let z = f64::from(*depth.get(x, y).unwrap());
         assert!(z > 0.3 && z < 2.0, "{z}");
-        let ray = sequence.camera.unproject(&nalgebra::Point2::new(f64::from(x), f64::from(y))).unwrap();
+        let ray = sequence
+            .camera
+            .unproject(&nalgebra::Point2::new(f64::from(x), f64::from(y)))
+            .unwrap();
         let world = sequence.world_from_camera[3] * Point3::from(ray * z);
         let other = sequence.render(8);
         let in_other = sequence.world_from_camera[8].inverse() * world;
         let pixel = sequence.camera.project(&in_other.coords).unwrap();
         let seen = other.depth.into_option().unwrap();
-        let z_other = f64::from(*seen.get(pixel.x.round() as u32, pixel.y.round() as u32).unwrap());
-        assert!((z_other - in_other.z).abs() < 0.01, "{z_other} vs {}", in_other.z);
+        let z_other = f64::from(
+            *seen
+                .get(pixel.x.round() as u32, pixel.y.round() as u32)
+                .unwrap(),
+        );
+        assert!(
+            (z_other - in_other.z).abs() < 0.01,
+            "{z_other} vs {}",
+            in_other.z
+        );
     }
 
     #[test]
     fn frames_are_deterministic_and_noise_is_seeded() {
-        let options = SyntheticOptions { frames: 3, width: 64, height: 48, ..Default::default() };
+        let options = SyntheticOptions {
+            frames: 3,
+            width: 64,
+            height: 48,
+            ..Default::default()
+        };
         let a = SyntheticSequence::new(options.clone()).unwrap().render(2);
         let b = SyntheticSequence::new(options).unwrap().render(2);
         assert_eq!(a.image, b.image);
@@ -147,13 +228,22 @@ mod tests {
         let frame = sequence.render(0);
         let depth = frame.depth.into_option().unwrap();
         let covered = depth.data().iter().filter(|d| **d > 0.0).count();
-        assert_eq!(covered, depth.data().len(), "the room must enclose the camera");
+        assert_eq!(
+            covered,
+            depth.data().len(),
+            "the room must enclose the camera"
+        );
         assert!(f64::from(*depth.get(80, 60).unwrap()) < 1.0);
     }
 
     #[test]
     fn bad_options_are_refused() {
-        let error = SyntheticSequence::new(SyntheticOptions { frames: 0, ..Default::default() }).err().unwrap();
+        let error = SyntheticSequence::new(SyntheticOptions {
+            frames: 0,
+            ..Default::default()
+        })
+        .err()
+        .unwrap();
         assert!(error.contains("frames"));
     }
 }

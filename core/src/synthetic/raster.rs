@@ -44,7 +44,10 @@ struct ClipVertex {
 fn lerp(a: &ClipVertex, b: &ClipVertex, t: f64) -> ClipVertex {
     ClipVertex {
         position: a.position + (b.position - a.position) * t,
-        uv: [a.uv[0] + (b.uv[0] - a.uv[0]) * t, a.uv[1] + (b.uv[1] - a.uv[1]) * t],
+        uv: [
+            a.uv[0] + (b.uv[0] - a.uv[0]) * t,
+            a.uv[1] + (b.uv[1] - a.uv[1]) * t,
+        ],
     }
 }
 
@@ -77,7 +80,12 @@ fn sample_bilinear(texture: &RgbImage, u: f64, v: f64) -> [f64; 3] {
         data[(yi * w + xi) as usize]
     };
     let (x0, y0) = (x0 as i64, y0 as i64);
-    let (p00, p10, p01, p11) = (at(x0, y0), at(x0 + 1, y0), at(x0, y0 + 1), at(x0 + 1, y0 + 1));
+    let (p00, p10, p01, p11) = (
+        at(x0, y0),
+        at(x0 + 1, y0),
+        at(x0, y0 + 1),
+        at(x0 + 1, y0 + 1),
+    );
     let mut out = [0.0; 3];
     for c in 0..3 {
         let top = f64::from(p00[c]) * (1.0 - fx) + f64::from(p10[c]) * fx;
@@ -89,18 +97,35 @@ fn sample_bilinear(texture: &RgbImage, u: f64, v: f64) -> [f64; 3] {
 
 /// Renders colour and depth (along the optical axis, metres; 0 where empty) of the scene
 /// seen from `camera_from_world`; pixels nothing covers get `background`.
-pub fn render(scene: &TexturedScene, camera: &Pinhole, camera_from_world: &Isometry3<f64>, background: [u8; 3]) -> (RgbImage, DepthImage) {
+pub fn render(
+    scene: &TexturedScene,
+    camera: &Pinhole,
+    camera_from_world: &Isometry3<f64>,
+    background: [u8; 3],
+) -> (RgbImage, DepthImage) {
     let (w, h) = (camera.width as usize, camera.height as usize);
     let mut colour = vec![[0.0f64; 3]; w * h];
     let mut inverse_depth = vec![0.0f64; w * h];
-    let in_camera: Vec<Vector3<f64>> = scene.vertices.iter().map(|v| (camera_from_world * Point3::from(*v)).coords).collect();
+    let in_camera: Vec<Vector3<f64>> = scene
+        .vertices
+        .iter()
+        .map(|v| (camera_from_world * Point3::from(*v)).coords)
+        .collect();
     for triangle in &scene.triangles {
-        let corners: Vec<ClipVertex> =
-            (0..3).map(|i| ClipVertex { position: in_camera[triangle.vertices[i] as usize], uv: triangle.uvs[i] }).collect();
+        let corners: Vec<ClipVertex> = (0..3)
+            .map(|i| ClipVertex {
+                position: in_camera[triangle.vertices[i] as usize],
+                uv: triangle.uvs[i],
+            })
+            .collect();
         if corners.iter().all(|c| c.position.z < NEAR) {
             continue;
         }
-        let polygon = if corners.iter().all(|c| c.position.z >= NEAR) { corners } else { clip_near(&corners) };
+        let polygon = if corners.iter().all(|c| c.position.z >= NEAR) {
+            corners
+        } else {
+            clip_near(&corners)
+        };
         if polygon.len() < 3 {
             continue;
         }
@@ -110,7 +135,13 @@ pub fn render(scene: &TexturedScene, camera: &Pinhole, camera_from_world: &Isome
             .iter()
             .map(|c| {
                 let iz = 1.0 / c.position.z;
-                [camera.fx * c.position.x * iz + camera.cx, camera.fy * c.position.y * iz + camera.cy, iz, c.uv[0] * iz, c.uv[1] * iz]
+                [
+                    camera.fx * c.position.x * iz + camera.cx,
+                    camera.fy * c.position.y * iz + camera.cy,
+                    iz,
+                    c.uv[0] * iz,
+                    c.uv[1] * iz,
+                ]
             })
             .collect();
         for k in 1..projected.len() - 1 {
@@ -128,7 +159,11 @@ pub fn render(scene: &TexturedScene, camera: &Pinhole, camera_from_world: &Isome
     let mut depth = DepthImage::filled(camera.width, camera.height, 0.0);
     for (i, (c, iz)) in colour.iter().zip(&inverse_depth).enumerate() {
         if *iz > 0.0 {
-            image.data_mut()[i] = [c[0].round().clamp(0.0, 255.0) as u8, c[1].round().clamp(0.0, 255.0) as u8, c[2].round().clamp(0.0, 255.0) as u8];
+            image.data_mut()[i] = [
+                c[0].round().clamp(0.0, 255.0) as u8,
+                c[1].round().clamp(0.0, 255.0) as u8,
+                c[2].round().clamp(0.0, 255.0) as u8,
+            ];
             depth.data_mut()[i] = (1.0 / iz) as f32;
         }
     }
@@ -143,15 +178,37 @@ fn draw_triangle(
     colour: &mut [[f64; 3]],
     inverse_depth: &mut [f64],
 ) {
-    let edge = |a: &[f64; 5], b: &[f64; 5], x: f64, y: f64| (b[0] - a[0]) * (y - a[1]) - (b[1] - a[1]) * (x - a[0]);
+    let edge = |a: &[f64; 5], b: &[f64; 5], x: f64, y: f64| {
+        (b[0] - a[0]) * (y - a[1]) - (b[1] - a[1]) * (x - a[0])
+    };
     let area = edge(v[0], v[1], v[2][0], v[2][1]);
     if area.abs() < 1e-12 {
         return;
     }
-    let min_x = v.iter().map(|p| p[0]).fold(f64::INFINITY, f64::min).ceil().max(0.0) as usize;
-    let max_x = v.iter().map(|p| p[0]).fold(f64::NEG_INFINITY, f64::max).floor().min(w as f64 - 1.0);
-    let min_y = v.iter().map(|p| p[1]).fold(f64::INFINITY, f64::min).ceil().max(0.0) as usize;
-    let max_y = v.iter().map(|p| p[1]).fold(f64::NEG_INFINITY, f64::max).floor().min(h as f64 - 1.0);
+    let min_x = v
+        .iter()
+        .map(|p| p[0])
+        .fold(f64::INFINITY, f64::min)
+        .ceil()
+        .max(0.0) as usize;
+    let max_x = v
+        .iter()
+        .map(|p| p[0])
+        .fold(f64::NEG_INFINITY, f64::max)
+        .floor()
+        .min(w as f64 - 1.0);
+    let min_y = v
+        .iter()
+        .map(|p| p[1])
+        .fold(f64::INFINITY, f64::min)
+        .ceil()
+        .max(0.0) as usize;
+    let max_y = v
+        .iter()
+        .map(|p| p[1])
+        .fold(f64::NEG_INFINITY, f64::max)
+        .floor()
+        .min(h as f64 - 1.0);
     if max_x < 0.0 || max_y < 0.0 {
         return;
     }
@@ -188,20 +245,47 @@ mod tests {
     fn plane_scene(z: f64) -> TexturedScene {
         let texture = RgbImage::filled(4, 4, [100, 150, 200]);
         TexturedScene {
-            vertices: vec![[-1.0, -1.0, z], [1.0, -1.0, z], [1.0, 1.0, z], [-1.0, 1.0, z]],
+            vertices: vec![
+                [-1.0, -1.0, z],
+                [1.0, -1.0, z],
+                [1.0, 1.0, z],
+                [-1.0, 1.0, z],
+            ],
             triangles: vec![
-                SceneTriangle { vertices: [0, 1, 2], uvs: [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]], texture: 0, shade: 1.0 },
-                SceneTriangle { vertices: [0, 2, 3], uvs: [[0.0, 0.0], [1.0, 1.0], [0.0, 1.0]], texture: 0, shade: 1.0 },
+                SceneTriangle {
+                    vertices: [0, 1, 2],
+                    uvs: [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]],
+                    texture: 0,
+                    shade: 1.0,
+                },
+                SceneTriangle {
+                    vertices: [0, 2, 3],
+                    uvs: [[0.0, 0.0], [1.0, 1.0], [0.0, 1.0]],
+                    texture: 0,
+                    shade: 1.0,
+                },
             ],
             textures: vec![texture],
         }
     }
 
-    const CAMERA: Pinhole = Pinhole { width: 40, height: 30, fx: 20.0, fy: 20.0, cx: 19.5, cy: 14.5 };
+    const CAMERA: Pinhole = Pinhole {
+        width: 40,
+        height: 30,
+        fx: 20.0,
+        fy: 20.0,
+        cx: 19.5,
+        cy: 14.5,
+    };
 
     #[test]
     fn plane_in_front_fills_the_view_with_exact_depth() {
-        let (image, depth) = render(&plane_scene(0.5), &CAMERA, &Isometry3::identity(), [0, 0, 0]);
+        let (image, depth) = render(
+            &plane_scene(0.5),
+            &CAMERA,
+            &Isometry3::identity(),
+            [0, 0, 0],
+        );
         assert!(image.data().iter().all(|p| *p == [100, 150, 200]));
         assert!(depth.data().iter().all(|d| (*d - 0.5).abs() < 1e-6));
     }
@@ -222,7 +306,12 @@ mod tests {
         assert_eq!(image.get(20, 15), Some(&[9, 9, 9]));
         assert!((depth.get(20, 15).unwrap() - 1.0).abs() < 1e-6);
 
-        let behind = render(&plane_scene(-1.0), &CAMERA, &Isometry3::identity(), [1, 2, 3]);
+        let behind = render(
+            &plane_scene(-1.0),
+            &CAMERA,
+            &Isometry3::identity(),
+            [1, 2, 3],
+        );
         assert!(behind.0.data().iter().all(|p| *p == [1, 2, 3]));
         assert!(behind.1.data().iter().all(|d| *d == 0.0));
     }
@@ -232,10 +321,25 @@ mod tests {
         // A floor under the camera runs from behind it to far ahead.
         let texture = RgbImage::filled(2, 2, [50, 50, 50]);
         let scene = TexturedScene {
-            vertices: vec![[-5.0, 0.5, -2.0], [5.0, 0.5, -2.0], [5.0, 0.5, 10.0], [-5.0, 0.5, 10.0]],
+            vertices: vec![
+                [-5.0, 0.5, -2.0],
+                [5.0, 0.5, -2.0],
+                [5.0, 0.5, 10.0],
+                [-5.0, 0.5, 10.0],
+            ],
             triangles: vec![
-                SceneTriangle { vertices: [0, 1, 2], uvs: [[0.0; 2]; 3], texture: 0, shade: 1.0 },
-                SceneTriangle { vertices: [0, 2, 3], uvs: [[0.0; 2]; 3], texture: 0, shade: 1.0 },
+                SceneTriangle {
+                    vertices: [0, 1, 2],
+                    uvs: [[0.0; 2]; 3],
+                    texture: 0,
+                    shade: 1.0,
+                },
+                SceneTriangle {
+                    vertices: [0, 2, 3],
+                    uvs: [[0.0; 2]; 3],
+                    texture: 0,
+                    shade: 1.0,
+                },
             ],
             textures: vec![texture],
         };
@@ -252,14 +356,36 @@ mod tests {
         let mut texture = RgbImage::filled(2, 1, [0, 0, 0]);
         texture.set(1, 0, [255, 255, 255]);
         let scene = TexturedScene {
-            vertices: vec![[-1.0, -1.0, 1.0], [1.0, -1.0, 3.0], [1.0, 1.0, 3.0], [-1.0, 1.0, 1.0]],
+            vertices: vec![
+                [-1.0, -1.0, 1.0],
+                [1.0, -1.0, 3.0],
+                [1.0, 1.0, 3.0],
+                [-1.0, 1.0, 1.0],
+            ],
             triangles: vec![
-                SceneTriangle { vertices: [0, 1, 2], uvs: [[0.25, 0.5], [0.75, 0.5], [0.75, 0.5]], texture: 0, shade: 1.0 },
-                SceneTriangle { vertices: [0, 2, 3], uvs: [[0.25, 0.5], [0.75, 0.5], [0.25, 0.5]], texture: 0, shade: 1.0 },
+                SceneTriangle {
+                    vertices: [0, 1, 2],
+                    uvs: [[0.25, 0.5], [0.75, 0.5], [0.75, 0.5]],
+                    texture: 0,
+                    shade: 1.0,
+                },
+                SceneTriangle {
+                    vertices: [0, 2, 3],
+                    uvs: [[0.25, 0.5], [0.75, 0.5], [0.25, 0.5]],
+                    texture: 0,
+                    shade: 1.0,
+                },
             ],
             textures: vec![texture],
         };
-        let camera = Pinhole { width: 201, height: 3, fx: 100.0, fy: 100.0, cx: 100.0, cy: 1.0 };
+        let camera = Pinhole {
+            width: 201,
+            height: 3,
+            fx: 100.0,
+            fy: 100.0,
+            cx: 100.0,
+            cy: 1.0,
+        };
         let (image, _) = render(&scene, &camera, &Isometry3::identity(), [0, 0, 0]);
         // The plane's midpoint (0, 0, 2) projects to x = 100; u there is 0.5 → grey 127.5.
         let middle = image.get(100, 1).unwrap()[0];

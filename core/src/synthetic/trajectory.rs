@@ -19,7 +19,11 @@ pub struct TrajectoryOptions {
 
 impl Default for TrajectoryOptions {
     fn default() -> Self {
-        TrajectoryOptions { seed: 1, speed: 1.0, shake: 1.0 }
+        TrajectoryOptions {
+            seed: 1,
+            speed: 1.0,
+            shake: 1.0,
+        }
     }
 }
 
@@ -30,11 +34,25 @@ struct Tremor {
 
 impl Tremor {
     fn new(rng: &mut Pcg32) -> Self {
-        Tremor { terms: (0..4).map(|_| (rng.range(1.5, 5.0), rng.range(0.0, std::f64::consts::TAU), rng.range(0.5, 1.0))).collect() }
+        Tremor {
+            terms: (0..4)
+                .map(|_| {
+                    (
+                        rng.range(1.5, 5.0),
+                        rng.range(0.0, std::f64::consts::TAU),
+                        rng.range(0.5, 1.0),
+                    )
+                })
+                .collect(),
+        }
     }
     fn at(&self, t: f64) -> f64 {
         let norm: f64 = self.terms.iter().map(|(_, _, a)| a).sum();
-        self.terms.iter().map(|(f, p, a)| a * (std::f64::consts::TAU * f * t + p).sin()).sum::<f64>() / norm
+        self.terms
+            .iter()
+            .map(|(f, p, a)| a * (std::f64::consts::TAU * f * t + p).sin())
+            .sum::<f64>()
+            / norm
     }
 }
 
@@ -46,11 +64,19 @@ pub fn look_at(eye: Point3<f64>, target: Point3<f64>, roll: f64) -> Isometry3<f6
     let down = forward.cross(&right);
     let rotation = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[right, down, forward]));
     let rolled = rotation * Rotation3::from_axis_angle(&Vector3::z_axis(), roll);
-    Isometry3::from_parts(Translation3::from(eye.coords), UnitQuaternion::from_rotation_matrix(&rolled))
+    Isometry3::from_parts(
+        Translation3::from(eye.coords),
+        UnitQuaternion::from_rotation_matrix(&rolled),
+    )
 }
 
 /// world_from_camera for each of `frames` frames at `fps`.
-pub fn hand_held(frames: usize, fps: f64, centre: [f64; 3], options: &TrajectoryOptions) -> Vec<Isometry3<f64>> {
+pub fn hand_held(
+    frames: usize,
+    fps: f64,
+    centre: [f64; 3],
+    options: &TrajectoryOptions,
+) -> Vec<Isometry3<f64>> {
     let mut rng = Pcg32::new(options.seed, 0x7a11);
     let shake: Vec<Tremor> = (0..6).map(|_| Tremor::new(&mut rng)).collect();
     let centre = Point3::from(centre);
@@ -63,10 +89,20 @@ pub fn hand_held(frames: usize, fps: f64, centre: [f64; 3], options: &Trajectory
             let azimuth = options.speed * (-0.5 + 1.0 * s + 0.08 * (tau * 1.3 * s).sin());
             let elevation = 0.55 + 0.12 * (tau * 1.1 * s + 0.8).sin();
             let distance = 0.72 + 0.08 * (tau * 0.9 * s + 0.3).sin();
-            let direction = Vector3::new(azimuth.sin() * elevation.cos(), -azimuth.cos() * elevation.cos(), elevation.sin());
+            let direction = Vector3::new(
+                azimuth.sin() * elevation.cos(),
+                -azimuth.cos() * elevation.cos(),
+                elevation.sin(),
+            );
             let tremor = |k: usize| shake[k].at(t) * options.shake;
-            let eye = centre + direction * distance + Vector3::new(tremor(0), tremor(1), tremor(2)) * 0.002;
-            let gaze = Vector3::new(0.06 * (tau * 0.7 * s).sin(), 0.0, 0.03 * (tau * 1.7 * s + 1.0).sin());
+            let eye = centre
+                + direction * distance
+                + Vector3::new(tremor(0), tremor(1), tremor(2)) * 0.002;
+            let gaze = Vector3::new(
+                0.06 * (tau * 0.7 * s).sin(),
+                0.0,
+                0.03 * (tau * 1.7 * s + 1.0).sin(),
+            );
             let target = centre + gaze + Vector3::new(tremor(3), 0.0, tremor(4)) * 0.004;
             let roll = 0.03 * (tau * 0.6 * s).sin() + tremor(5) * 0.005;
             look_at(eye, target, roll)
@@ -93,7 +129,10 @@ mod tests {
         let a = hand_held(300, 30.0, [0.0, 0.05, 0.15], &options);
         assert_eq!(a, hand_held(300, 30.0, [0.0, 0.05, 0.15], &options));
         let step = |i: usize| (a[i + 1].translation.vector - a[i].translation.vector).norm();
-        assert!((0..299).all(|i| step(i) < 0.01), "jumps of a centimetre per frame");
+        assert!(
+            (0..299).all(|i| step(i) < 0.01),
+            "jumps of a centimetre per frame"
+        );
         // Enough baseline in the first 20 frames to initialise a monocular map.
         assert!((a[20].translation.vector - a[0].translation.vector).norm() > 0.03);
     }

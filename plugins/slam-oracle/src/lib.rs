@@ -109,11 +109,16 @@ impl Plugin for Oracle {
         ];
         for (name, value) in positive {
             if !(value.is_finite() && value > 0.0) {
-                return Err(PluginError::config(format!("{name} = {value} must be a positive number")));
+                return Err(PluginError::config(format!(
+                    "{name} = {value} must be a positive number"
+                )));
             }
         }
         if options.max_depth_m <= options.min_depth_m {
-            return Err(PluginError::config(format!("max_depth_m = {} must exceed min_depth_m = {}", options.max_depth_m, options.min_depth_m)));
+            return Err(PluginError::config(format!(
+                "max_depth_m = {} must exceed min_depth_m = {}",
+                options.max_depth_m, options.min_depth_m
+            )));
         }
         if options.depth_step_px == 0 {
             return Err(PluginError::config("depth_step_px must be at least 1"));
@@ -148,47 +153,81 @@ const PATCH: usize = 8;
 
 impl Oracle {
     fn camera(&self) -> Result<Camera, PluginError> {
-        self.camera.ok_or_else(|| PluginError::input("track was called before start"))
+        self.camera
+            .ok_or_else(|| PluginError::input("track was called before start"))
     }
 
     fn needs_keyframe(&self, world_from_camera: &Isometry3<f64>) -> bool {
         self.keyframes.iter().all(|k| {
             let world_from_keyframe = k.camera_from_world.inverse();
-            let translation = (world_from_keyframe.translation.vector - world_from_camera.translation.vector).norm();
-            let rotation = world_from_keyframe.rotation.angle_to(&world_from_camera.rotation).to_degrees();
-            translation > self.options.keyframe_translation_m || rotation > self.options.keyframe_rotation_deg
+            let translation = (world_from_keyframe.translation.vector
+                - world_from_camera.translation.vector)
+                .norm();
+            let rotation = world_from_keyframe
+                .rotation
+                .angle_to(&world_from_camera.rotation)
+                .to_degrees();
+            translation > self.options.keyframe_translation_m
+                || rotation > self.options.keyframe_rotation_deg
         })
     }
 
     /// Where `keyframe` sees `point`, if it projects inside its image with room for a patch.
-    fn predict(camera: &Camera, stored: &Stored, position: &[f64; 3]) -> Option<(Point2<f64>, f64)> {
+    fn predict(
+        camera: &Camera,
+        stored: &Stored,
+        position: &[f64; 3],
+    ) -> Option<(Point2<f64>, f64)> {
         let in_camera = stored.camera_from_world * Point3::from(*position);
         let pixel = camera.project(&in_camera.coords)?;
         let margin = PATCH as f64;
-        let inside = pixel.x >= margin && pixel.y >= margin && pixel.x < f64::from(camera.width) - margin && pixel.y < f64::from(camera.height) - margin;
+        let inside = pixel.x >= margin
+            && pixel.y >= margin
+            && pixel.x < f64::from(camera.width) - margin
+            && pixel.y < f64::from(camera.height) - margin;
         inside.then_some((pixel, in_camera.z))
     }
 
     /// Depth datasets: does the keyframe's depth agree with the point there?
     fn depth_agrees(&self, stored: &Stored, pixel: Point2<f64>, z: f64) -> bool {
-        let Some(depth) = &stored.depth else { return false };
-        let Some(&measured) = depth.get(pixel.x.round() as u32, pixel.y.round() as u32) else { return false };
-        measured > 0.0 && (f64::from(measured) - z).abs() <= self.options.depth_tolerance * z + 0.002
+        let Some(depth) = &stored.depth else {
+            return false;
+        };
+        let Some(&measured) = depth.get(pixel.x.round() as u32, pixel.y.round() as u32) else {
+            return false;
+        };
+        measured > 0.0
+            && (f64::from(measured) - z).abs() <= self.options.depth_tolerance * z + 0.002
     }
 
     /// Triangulation datasets: find the point in a keyframe by patch search near its
     /// prediction, with the patch of the keyframe that made it.
-    fn find_by_patch(&self, camera: &Camera, point: &MapPoint, stored: &Stored, predicted: Point2<f64>) -> Option<Point2<f64>> {
+    fn find_by_patch(
+        &self,
+        camera: &Camera,
+        point: &MapPoint,
+        stored: &Stored,
+        predicted: Point2<f64>,
+    ) -> Option<Point2<f64>> {
         let first = point.observations.first()?;
-        let source = self.keyframes.iter().find(|k| k.keyframe.id == first.keyframe_id)?;
+        let source = self
+            .keyframes
+            .iter()
+            .find(|k| k.keyframe.id == first.keyframe_id)?;
         let reference = Patch::sample(&source.gray, first.pixel[0], first.pixel[1], PATCH)?;
         let (found, score) = epipolar::refine(&reference, &stored.gray, predicted, PATCH)?;
         let per_sample = score / (PATCH * PATCH) as f64;
         let _ = camera;
-        (per_sample < EpipolarOptions::default().max_score_per_sample && (found - predicted).norm() <= self.options.max_reprojection_px).then_some(found)
+        (per_sample < EpipolarOptions::default().max_score_per_sample
+            && (found - predicted).norm() <= self.options.max_reprojection_px)
+            .then_some(found)
     }
 
-    fn add_keyframe(&mut self, frame: &Frame, world_from_camera: Isometry3<f64>) -> Result<(), PluginError> {
+    fn add_keyframe(
+        &mut self,
+        frame: &Frame,
+        world_from_camera: Isometry3<f64>,
+    ) -> Result<(), PluginError> {
         let camera = self.camera()?;
         self.revision += 1;
         let keyframe = Keyframe {
@@ -199,7 +238,12 @@ impl Oracle {
             image: RArc::new(frame.image.clone()),
             revision: self.revision,
         };
-        let stored = Stored { keyframe, gray: frame.image.to_gray(), depth: frame.depth.clone().into_option(), camera_from_world: world_from_camera.inverse() };
+        let stored = Stored {
+            keyframe,
+            gray: frame.image.to_gray(),
+            depth: frame.depth.clone().into_option(),
+            camera_from_world: world_from_camera.inverse(),
+        };
         let revision = self.revision;
         let keyframe_id = stored.keyframe.id;
 
@@ -207,7 +251,9 @@ impl Oracle {
         let mut occupied = std::collections::HashSet::new();
         let cell = self.options.depth_step_px.max(4);
         for i in 0..self.points.len() {
-            let Some((pixel, z)) = Self::predict(&camera, &stored, &self.points[i].position) else { continue };
+            let Some((pixel, z)) = Self::predict(&camera, &stored, &self.points[i].position) else {
+                continue;
+            };
             let found = if stored.depth.is_some() {
                 self.depth_agrees(&stored, pixel, z).then_some(pixel)
             } else {
@@ -216,7 +262,10 @@ impl Oracle {
             let point = &mut self.points[i];
             match found {
                 Some(p) => {
-                    point.observations.push(Observation { keyframe_id, pixel: [p.x, p.y] });
+                    point.observations.push(Observation {
+                        keyframe_id,
+                        pixel: [p.x, p.y],
+                    });
                     point.inliers += 1;
                     point.revision = revision;
                     occupied.insert((p.x as u32 / cell, p.y as u32 / cell));
@@ -233,23 +282,37 @@ impl Oracle {
         Ok(())
     }
 
-    fn map_from_depth(&mut self, camera: &Camera, occupied: &std::collections::HashSet<(u32, u32)>, time: f64) -> Result<(), PluginError> {
-        let Some(newest) = self.keyframes.last() else { return Ok(()) };
-        let depth = newest.depth.as_ref().ok_or_else(|| PluginError::input("a depth frame without depth"))?;
+    fn map_from_depth(
+        &mut self,
+        camera: &Camera,
+        occupied: &std::collections::HashSet<(u32, u32)>,
+        time: f64,
+    ) -> Result<(), PluginError> {
+        let Some(newest) = self.keyframes.last() else {
+            return Ok(());
+        };
+        let depth = newest
+            .depth
+            .as_ref()
+            .ok_or_else(|| PluginError::input("a depth frame without depth"))?;
         let step = self.options.depth_step_px;
         let cell = step.max(4);
         let world_from_camera = newest.camera_from_world.inverse();
         let mut new_points = Vec::new();
         for y in (step / 2..camera.height).step_by(step as usize) {
             for x in (step / 2..camera.width).step_by(step as usize) {
-                if occupied.contains(&(x / cell, y / cell)) || gradient(&newest.gray, x, y) < self.options.min_gradient {
+                if occupied.contains(&(x / cell, y / cell))
+                    || gradient(&newest.gray, x, y) < self.options.min_gradient
+                {
                     continue;
                 }
                 let Some(&z) = depth.get(x, y) else { continue };
                 if z <= 0.0 {
                     continue;
                 }
-                let Some(ray) = camera.unproject(&Point2::new(f64::from(x), f64::from(y))) else { continue };
+                let Some(ray) = camera.unproject(&Point2::new(f64::from(x), f64::from(y))) else {
+                    continue;
+                };
                 let position = world_from_camera * Point3::from(ray * f64::from(z));
                 let colour = *newest.keyframe.image.get(x, y).unwrap_or(&[0, 0, 0]);
                 new_points.push((position, colour, Point2::new(f64::from(x), f64::from(y))));
@@ -261,12 +324,18 @@ impl Oracle {
             let mut observations = Vec::new();
             for stored in &self.keyframes {
                 if stored.keyframe.id == newest_id {
-                    observations.push(Observation { keyframe_id: newest_id, pixel: [pixel.x, pixel.y] });
+                    observations.push(Observation {
+                        keyframe_id: newest_id,
+                        pixel: [pixel.x, pixel.y],
+                    });
                     continue;
                 }
                 if let Some((p, z)) = Self::predict(camera, stored, &position) {
                     if self.depth_agrees(stored, p, z) {
-                        observations.push(Observation { keyframe_id: stored.keyframe.id, pixel: [p.x, p.y] });
+                        observations.push(Observation {
+                            keyframe_id: stored.keyframe.id,
+                            pixel: [p.x, p.y],
+                        });
                     }
                 }
             }
@@ -276,57 +345,129 @@ impl Oracle {
         Ok(())
     }
 
-    fn map_by_triangulation(&mut self, camera: &Camera, occupied: &std::collections::HashSet<(u32, u32)>, time: f64) {
-        let Some(newest) = self.keyframes.last() else { return };
+    fn map_by_triangulation(
+        &mut self,
+        camera: &Camera,
+        occupied: &std::collections::HashSet<(u32, u32)>,
+        time: f64,
+    ) {
+        let Some(newest) = self.keyframes.last() else {
+            return;
+        };
         let corners = fast::detect(&newest.gray, self.options.fast_threshold);
-        let corners = fast::spread(&corners, camera.width, camera.height, 16, self.options.corners_per_cell);
+        let corners = fast::spread(
+            &corners,
+            camera.width,
+            camera.height,
+            16,
+            self.options.corners_per_cell,
+        );
         let cell = self.options.depth_step_px.max(4);
-        let search = EpipolarOptions { min_depth: self.options.min_depth_m, max_depth: self.options.max_depth_m, patch_size: PATCH, ..Default::default() };
+        let search = EpipolarOptions {
+            min_depth: self.options.min_depth_m,
+            max_depth: self.options.max_depth_m,
+            patch_size: PATCH,
+            ..Default::default()
+        };
         let newest_index = self.keyframes.len() - 1;
         let mut made = Vec::new();
         for corner in corners {
-            if occupied.contains(&(corner.x / cell, corner.y / cell)) || gradient(&newest.gray, corner.x, corner.y) < self.options.min_gradient {
+            if occupied.contains(&(corner.x / cell, corner.y / cell))
+                || gradient(&newest.gray, corner.x, corner.y) < self.options.min_gradient
+            {
                 continue;
             }
             let source_pixel = Point2::new(f64::from(corner.x), f64::from(corner.y));
             let world_from_source = newest.camera_from_world.inverse();
-            let Some(ray_source) = camera.unproject(&source_pixel) else { continue };
+            let Some(ray_source) = camera.unproject(&source_pixel) else {
+                continue;
+            };
             for other_index in (0..newest_index).rev().take(self.options.match_neighbours) {
                 let other = &self.keyframes[other_index];
                 let target_from_source = other.camera_from_world * world_from_source;
-                let Some(found) = epipolar::search(&newest.gray, camera, source_pixel, &other.gray, camera, &target_from_source, &search) else { continue };
-                let Some(ray_other) = camera.unproject(&found.pixel) else { continue };
+                let Some(found) = epipolar::search(
+                    &newest.gray,
+                    camera,
+                    source_pixel,
+                    &other.gray,
+                    camera,
+                    &target_from_source,
+                    &search,
+                ) else {
+                    continue;
+                };
+                let Some(ray_other) = camera.unproject(&found.pixel) else {
+                    continue;
+                };
                 let world_from_other = other.camera_from_world.inverse();
                 let centre_source = Point3::from(world_from_source.translation.vector);
                 let centre_other = Point3::from(world_from_other.translation.vector);
-                let Some(t) = triangulate::midpoint(&centre_source, &(world_from_source.rotation * ray_source), &centre_other, &(world_from_other.rotation * ray_other)) else { continue };
+                let Some(t) = triangulate::midpoint(
+                    &centre_source,
+                    &(world_from_source.rotation * ray_source),
+                    &centre_other,
+                    &(world_from_other.rotation * ray_other),
+                ) else {
+                    continue;
+                };
                 if t.parallax_deg < self.options.min_parallax_deg {
                     continue;
                 }
                 let position: [f64; 3] = t.point.coords.into();
-                let reprojects = |stored: &Stored, measured: Point2<f64>| Self::predict(camera, stored, &position).is_some_and(|(p, _)| (p - measured).norm() <= self.options.max_reprojection_px);
+                let reprojects = |stored: &Stored, measured: Point2<f64>| {
+                    Self::predict(camera, stored, &position).is_some_and(|(p, _)| {
+                        (p - measured).norm() <= self.options.max_reprojection_px
+                    })
+                };
                 if !reprojects(newest, source_pixel) || !reprojects(other, found.pixel) {
                     continue;
                 }
-                let colour = *newest.keyframe.image.get(corner.x, corner.y).unwrap_or(&[0, 0, 0]);
-                made.push((position, colour, vec![
-                    Observation { keyframe_id: other.keyframe.id, pixel: [found.pixel.x, found.pixel.y] },
-                    Observation { keyframe_id: newest.keyframe.id, pixel: [source_pixel.x, source_pixel.y] },
-                ], other_index));
+                let colour = *newest
+                    .keyframe
+                    .image
+                    .get(corner.x, corner.y)
+                    .unwrap_or(&[0, 0, 0]);
+                made.push((
+                    position,
+                    colour,
+                    vec![
+                        Observation {
+                            keyframe_id: other.keyframe.id,
+                            pixel: [found.pixel.x, found.pixel.y],
+                        },
+                        Observation {
+                            keyframe_id: newest.keyframe.id,
+                            pixel: [source_pixel.x, source_pixel.y],
+                        },
+                    ],
+                    other_index,
+                ));
                 break;
             }
         }
         // Each new point is then looked for in the remaining keyframes.
         for (position, colour, mut observations, matched_index) in made {
             let newest_id = self.keyframes[newest_index].keyframe.id;
-            let probe = MapPoint { id: 0, position, colour, observations: vec![observations[1]].into(), inliers: 0, outliers: 0, created_at: time, revision: 0 };
+            let probe = MapPoint {
+                id: 0,
+                position,
+                colour,
+                observations: vec![observations[1]].into(),
+                inliers: 0,
+                outliers: 0,
+                created_at: time,
+                revision: 0,
+            };
             for (index, stored) in self.keyframes.iter().enumerate() {
                 if index == newest_index || index == matched_index {
                     continue;
                 }
                 if let Some((predicted, _)) = Self::predict(camera, stored, &position) {
                     if let Some(found) = self.find_by_patch(camera, &probe, stored, predicted) {
-                        observations.push(Observation { keyframe_id: stored.keyframe.id, pixel: [found.x, found.y] });
+                        observations.push(Observation {
+                            keyframe_id: stored.keyframe.id,
+                            pixel: [found.x, found.y],
+                        });
                     }
                 }
             }
@@ -336,16 +477,33 @@ impl Oracle {
         }
     }
 
-    fn push_point(&mut self, position: [f64; 3], colour: [u8; 3], observations: Vec<Observation>, time: f64) {
+    fn push_point(
+        &mut self,
+        position: [f64; 3],
+        colour: [u8; 3],
+        observations: Vec<Observation>,
+        time: f64,
+    ) {
         let id = self.points.len() as u64;
         let inliers = observations.len() as u32;
-        self.points.push(MapPoint { id, position, colour, observations: observations.into(), inliers, outliers: 0, created_at: time, revision: self.revision });
+        self.points.push(MapPoint {
+            id,
+            position,
+            colour,
+            observations: observations.into(),
+            inliers,
+            outliers: 0,
+            created_at: time,
+            revision: self.revision,
+        });
     }
 }
 
 impl SlamBackend for Oracle {
     fn start(&mut self, camera: &Camera) -> Result<(), PluginError> {
-        camera.validate().map_err(|e| PluginError::input(e.to_string()))?;
+        camera
+            .validate()
+            .map_err(|e| PluginError::input(e.to_string()))?;
         self.camera = Some(*camera);
         Ok(())
     }
@@ -354,22 +512,46 @@ impl SlamBackend for Oracle {
         self.frames += 1;
         self.has_depth |= frame.depth.is_some();
         let Some(ground_truth) = frame.ground_truth.into_option() else {
-            let state = if self.keyframes.is_empty() { TrackingState::Initialising } else { TrackingState::Lost };
-            return Ok(TrackOutput { state, world_from_camera: ROption::RNone, keyframe_added: false, relocalised: false });
+            let state = if self.keyframes.is_empty() {
+                TrackingState::Initialising
+            } else {
+                TrackingState::Lost
+            };
+            return Ok(TrackOutput {
+                state,
+                world_from_camera: ROption::RNone,
+                keyframe_added: false,
+                relocalised: false,
+            });
         };
         if !ground_truth.is_valid() {
-            return Err(PluginError::input(format!("frame {}: the ground-truth pose is not finite", frame.index)));
+            return Err(PluginError::input(format!(
+                "frame {}: the ground-truth pose is not finite",
+                frame.index
+            )));
         }
         self.frames_with_ground_truth += 1;
         let world_from_camera = ground_truth.to_isometry();
         let first = *self.first_pose.get_or_insert(world_from_camera);
-        self.max_translation = self.max_translation.max((world_from_camera.translation.vector - first.translation.vector).norm());
-        self.max_rotation_deg = self.max_rotation_deg.max(world_from_camera.rotation.angle_to(&first.rotation).to_degrees());
+        self.max_translation = self
+            .max_translation
+            .max((world_from_camera.translation.vector - first.translation.vector).norm());
+        self.max_rotation_deg = self.max_rotation_deg.max(
+            world_from_camera
+                .rotation
+                .angle_to(&first.rotation)
+                .to_degrees(),
+        );
         let keyframe_added = self.needs_keyframe(&world_from_camera);
         if keyframe_added {
             self.add_keyframe(frame, world_from_camera)?;
         }
-        Ok(TrackOutput { state: TrackingState::Good, world_from_camera: ROption::RSome(ground_truth), keyframe_added, relocalised: false })
+        Ok(TrackOutput {
+            state: TrackingState::Good,
+            world_from_camera: ROption::RSome(ground_truth),
+            keyframe_added,
+            relocalised: false,
+        })
     }
 
     fn command(&mut self, command: SlamCommand) -> Result<(), PluginError> {
@@ -391,7 +573,12 @@ impl SlamBackend for Oracle {
                 self.frames_with_ground_truth, self.max_translation, self.max_rotation_deg, self.options.keyframe_translation_m, self.options.keyframe_rotation_deg
             )));
         }
-        let points: Vec<MapPoint> = self.points.iter().filter(|p| p.observations.len() >= if self.has_depth { 1 } else { 2 }).cloned().collect();
+        let points: Vec<MapPoint> = self
+            .points
+            .iter()
+            .filter(|p| p.observations.len() >= if self.has_depth { 1 } else { 2 })
+            .cloned()
+            .collect();
         Ok(SceneMap {
             revision: self.revision,
             keyframes: self.keyframes.iter().map(|k| k.keyframe.clone()).collect(),

@@ -1,0 +1,504 @@
+//! `remar compare`: every combination of the listed backends on every listed dataset, one
+//! report side by side. A combination that fails is a row with its error, not the end of
+//! the comparison. `--shard i/n` runs every n-th combination, so a batch scheduler can
+//! spread the matrix; `remar compare merge` joins the shards' reports.
+use std::{
+    collections::BTreeMap,
+    path::{Path, PathBuf},
+    time::Instant,
+};
+
+use anyhow::{bail, Context};
+use remar_core::{formats, roles::Role};
+use serde::{Deserialize, Serialize};
+
+use crate::{
+    config::{self, Source},
+    loader::Registry,
+    pipeline::{self, RunOptions},
+    report::Report,
+};
+
+pub const FORMAT: &str = "remar-compare/1";
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawCompare {
+    datasets: Vec<toml::Table>,
+    #[serde(default)]
+    matrix: Matrix,
+    slam: Option<toml::Table>,
+    reconstruction: Option<toml::Table>,
+    ibr: Option<toml::Table>,
+    display: Option<toml::Table>,
+    instructions: Option<toml::Table>,
+    output: Option<toml::Table>,
+}
+
+#[derive(Debug, Default, Deserialize, Serialize, Clone, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Matrix {
+    #[serde(default)]
+    pub slam: Vec<String>,
+    #[serde(default)]
+    pub reconstruction: Vec<String>,
+    #[serde(default)]
+    pub ibr: Vec<String>,
+    #[serde(default)]
+    pub display: Vec<String>,
+}
+
+/// One cell of the matrix: a dataset and a plugin per role.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Combination {
+    pub index: usize,
+    pub dataset: String,
+    pub slam: Option<String>,
+    pub reconstruction: Option<String>,
+    pub ibr: Option<String>,
+    pub display: Option<String>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Row {
+    #[serde(flatten)]
+    pub combination: Combination,
+    pub status: String,
+    pub errors: Vec<String>,
+    pub frames: Option<usize>,
+    pub tracked_fraction: Option<f64>,
+    pub keyframes: Option<usize>,
+    pub points: Option<usize>,
+    pub ate_rmse_m: Option<f64>,
+    pub ate_static_m: Option<f64>,
+    pub rot_rmse_deg: Option<f64>,
+    pub reprojection_median_px: Option<f64>,
+    pub track_ms_median: Option<f64>,
+    pub mesh_triangles: Option<usize>,
+    pub wall_ms: f64,
+    pub run_dir: String,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct CompareReport {
+    pub format: String,
+    /// Identifies the comparison, so shards of different configs are not merged.
+    pub config_digest: String,
+    pub combinations: usize,
+    pub shards: Vec<String>,
+    pub rows: Vec<Row>,
+}
+
+fn digest(text: &str) -> String {
+    // FNV-1a: enough to tell configs apart, stable across machines.
+    let mut hash: u64 = 0xcbf29ce484222325;
+    for byte in text.bytes() {
+        hash ^= u64::from(byte);
+        hash = hash.wrapping_mul(0x100000001b3);
+    }
+    format!("{hash:016x}")
+}
+
+/// Parses `i/n` (1 ≤ i ≤ n).
+pub fn parse_shard(text: &str) -> anyhow::Result<(usize, usize)> {
+    let (i, n) = text
+        .split_once('/')
+        .with_context(|| format!("--shard {text}: expected i/n, e.g. 2/8"))?;
+    let (i, n): (usize, usize) = (
+        i.trim().parse().context("--shard: i is not a number")?,
+        n.trim().parse().context("--shard: n is not a number")?,
+    );
+    if n == 0 || i == 0 || i > n {
+        bail!("--shard {text}: need 1 ≤ i ≤ n");
+    }
+    Ok((i, n))
+}
+
+struct Plan {
+    combinations: Vec<(Combination, String)>,
+    digest: String,
+}
+
+fn dataset_label(table: &toml::Table) -> String {
+    let kind = table.get("kind").and_then(|k| k.as_str()).unwrap_or("?");
+    match table.get("path").and_then(|p| p.as_str()) {
+        Some(path) => format!(
+            "{kind}:{}",
+            Path::new(path)
+                .file_name()
+                .map(|n| n.to_string_lossy().to_string())
+                .unwrap_or_default()
+        ),
+        None => kind.to_string(),
+    }
+}
+
+fn plan(text: &str, origin: &str) -> anyhow::Result<Plan> {
+    let raw: RawCompare = toml::from_str(text)
+        .map_err(|e| anyhow::anyhow!("{origin}: {}", e.to_string().trim_end()))?;
+    if raw.datasets.is_empty() {
+        bail!("{origin}: no [[datasets]]; list at least one");
+    }
+    let lists: Vec<(Role, Vec<Option<String>>)> = [
+        (Role::Slam, &raw.matrix.slam),
+        (Role::Reconstruction, &raw.matrix.reconstruction),
+        (Role::Ibr, &raw.matrix.ibr),
+        (Role::Display, &raw.matrix.display),
+    ]
+    .into_iter()
+    .map(|(role, ids)| {
+        (
+            role,
+            if ids.is_empty() {
+                vec![None]
+            } else {
+                ids.iter().map(|i| Some(i.clone())).collect()
+            },
+        )
+    })
+    .collect();
+    let mut combinations = Vec::new();
+    for dataset in &raw.datasets {
+        let mut partial: Vec<BTreeMap<Role, Option<String>>> = vec![BTreeMap::new()];
+        for (role, ids) in &lists {
+            partial = partial
+                .into_iter()
+                .flat_map(|p| {
+                    ids.iter().map(move |id| {
+                        let mut q = p.clone();
+                        q.insert(*role, id.clone());
+                        q
+                    })
+                })
+                .collect();
+        }
+        for choice in partial {
+            let mut doc = toml::Table::new();
+            doc.insert("dataset".into(), toml::Value::Table(dataset.clone()));
+            let mut pipeline_table = toml::Table::new();
+            for role in Role::ALL {
+                pipeline_table.insert(
+                    role.key().into(),
+                    toml::Value::String(
+                        choice
+                            .get(&role)
+                            .cloned()
+                            .flatten()
+                            .unwrap_or_else(|| "none".into()),
+                    ),
+                );
+            }
+            doc.insert("pipeline".into(), toml::Value::Table(pipeline_table));
+            for (key, table) in [
+                ("slam", &raw.slam),
+                ("reconstruction", &raw.reconstruction),
+                ("ibr", &raw.ibr),
+                ("display", &raw.display),
+                ("instructions", &raw.instructions),
+            ] {
+                if let Some(table) = table {
+                    doc.insert(key.into(), toml::Value::Table(table.clone()));
+                }
+            }
+            let index = combinations.len();
+            let combination = Combination {
+                index,
+                dataset: dataset_label(dataset),
+                slam: choice.get(&Role::Slam).cloned().flatten(),
+                reconstruction: choice.get(&Role::Reconstruction).cloned().flatten(),
+                ibr: choice.get(&Role::Ibr).cloned().flatten(),
+                display: choice.get(&Role::Display).cloned().flatten(),
+            };
+            combinations.push((combination, toml::to_string(&doc)?));
+        }
+    }
+    let _ = raw.output;
+    Ok(Plan {
+        combinations,
+        digest: digest(text),
+    })
+}
+
+fn row_from_report(combination: Combination, report: &Report, wall_ms: f64, run_dir: &Path) -> Row {
+    let slam = report.slam.as_ref();
+    let trajectory = report.trajectory.as_ref();
+    Row {
+        combination,
+        status: if report.errors.is_empty() {
+            "ok".into()
+        } else {
+            "failed".into()
+        },
+        errors: report
+            .errors
+            .iter()
+            .map(|e| format!("{}: {}", e.stage, e.message))
+            .collect(),
+        frames: Some(report.dataset.frames),
+        tracked_fraction: slam.map(|s| s.tracked_fraction),
+        keyframes: slam.map(|s| s.keyframes),
+        points: slam.map(|s| s.points),
+        ate_rmse_m: trajectory.map(|t| t.ate_rmse_m),
+        ate_static_m: trajectory.map(|t| t.ate_static_m),
+        rot_rmse_deg: trajectory.map(|t| t.rot_rmse_deg),
+        reprojection_median_px: slam.and_then(|s| s.reprojection_px).map(|r| r.median),
+        track_ms_median: slam.map(|s| s.track_ms.median),
+        mesh_triangles: report.mesh.as_ref().map(|m| m.triangles),
+        wall_ms,
+        run_dir: run_dir.display().to_string(),
+    }
+}
+
+fn failed_row(combination: Combination, error: String, wall_ms: f64, run_dir: &Path) -> Row {
+    Row {
+        combination,
+        status: "failed".into(),
+        errors: vec![error],
+        frames: None,
+        tracked_fraction: None,
+        keyframes: None,
+        points: None,
+        ate_rmse_m: None,
+        ate_static_m: None,
+        rot_rmse_deg: None,
+        reprojection_median_px: None,
+        track_ms_median: None,
+        mesh_triangles: None,
+        wall_ms,
+        run_dir: run_dir.display().to_string(),
+    }
+}
+
+/// Runs this shard's combinations and writes the report into `out`.
+pub fn run(
+    config_path: &Path,
+    shard: (usize, usize),
+    out: &Path,
+    registry: &Registry,
+    quiet: bool,
+) -> anyhow::Result<CompareReport> {
+    let text = std::fs::read_to_string(config_path)
+        .with_context(|| format!("cannot read compare config {}", config_path.display()))?;
+    let origin = config_path.display().to_string();
+    let plan = plan(&text, &origin)?;
+    let base_dir = config_path
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_default();
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let (i, n) = shard;
+    let mut rows = Vec::new();
+    for (combination, run_text) in plan
+        .combinations
+        .iter()
+        .filter(|(c, _)| c.index % n == i - 1)
+    {
+        let run_dir = out.join("runs").join(format!("{:03}", combination.index));
+        if !quiet {
+            eprintln!(
+                "[{}/{}] {} slam={} reconstruction={}",
+                combination.index + 1,
+                plan.combinations.len(),
+                combination.dataset,
+                combination.slam.as_deref().unwrap_or("-"),
+                combination.reconstruction.as_deref().unwrap_or("-")
+            );
+        }
+        let start = Instant::now();
+        let source = Source {
+            text: run_text.clone(),
+            origin: format!("{origin} (combination {})", combination.index),
+            base_dir: base_dir.clone(),
+        };
+        let outcome = config::resolve(&source, &[], registry)
+            .map_err(anyhow::Error::from)
+            .and_then(|config| {
+                pipeline::run(
+                    &config,
+                    registry,
+                    &RunOptions {
+                        output_dir: run_dir.clone(),
+                        quiet: true,
+                    },
+                )
+            });
+        let wall_ms = start.elapsed().as_secs_f64() * 1000.0;
+        rows.push(match outcome {
+            Ok(outcome) => row_from_report(combination.clone(), &outcome.report, wall_ms, &run_dir),
+            Err(e) => failed_row(combination.clone(), format!("{e:#}"), wall_ms, &run_dir),
+        });
+    }
+    let report = CompareReport {
+        format: FORMAT.into(),
+        config_digest: plan.digest,
+        combinations: plan.combinations.len(),
+        shards: vec![format!("{i}/{n}")],
+        rows,
+    };
+    write(&report, out)?;
+    Ok(report)
+}
+
+/// Joins shard reports (each folder holding a `compare.json`) into one.
+pub fn merge(dirs: &[PathBuf], out: &Path) -> anyhow::Result<CompareReport> {
+    let mut merged: Option<CompareReport> = None;
+    for dir in dirs {
+        let file = dir.join("compare.json");
+        let text = std::fs::read_to_string(&file)
+            .with_context(|| format!("cannot read {}", file.display()))?;
+        let part: CompareReport = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a {FORMAT} report", file.display()))?;
+        if part.format != FORMAT {
+            bail!("{}: format {} is not {FORMAT}", file.display(), part.format);
+        }
+        match &mut merged {
+            None => merged = Some(part),
+            Some(m) => {
+                if m.config_digest != part.config_digest || m.combinations != part.combinations {
+                    bail!(
+                        "{}: comes from another compare config (digest {} vs {})",
+                        file.display(),
+                        part.config_digest,
+                        m.config_digest
+                    );
+                }
+                for row in part.rows {
+                    if m.rows
+                        .iter()
+                        .any(|r| r.combination.index == row.combination.index)
+                    {
+                        bail!(
+                            "{}: combination {} is in two shards",
+                            file.display(),
+                            row.combination.index
+                        );
+                    }
+                    m.rows.push(row);
+                }
+                m.shards.extend(part.shards);
+            }
+        }
+    }
+    let mut merged = merged.context("no folders to merge")?;
+    merged.rows.sort_by_key(|r| r.combination.index);
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    write(&merged, out)?;
+    Ok(merged)
+}
+
+fn cell<T: std::fmt::Display>(value: Option<T>) -> String {
+    value.map(|v| v.to_string()).unwrap_or_else(|| "—".into())
+}
+
+fn fmt(value: Option<f64>, digits: usize) -> String {
+    value
+        .map(|v| format!("{v:.digits$}"))
+        .unwrap_or_else(|| "—".into())
+}
+
+fn write(report: &CompareReport, out: &Path) -> anyhow::Result<()> {
+    let json = serde_json::to_string_pretty(report)? + "\n";
+    formats::write_text(&out.join("compare.json"), &json)
+        .with_context(|| format!("cannot write {}", out.join("compare.json").display()))?;
+
+    let header = "index,dataset,slam,reconstruction,ibr,display,status,frames,tracked_fraction,keyframes,points,ate_rmse_m,ate_static_m,rot_rmse_deg,reprojection_median_px,track_ms_median,mesh_triangles,wall_ms,errors";
+    let mut csv = String::from(header) + "\n";
+    for r in &report.rows {
+        let c = &r.combination;
+        let quote = |s: &str| format!("\"{}\"", s.replace('"', "\"\""));
+        let opt = |v: &Option<String>| v.clone().unwrap_or_default();
+        csv += &[
+            c.index.to_string(),
+            quote(&c.dataset),
+            opt(&c.slam),
+            opt(&c.reconstruction),
+            opt(&c.ibr),
+            opt(&c.display),
+            r.status.clone(),
+            cell(r.frames),
+            cell(r.tracked_fraction),
+            cell(r.keyframes),
+            cell(r.points),
+            cell(r.ate_rmse_m),
+            cell(r.ate_static_m),
+            cell(r.rot_rmse_deg),
+            cell(r.reprojection_median_px),
+            cell(r.track_ms_median),
+            cell(r.mesh_triangles),
+            format!("{:.1}", r.wall_ms),
+            quote(&r.errors.join("; ")),
+        ]
+        .join(",")
+        .replace('—', "");
+        csv += "\n";
+    }
+    formats::write_text(&out.join("compare.csv"), &csv)?;
+
+    let mut md = format!(
+        "# remar comparison\n\n{} combinations; shards {}.\n\n",
+        report.combinations,
+        report.shards.join(", ")
+    );
+    md += "| # | dataset | slam | recon | ibr | display | status | tracked | points | ATE m | ATE if motionless m | rot ° | reproj px | track ms | wall s |\n";
+    md += "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n";
+    for r in &report.rows {
+        let c = &r.combination;
+        let name = |v: &Option<String>| v.clone().unwrap_or_else(|| "—".into());
+        md += &format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} |\n",
+            c.index,
+            c.dataset,
+            name(&c.slam),
+            name(&c.reconstruction),
+            name(&c.ibr),
+            name(&c.display),
+            r.status,
+            r.tracked_fraction
+                .map(|f| format!("{:.1} %", 100.0 * f))
+                .unwrap_or_else(|| "—".into()),
+            cell(r.points),
+            fmt(r.ate_rmse_m, 4),
+            fmt(r.ate_static_m, 4),
+            fmt(r.rot_rmse_deg, 3),
+            fmt(r.reprojection_median_px, 2),
+            fmt(r.track_ms_median, 2),
+            r.wall_ms / 1000.0
+        );
+    }
+    let failures: Vec<&Row> = report
+        .rows
+        .iter()
+        .filter(|r| !r.errors.is_empty())
+        .collect();
+    if !failures.is_empty() {
+        md += "\n## Errors\n\n";
+        for r in failures {
+            md += &format!(
+                "- #{} ({}): {}\n",
+                r.combination.index,
+                r.combination.dataset,
+                r.errors.join("; ")
+            );
+        }
+    }
+    md += "\n![ATE per combination](ate.svg)\n";
+    formats::write_text(&out.join("compare.md"), &md)?;
+    formats::write_text(
+        &out.join("ate.svg"),
+        &crate::plots::bar_chart(
+            "ATE RMSE (m) beside a motionless estimate",
+            &report
+                .rows
+                .iter()
+                .map(|r| {
+                    (
+                        format!("#{} {}", r.combination.index, r.combination.dataset),
+                        r.ate_rmse_m,
+                        r.ate_static_m,
+                    )
+                })
+                .collect::<Vec<_>>(),
+        ),
+    )?;
+    Ok(())
+}

@@ -1,0 +1,130 @@
+//! `remar compare`: the matrix, failures as rows, shards and their merge.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+mod support;
+
+use support::{plugin_dir, remar, shared_dataset, text};
+
+fn config(dir: &std::path::Path) -> std::path::PathBuf {
+    let euroc = shared_dataset("euroc_v101_start");
+    let file = dir.join("compare.toml");
+    std::fs::write(
+        &file,
+        format!(
+            "[[datasets]]\nkind = \"synthetic\"\nsynthetic = {{ frames = 12, width = 160, height = 120 }}\n\n\
+             [[datasets]]\nkind = \"euroc\"\npath = {euroc:?}\nrange = [0, 40]\n\n\
+             [matrix]\nslam = [\"oracle\", \"faulty\"]\n\n[slam.faulty]\nmin_parallax_deg = 1.0\n"
+        ),
+    )
+    .unwrap();
+    file
+}
+
+fn rows(dir: &std::path::Path) -> Vec<serde_json::Value> {
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("compare.json")).unwrap()).unwrap();
+    assert_eq!(json["format"], "remar-compare/1");
+    json["rows"].as_array().unwrap().clone()
+}
+
+#[test]
+fn every_combination_runs_and_a_failure_is_a_row() {
+    let plugins = plugin_dir(&[("remar-testplugin-faulty", "faulty")]);
+    let work = tempfile::tempdir().unwrap();
+    let config = config(work.path());
+    let out = work.path().join("all");
+    let output = remar(&[
+        "--plugin-dir",
+        plugins.path().to_str().unwrap(),
+        "--quiet",
+        "compare",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(output.status.success(), "{}", text(&output));
+    let rows = rows(&out);
+    assert_eq!(rows.len(), 4);
+    let find = |dataset: &str, slam: &str| {
+        rows.iter()
+            .find(|r| r["dataset"].as_str().unwrap().starts_with(dataset) && r["slam"] == slam)
+            .unwrap()
+            .clone()
+    };
+    let synthetic_oracle = find("synthetic", "oracle");
+    assert_eq!(synthetic_oracle["status"], "ok", "{synthetic_oracle}");
+    assert!(synthetic_oracle["ate_rmse_m"].as_f64().unwrap() < 1e-6);
+    let euroc_oracle = find("euroc", "oracle");
+    assert_eq!(euroc_oracle["status"], "failed");
+    assert!(
+        euroc_oracle["errors"][0]
+            .as_str()
+            .unwrap()
+            .contains("no parallax"),
+        "{euroc_oracle}"
+    );
+    // The faulty plugin never initialises: it runs, tracks nothing, and says so.
+    assert_eq!(find("synthetic", "faulty")["tracked_fraction"], 0.0);
+    for file in ["compare.md", "compare.csv", "ate.svg"] {
+        assert!(out.join(file).is_file(), "{file}");
+    }
+    let csv = std::fs::read_to_string(out.join("compare.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 5);
+}
+
+#[test]
+fn shards_split_the_matrix_and_merge_back() {
+    let plugins = plugin_dir(&[("remar-testplugin-faulty", "faulty")]);
+    let work = tempfile::tempdir().unwrap();
+    let config = config(work.path());
+    let mut shard_dirs = Vec::new();
+    for shard in ["1/3", "2/3", "3/3"] {
+        let out = work.path().join(format!("shard{}", &shard[..1]));
+        let output = remar(&[
+            "--plugin-dir",
+            plugins.path().to_str().unwrap(),
+            "--quiet",
+            "compare",
+            "--config",
+            config.to_str().unwrap(),
+            "--shard",
+            shard,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(output.status.success(), "{}", text(&output));
+        shard_dirs.push(out);
+    }
+    assert_eq!(rows(&shard_dirs[0]).len(), 2);
+    assert_eq!(rows(&shard_dirs[2]).len(), 1);
+    let merged = work.path().join("merged");
+    let mut args = vec!["compare", "merge", "--out", merged.to_str().unwrap()];
+    args.extend(shard_dirs.iter().map(|d| d.to_str().unwrap()));
+    let output = remar(&args);
+    assert!(output.status.success(), "{}", text(&output));
+    let indices: Vec<u64> = rows(&merged)
+        .iter()
+        .map(|r| r["index"].as_u64().unwrap())
+        .collect();
+    assert_eq!(indices, vec![0, 1, 2, 3]);
+
+    // A shard merged twice is refused.
+    let output = remar(&[
+        "compare",
+        "merge",
+        "--out",
+        merged.to_str().unwrap(),
+        shard_dirs[0].to_str().unwrap(),
+        shard_dirs[0].to_str().unwrap(),
+    ]);
+    assert_eq!(output.status.code(), Some(2));
+    assert!(text(&output).contains("in two shards"), "{}", text(&output));
+    let output = remar(&[
+        "compare",
+        "--config",
+        config.to_str().unwrap(),
+        "--shard",
+        "4/3",
+    ]);
+    assert!(text(&output).contains("1 ≤ i ≤ n"), "{}", text(&output));
+}
