@@ -48,3 +48,42 @@ pub fn print_trajectory(errors: &TrajectoryErrors, json: bool) -> String {
         errors.evaluated_frames, errors.alignment, errors.scale, errors.ate_rmse_m, errors.ate_static_m, errors.rot_rmse_deg, errors.rpe_trans, errors.rpe_rot_deg
     )
 }
+
+/// Accuracy and completeness of a reconstructed mesh against a true one (both PLY).
+pub fn mesh(
+    gt: &Path,
+    est: &Path,
+    tau_m: f64,
+    samples: usize,
+) -> anyhow::Result<remar_core::metrics::mesh::MeshErrors> {
+    let truth = remar_core::formats::ply_read::read_mesh(gt)?;
+    let estimate = remar_core::formats::ply_read::read_mesh(est)?;
+    remar_core::metrics::mesh::evaluate(
+        &estimate,
+        &truth,
+        &remar_core::nalgebra::Similarity3::identity(),
+        tau_m,
+        samples,
+    )
+    .with_context(|| format!("evaluating {} against {}", est.display(), gt.display()))
+}
+
+/// PSNR, SSIM and coverage of an image against a reference, over a mask (white = compare).
+pub fn images(
+    reference: &Path,
+    image: &Path,
+    mask: Option<&Path>,
+) -> anyhow::Result<serde_json::Value> {
+    use remar_core::{metrics::images, GrayImage, RgbImage};
+    let a = RgbImage::read(reference)?;
+    let b = RgbImage::read(image)?;
+    let mask = match mask {
+        Some(path) => RgbImage::read(path)?.to_gray(),
+        None => GrayImage::filled(a.width(), a.height(), 255),
+    };
+    Ok(serde_json::json!({
+        "psnr_db": images::psnr(&a, &b, &mask)?,
+        "ssim": images::ssim(&a, &b, &mask)?,
+        "coverage": images::coverage(&mask),
+    }))
+}

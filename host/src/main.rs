@@ -102,6 +102,31 @@ enum Eval {
         #[arg(long)]
         json: bool,
     },
+    /// Accuracy (median, 90th percentile) and completeness of a mesh against the true one.
+    Mesh {
+        #[arg(long)]
+        gt: PathBuf,
+        #[arg(long)]
+        est: PathBuf,
+        /// Completeness threshold in metres.
+        #[arg(long, default_value_t = 0.01)]
+        tau: f64,
+        /// Points sampled on each surface.
+        #[arg(long, default_value_t = 100_000)]
+        samples: usize,
+        #[arg(long)]
+        json: bool,
+    },
+    /// PSNR, SSIM and coverage of a rendered image against a reference over a mask.
+    Images {
+        #[arg(long)]
+        reference: PathBuf,
+        #[arg(long)]
+        image: PathBuf,
+        /// White where pixels count; all pixels without it.
+        #[arg(long)]
+        mask: Option<PathBuf>,
+    },
 }
 
 fn main() -> ExitCode {
@@ -170,6 +195,39 @@ fn execute(cli: Cli) -> anyhow::Result<ExitCode> {
                 report.rows.len(),
                 failed,
                 out.join("compare.md").display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Eval(Eval::Mesh {
+            gt,
+            est,
+            tau,
+            samples,
+            json,
+        }) => {
+            let errors = remar::eval::mesh(&gt, &est, tau, samples)?;
+            if json {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&serde_json::json!({ "mesh": errors }))?
+                );
+            } else {
+                println!(
+                    "accuracy median  {:.6} m\naccuracy p90     {:.6} m\ncompleteness     {:.4} (τ = {} m)\nsamples          {}",
+                    errors.accuracy_median_m, errors.accuracy_p90_m, errors.completeness, errors.tau_m, errors.samples
+                );
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Eval(Eval::Images {
+            reference,
+            image,
+            mask,
+        }) => {
+            let values = remar::eval::images(&reference, &image, mask.as_deref())?;
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&serde_json::json!({ "ibr": values }))?
             );
             Ok(ExitCode::SUCCESS)
         }

@@ -1,6 +1,7 @@
 //! Metrics of DESIGN §9: trajectory (ATE after Sim(3)/SE(3) Umeyama alignment, rotation
 //! error, RPE), map reprojection, image similarity. Degenerate inputs are errors, never NaN.
 pub mod images;
+pub mod mesh;
 pub mod reprojection;
 pub mod trajectory;
 

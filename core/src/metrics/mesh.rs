@@ -1,0 +1,335 @@
+//! Mesh accuracy and completeness (Seitz et al. 2006): samples of the reconstructed surface
+//! measured against the true surface, and samples of the true surface that the
+//! reconstruction comes within τ of; distances are to the surfaces, not to sample points.
+use nalgebra::{Point3, Similarity3, Vector3};
+use serde::Serialize;
+
+use super::{MetricError, Summary};
+use crate::{mesh::Mesh, rng::Pcg32};
+
+/// The `mesh` metrics of `report.json`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct MeshErrors {
+    pub accuracy_median_m: f64,
+    pub accuracy_p90_m: f64,
+    pub completeness: f64,
+    pub tau_m: f64,
+    pub samples: usize,
+}
+
+fn triangles(mesh: &Mesh, transform: &Similarity3<f64>) -> Vec<[Point3<f64>; 3]> {
+    let p = |i: u32| transform * Point3::from(mesh.positions[i as usize].map(f64::from));
+    mesh.triangles
+        .iter()
+        .map(|t| [p(t[0]), p(t[1]), p(t[2])])
+        .collect()
+}
+
+/// `count` points spread uniformly by area over the surface (seeded).
+pub fn sample_surface(tris: &[[Point3<f64>; 3]], count: usize, seed: u64) -> Vec<Point3<f64>> {
+    let areas: Vec<f64> = tris
+        .iter()
+        .map(|[a, b, c]| (b - a).cross(&(c - a)).norm() / 2.0)
+        .collect();
+    let total: f64 = areas.iter().sum();
+    if total <= 0.0 {
+        return Vec::new();
+    }
+    let mut cumulative = Vec::with_capacity(areas.len());
+    let mut running = 0.0;
+    for a in &areas {
+        running += a;
+        cumulative.push(running / total);
+    }
+    let mut rng = Pcg32::new(seed, 0x5a3f);
+    (0..count)
+        .map(|_| {
+            let pick = rng.uniform();
+            let i = cumulative
+                .partition_point(|c| *c < pick)
+                .min(tris.len() - 1);
+            let (mut u, mut v) = (rng.uniform(), rng.uniform());
+            if u + v > 1.0 {
+                u = 1.0 - u;
+                v = 1.0 - v;
+            }
+            let [a, b, c] = tris[i];
+            a + (b - a) * u + (c - a) * v
+        })
+        .collect()
+}
+
+/// The point of triangle abc nearest p (Ericson, Real-Time Collision Detection, 5.1.5).
+fn closest_on_triangle(p: &Point3<f64>, [a, b, c]: &[Point3<f64>; 3]) -> Point3<f64> {
+    let (ab, ac, ap) = (b - a, c - a, p - a);
+    let (d1, d2) = (ab.dot(&ap), ac.dot(&ap));
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return *a;
+    }
+    let bp = p - b;
+    let (d3, d4) = (ab.dot(&bp), ac.dot(&bp));
+    if d3 >= 0.0 && d4 <= d3 {
+        return *b;
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        return a + ab * (d1 / (d1 - d3));
+    }
+    let cp = p - c;
+    let (d5, d6) = (ab.dot(&cp), ac.dot(&cp));
+    if d6 >= 0.0 && d5 <= d6 {
+        return *c;
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        return a + ac * (d2 / (d2 - d6));
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+        return b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)));
+    }
+    let denominator = 1.0 / (va + vb + vc);
+    a + ab * (vb * denominator) + ac * (vc * denominator)
+}
+
+/// Distance queries to a triangle soup through a uniform grid of triangle lists.
+pub struct SurfaceDistance {
+    tris: Vec<[Point3<f64>; 3]>,
+    origin: Vector3<f64>,
+    cell: f64,
+    dims: [usize; 3],
+    cells: Vec<Vec<u32>>,
+}
+
+impl SurfaceDistance {
+    pub fn new(tris: Vec<[Point3<f64>; 3]>) -> Result<Self, MetricError> {
+        if tris.is_empty() {
+            return Err(MetricError::TooFew {
+                what: "surface triangles",
+                needed: 1,
+                got: 0,
+            });
+        }
+        let mut min = Vector3::repeat(f64::INFINITY);
+        let mut max = Vector3::repeat(f64::NEG_INFINITY);
+        for t in &tris {
+            for p in t {
+                min = min.inf(&p.coords);
+                max = max.sup(&p.coords);
+            }
+        }
+        let extent = (max - min).max().max(1e-9);
+        let cell = extent / 64.0;
+        let dims = [0, 1, 2].map(|k| (((max[k] - min[k]) / cell).floor() as usize + 1).max(1));
+        let mut cells = vec![Vec::new(); dims[0] * dims[1] * dims[2]];
+        let index_of =
+            |v: f64, k: usize| (((v - min[k]) / cell).floor().max(0.0) as usize).min(dims[k] - 1);
+        for (i, t) in tris.iter().enumerate() {
+            let lo = [0, 1, 2]
+                .map(|k| index_of(t.iter().map(|p| p[k]).fold(f64::INFINITY, f64::min), k));
+            let hi = [0, 1, 2]
+                .map(|k| index_of(t.iter().map(|p| p[k]).fold(f64::NEG_INFINITY, f64::max), k));
+            for z in lo[2]..=hi[2] {
+                for y in lo[1]..=hi[1] {
+                    for x in lo[0]..=hi[0] {
+                        cells[(z * dims[1] + y) * dims[0] + x].push(i as u32);
+                    }
+                }
+            }
+        }
+        Ok(SurfaceDistance {
+            tris,
+            origin: min,
+            cell,
+            dims,
+            cells,
+        })
+    }
+
+    /// Distance from `p` to the nearest point of the surface.
+    pub fn distance(&self, p: &Point3<f64>) -> f64 {
+        let start = [0, 1, 2].map(|k| {
+            ((((p[k] - self.origin[k]) / self.cell).floor()).max(0.0) as usize)
+                .min(self.dims[k] - 1) as i64
+        });
+        let mut best = f64::INFINITY;
+        let max_ring = *self.dims.iter().max().unwrap_or(&1) as i64;
+        let mut seen = std::collections::HashSet::new();
+        for ring in 0..=max_ring {
+            for dz in -ring..=ring {
+                for dy in -ring..=ring {
+                    for dx in -ring..=ring {
+                        if dx.abs().max(dy.abs()).max(dz.abs()) != ring {
+                            continue;
+                        }
+                        let c = [start[0] + dx, start[1] + dy, start[2] + dz];
+                        if (0..3).any(|k| c[k] < 0 || c[k] >= self.dims[k] as i64) {
+                            continue;
+                        }
+                        let index = (c[2] as usize * self.dims[1] + c[1] as usize) * self.dims[0]
+                            + c[0] as usize;
+                        for &t in &self.cells[index] {
+                            if seen.insert(t) {
+                                best = best.min(
+                                    (closest_on_triangle(p, &self.tris[t as usize]) - p).norm(),
+                                );
+                            }
+                        }
+                    }
+                }
+            }
+            if best <= ring as f64 * self.cell {
+                break;
+            }
+        }
+        best
+    }
+}
+
+/// Accuracy of `estimate` (moved by `truth_from_estimate`) against `truth`, and completeness
+/// at `tau_m`, from `samples` points on each surface.
+pub fn evaluate(
+    estimate: &Mesh,
+    truth: &Mesh,
+    truth_from_estimate: &Similarity3<f64>,
+    tau_m: f64,
+    samples: usize,
+) -> Result<MeshErrors, MetricError> {
+    if !(tau_m.is_finite() && tau_m > 0.0) {
+        return Err(MetricError::Degenerate(format!(
+            "tau = {tau_m} must be a positive distance"
+        )));
+    }
+    let estimate_tris = triangles(estimate, truth_from_estimate);
+    let truth_tris = triangles(truth, &Similarity3::identity());
+    let estimate_samples = sample_surface(&estimate_tris, samples, 1);
+    let truth_samples = sample_surface(&truth_tris, samples, 2);
+    if estimate_samples.is_empty() || truth_samples.is_empty() {
+        return Err(MetricError::Degenerate(
+            "a mesh has no area to sample".into(),
+        ));
+    }
+    let to_truth = SurfaceDistance::new(truth_tris)?;
+    let to_estimate = SurfaceDistance::new(estimate_tris)?;
+    let accuracy: Vec<f64> = estimate_samples
+        .iter()
+        .map(|p| to_truth.distance(p))
+        .collect();
+    let mut sorted = accuracy.clone();
+    sorted.sort_by(f64::total_cmp);
+    let p90 = sorted[((sorted.len() - 1) as f64 * 0.9).round() as usize];
+    let median = Summary::of(&accuracy).map(|s| s.median).unwrap_or(f64::NAN);
+    let within = truth_samples
+        .iter()
+        .filter(|p| to_estimate.distance(p) <= tau_m)
+        .count();
+    Ok(MeshErrors {
+        accuracy_median_m: median,
+        accuracy_p90_m: p90,
+        completeness: within as f64 / truth_samples.len() as f64,
+        tau_m,
+        samples,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn square(z: f32) -> Mesh {
+        Mesh {
+            positions: vec![[0.0, 0.0, z], [1.0, 0.0, z], [1.0, 1.0, z], [0.0, 1.0, z]].into(),
+            triangles: vec![[0, 1, 2], [0, 2, 3]].into(),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn a_mesh_against_itself_is_exact_and_complete() {
+        let errors = evaluate(
+            &square(0.0),
+            &square(0.0),
+            &Similarity3::identity(),
+            0.001,
+            2000,
+        )
+        .unwrap();
+        assert!(errors.accuracy_p90_m < 1e-12);
+        assert_eq!(errors.completeness, 1.0);
+    }
+
+    #[test]
+    fn an_offset_copy_is_off_by_the_offset() {
+        let errors = evaluate(
+            &square(0.005),
+            &square(0.0),
+            &Similarity3::identity(),
+            0.004,
+            2000,
+        )
+        .unwrap();
+        assert!((errors.accuracy_median_m - 0.005).abs() < 1e-6);
+        assert_eq!(errors.completeness, 0.0);
+    }
+
+    #[test]
+    fn closest_point_handles_every_region() {
+        let t = [
+            Point3::new(0.0, 0.0, 0.0),
+            Point3::new(1.0, 0.0, 0.0),
+            Point3::new(0.0, 1.0, 0.0),
+        ];
+        assert_eq!(closest_on_triangle(&Point3::new(-1.0, -1.0, 0.0), &t), t[0]);
+        assert!(
+            (closest_on_triangle(&Point3::new(0.2, 0.2, 3.0), &t) - Point3::new(0.2, 0.2, 0.0))
+                .norm()
+                < 1e-12
+        );
+        let edge = closest_on_triangle(&Point3::new(1.0, 1.0, 0.0), &t);
+        assert!((edge - Point3::new(0.5, 0.5, 0.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn grid_distance_equals_brute_force() {
+        let mut rng = Pcg32::new(4, 4);
+        let tris: Vec<[Point3<f64>; 3]> = (0..200)
+            .map(|_| {
+                let c = Point3::new(
+                    rng.range(-1.0, 1.0),
+                    rng.range(-1.0, 1.0),
+                    rng.range(-1.0, 1.0),
+                );
+                [
+                    c,
+                    c + Vector3::new(rng.range(0.0, 0.2), 0.0, 0.0),
+                    c + Vector3::new(0.0, rng.range(0.0, 0.2), rng.range(0.0, 0.2)),
+                ]
+            })
+            .collect();
+        let index = SurfaceDistance::new(tris.clone()).unwrap();
+        for _ in 0..200 {
+            let p = Point3::new(
+                rng.range(-2.0, 2.0),
+                rng.range(-2.0, 2.0),
+                rng.range(-2.0, 2.0),
+            );
+            let brute = tris
+                .iter()
+                .map(|t| (closest_on_triangle(&p, t) - p).norm())
+                .fold(f64::INFINITY, f64::min);
+            assert!((index.distance(&p) - brute).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn empty_mesh_is_an_error() {
+        assert!(evaluate(
+            &Mesh::default(),
+            &square(0.0),
+            &Similarity3::identity(),
+            0.01,
+            100
+        )
+        .is_err());
+    }
+}
