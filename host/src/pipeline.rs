@@ -10,8 +10,8 @@ use anyhow::{bail, Context};
 use indicatif::{ProgressBar, ProgressStyle};
 use remar_core::{
     abi::{DisplayHandle, IbrHandle, ReconstructionHandle, SlamHandle},
-    dataset::{self, CameraSpec},
-    formats::{self, ply, tum::StampedPose},
+    dataset::{self, CameraSpec, DatasetInfo, DatasetKind},
+    formats::{self, colmap, ply, tum::StampedPose},
     instructions::Instructions,
     map::SceneMap,
     mesh::Mesh,
@@ -100,13 +100,22 @@ fn write_error(path: &Path) -> impl Fn(std::io::Error) -> anyhow::Error + '_ {
 /// Everything a run checks before it writes anything: the dataset opens, the instructions
 /// parse, and every configured plugin accepts its table.
 pub struct Prepared {
-    dataset: dataset::Dataset,
+    dataset: Option<dataset::Dataset>,
+    /// A COLMAP model given as the dataset: the map itself, in place of SLAM.
+    model: Option<(DatasetInfo, SceneMap)>,
     instructions: Option<Instructions>,
     stages: Stages,
 }
 
 pub fn prepare(config: &Config, registry: &Registry) -> anyhow::Result<Prepared> {
-    let dataset = dataset::open(&config.dataset, &config.base_dir)?;
+    let (dataset, model) = if config.dataset.kind == DatasetKind::Colmap {
+        if config.stage(Role::Slam).is_some() {
+            bail!("dataset.kind = \"colmap\" is a map already: set pipeline.slam = \"none\"");
+        }
+        (None, Some(read_colmap(config)?))
+    } else {
+        (Some(dataset::open(&config.dataset, &config.base_dir)?), None)
+    };
     let instructions = match &config.instructions {
         Some(path) => Some(Instructions::read(path)?),
         None => None,
@@ -124,6 +133,7 @@ pub fn prepare(config: &Config, registry: &Registry) -> anyhow::Result<Prepared>
     };
     Ok(Prepared {
         dataset,
+        model,
         instructions,
         stages,
     })
@@ -139,6 +149,7 @@ pub fn run(
 ) -> anyhow::Result<RunOutcome> {
     let Prepared {
         mut dataset,
+        model,
         instructions,
         mut stages,
     } = prepare(config, registry)?;
@@ -151,7 +162,11 @@ pub fn run(
     let config_path = out.join("config.toml");
     formats::write_text(&config_path, &config.text).map_err(write_error(&config_path))?;
 
-    let info = dataset.info.clone();
+    let info = match (&dataset, &model) {
+        (Some(dataset), _) => dataset.info.clone(),
+        (None, Some((info, _))) => info.clone(),
+        (None, None) => bail!("no dataset"),
+    };
     let camera = info.camera;
     let mut errors = Vec::new();
     let mut skipped = Vec::new();
@@ -200,7 +215,7 @@ pub fn run(
     let mut display_ms = 0.0;
     let mut dataset_error = None;
     let had_slam = stages.slam.is_some();
-    while let Some(frame) = dataset.next_frame() {
+    while let Some(frame) = dataset.as_mut().and_then(|d| d.next_frame()) {
         let frame = match frame {
             Ok(frame) => frame,
             Err(e) => {
@@ -288,7 +303,11 @@ pub fn run(
     }
 
     // The map, once the sequence has ended.
-    let mut snapshot: Option<SceneMap> = None;
+    let from_model = model.is_some();
+    let mut snapshot: Option<SceneMap> = model.map(|(_, map)| map);
+    if from_model {
+        frames_read = info.frame_count.unwrap_or(0);
+    }
     if let Some(slam) = stages.slam.as_mut() {
         let start = Instant::now();
         let result = slam
@@ -311,13 +330,15 @@ pub fn run(
         let path = out.join("trajectory.tum");
         formats::tum::write_tum(&path, &trajectory)?;
     } else {
-        skipped.push(StageNote {
-            stage: "slam".into(),
-            message: "no SLAM plugin configured (pipeline.slam)".into(),
-        });
+        let message = if from_model { "the COLMAP model is the map" } else { "no SLAM plugin configured (pipeline.slam)" };
+        skipped.push(StageNote { stage: "slam".into(), message: message.into() });
     }
     if let Some(map) = &snapshot {
         ply::write_points(&out.join("points.ply"), &map.points)?;
+        if had_slam {
+            // The map as a COLMAP text model, for COLMAP, OpenMVS or a later run.
+            colmap::write_model(map, &out.join("map"))?;
+        }
     }
     if stages.display.is_some() || display_ms > 0.0 {
         stages_ms.display = Some(display_ms);
@@ -458,6 +479,28 @@ fn write_trajectory_plots(
     formats::write_text(&out.join("trajectory-error.svg"), &error)
         .map_err(write_error(&out.join("trajectory-error.svg")))?;
     Ok(())
+}
+
+fn read_colmap(config: &Config) -> anyhow::Result<(DatasetInfo, SceneMap)> {
+    let spec = &config.dataset;
+    let path = spec.path.as_ref().context("dataset colmap: `path` is required (the folder with cameras.txt, images.txt, points3D.txt)")?;
+    let path = if path.is_absolute() { path.clone() } else { config.base_dir.join(path) };
+    if !path.exists() {
+        bail!("dataset path {} does not exist", path.display());
+    }
+    let images = spec.images.as_ref().map(|i| path.join(i));
+    let map = colmap::read_model(&path, images.as_deref())?;
+    let camera = map.keyframes.first().map(|k| k.camera).context("the COLMAP model has no images")?;
+    let info = DatasetInfo {
+        kind: DatasetKind::Colmap,
+        path,
+        camera,
+        frame_count: Some(map.keyframes.len()),
+        timestamps: map.keyframes.iter().map(|k| k.timestamp).collect(),
+        ground_truth: vec![None; map.keyframes.len()],
+        has_depth: false,
+    };
+    Ok((info, map))
 }
 
 fn run_reconstruction(

@@ -135,6 +135,12 @@ pub fn open(spec: &DatasetSpec, base: &Path) -> Result<Dataset, DatasetError> {
     });
     let listing = match spec.kind {
         DatasetKind::Synthetic => return synthetic::open(spec),
+        DatasetKind::Colmap => {
+            return Err(DatasetError::Malformed {
+                path: "dataset.kind".into(),
+                message: "a COLMAP model is a map, not a frame sequence: read it with formats::colmap::read_model (remar run does, in place of SLAM)".into(),
+            })
+        }
         DatasetKind::Tum => tum::list(&require_path("tum")?, camera, ground_truth.as_deref())?,
         DatasetKind::Euroc => {
             euroc::list(&require_path("euroc")?, camera, ground_truth.as_deref())?

@@ -18,6 +18,8 @@ pub enum DatasetKind {
     Images,
     Video,
     Camera,
+    /// A COLMAP text model: a map (posed images and points), not a frame sequence.
+    Colmap,
 }
 
 impl DatasetKind {
@@ -30,6 +32,7 @@ impl DatasetKind {
             DatasetKind::Images => "images",
             DatasetKind::Video => "video",
             DatasetKind::Camera => "camera",
+            DatasetKind::Colmap => "colmap",
         }
     }
 }

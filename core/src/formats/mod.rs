@@ -1,5 +1,6 @@
 //! File formats: TUM trajectories, PLY point clouds and meshes, and the atomic write every
 //! output goes through.
+pub mod colmap;
 pub mod ply;
 pub mod ply_read;
 pub mod tum;
