@@ -18,7 +18,7 @@ pub mod synthetic;
 
 pub use abi_stable;
 pub use camera::{Camera, CameraModel, Fov, Pinhole};
-pub use error::PluginError;
+pub use error::{ErrorKind, PluginError};
 pub use geometry::Se3;
 pub use image::{DepthImage, GrayImage, Image, RgbImage};
 pub use map::{Frame, Keyframe, MapPoint, Observation, SceneMap, SceneMapDelta};

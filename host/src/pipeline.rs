@@ -114,7 +114,10 @@ pub fn prepare(config: &Config, registry: &Registry) -> anyhow::Result<Prepared>
         }
         (None, Some(read_colmap(config)?))
     } else {
-        (Some(dataset::open(&config.dataset, &config.base_dir)?), None)
+        (
+            Some(dataset::open(&config.dataset, &config.base_dir)?),
+            None,
+        )
     };
     let instructions = match &config.instructions {
         Some(path) => Some(Instructions::read(path)?),
@@ -330,8 +333,15 @@ pub fn run(
         let path = out.join("trajectory.tum");
         formats::tum::write_tum(&path, &trajectory)?;
     } else {
-        let message = if from_model { "the COLMAP model is the map" } else { "no SLAM plugin configured (pipeline.slam)" };
-        skipped.push(StageNote { stage: "slam".into(), message: message.into() });
+        let message = if from_model {
+            "the COLMAP model is the map"
+        } else {
+            "no SLAM plugin configured (pipeline.slam)"
+        };
+        skipped.push(StageNote {
+            stage: "slam".into(),
+            message: message.into(),
+        });
     }
     if let Some(map) = &snapshot {
         ply::write_points(&out.join("points.ply"), &map.points)?;
@@ -484,13 +494,21 @@ fn write_trajectory_plots(
 fn read_colmap(config: &Config) -> anyhow::Result<(DatasetInfo, SceneMap)> {
     let spec = &config.dataset;
     let path = spec.path.as_ref().context("dataset colmap: `path` is required (the folder with cameras.txt, images.txt, points3D.txt)")?;
-    let path = if path.is_absolute() { path.clone() } else { config.base_dir.join(path) };
+    let path = if path.is_absolute() {
+        path.clone()
+    } else {
+        config.base_dir.join(path)
+    };
     if !path.exists() {
         bail!("dataset path {} does not exist", path.display());
     }
     let images = spec.images.as_ref().map(|i| path.join(i));
     let map = colmap::read_model(&path, images.as_deref())?;
-    let camera = map.keyframes.first().map(|k| k.camera).context("the COLMAP model has no images")?;
+    let camera = map
+        .keyframes
+        .first()
+        .map(|k| k.camera)
+        .context("the COLMAP model has no images")?;
     let info = DatasetInfo {
         kind: DatasetKind::Colmap,
         path,

@@ -174,22 +174,68 @@ fn same_seed_same_images_and_same_report_numbers() {
 #[test]
 fn a_run_writes_its_map_as_a_colmap_model_and_a_run_starts_from_one() {
     let (first, second) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
-    let output = remar(&["run", "--quiet", "--out", first.path().to_str().unwrap(), "--set", "dataset.synthetic.frames=30", "--set", "dataset.synthetic.width=320", "--set", "dataset.synthetic.height=240"]);
+    let output = remar(&[
+        "run",
+        "--quiet",
+        "--out",
+        first.path().to_str().unwrap(),
+        "--set",
+        "dataset.synthetic.frames=30",
+        "--set",
+        "dataset.synthetic.width=320",
+        "--set",
+        "dataset.synthetic.height=240",
+    ]);
     assert!(output.status.success(), "{}", text(&output));
     let map = first.path().join("map");
     for file in ["cameras.txt", "images.txt", "points3D.txt"] {
         assert!(map.join(file).is_file(), "{file}");
     }
-    let report = |dir: &Path| serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap();
-    let output = remar(&["run", "--quiet", "--out", second.path().to_str().unwrap(), "--set", "dataset.kind=colmap", "--set", &format!("dataset.path={}", map.display()), "--set", "pipeline.slam=none"]);
+    let report = |dir: &Path| {
+        serde_json::from_str::<serde_json::Value>(
+            &std::fs::read_to_string(dir.join("report.json")).unwrap(),
+        )
+        .unwrap()
+    };
+    let output = remar(&[
+        "run",
+        "--quiet",
+        "--out",
+        second.path().to_str().unwrap(),
+        "--set",
+        "dataset.kind=colmap",
+        "--set",
+        &format!("dataset.path={}", map.display()),
+        "--set",
+        "pipeline.slam=none",
+    ]);
     assert!(output.status.success(), "{}", text(&output));
     let (a, b) = (report(first.path()), report(second.path()));
     assert_eq!(b["dataset"]["kind"], "colmap");
     assert_eq!(b["dataset"]["frames"], a["slam"]["keyframes"]);
-    let (pa, pb) = (ply::read_points(&first.path().join("points.ply")).unwrap(), ply::read_points(&second.path().join("points.ply")).unwrap());
-    assert_eq!(pa, pb, "the points survive the round trip through COLMAP's format");
+    let (pa, pb) = (
+        ply::read_points(&first.path().join("points.ply")).unwrap(),
+        ply::read_points(&second.path().join("points.ply")).unwrap(),
+    );
+    assert_eq!(
+        pa, pb,
+        "the points survive the round trip through COLMAP's format"
+    );
 
-    let output = remar(&["run", "--quiet", "--out", second.path().to_str().unwrap(), "--set", "dataset.kind=colmap", "--set", &format!("dataset.path={}", map.display())]);
+    let output = remar(&[
+        "run",
+        "--quiet",
+        "--out",
+        second.path().to_str().unwrap(),
+        "--set",
+        "dataset.kind=colmap",
+        "--set",
+        &format!("dataset.path={}", map.display()),
+    ]);
     assert_eq!(output.status.code(), Some(2));
-    assert!(text(&output).contains("set pipeline.slam = \"none\""), "{}", text(&output));
+    assert!(
+        text(&output).contains("set pipeline.slam = \"none\""),
+        "{}",
+        text(&output)
+    );
 }

@@ -9,16 +9,6 @@ use std::{
 
 pub const WORKSPACE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
 
-/// The libraries the tests load, by crate name.
-pub const PLUGIN_CRATES: &[&str] = &[
-    "remar-plugin-crosshair",
-    "remar-plugin-slam-oracle",
-    "remar-testplugin-faulty",
-    "remar-testplugin-abi2",
-    "remar-testplugin-layout",
-    "remar-testplugin-notaplugin",
-];
-
 pub struct Artifacts {
     pub bin_dir: PathBuf,
 }
@@ -28,13 +18,12 @@ pub fn artifacts() -> &'static Artifacts {
     static BUILT: OnceLock<Artifacts> = OnceLock::new();
     BUILT.get_or_init(|| {
         let release = !cfg!(debug_assertions);
+        // The whole workspace, so that every plugin crate is built and covered by the
+        // cross-backend tests the moment it exists.
         let mut command = Command::new(env!("CARGO"));
         command
             .current_dir(WORKSPACE)
-            .args(["build", "--quiet", "-p", "remar"]);
-        for name in PLUGIN_CRATES {
-            command.args(["-p", name]);
-        }
+            .args(["build", "--quiet", "--workspace"]);
         if release {
             command.arg("--release");
         }
@@ -114,4 +103,79 @@ pub fn shared_dataset(name: &str) -> PathBuf {
         path.display()
     );
     path
+}
+
+/// Every real plugin the workspace builds (`remar-plugin-*`; not the test plugins), loaded
+/// from the build folder.
+pub fn built_plugins() -> Vec<remar::loader::LoadedPlugin> {
+    let registry = remar::loader::Registry::discover(&[artifacts().bin_dir.clone()]);
+    assert!(
+        registry.failures.is_empty(),
+        "plugins failed to load: {:?}",
+        registry.failures
+    );
+    assert!(
+        !registry.plugins.is_empty(),
+        "no plugins built in {}",
+        artifacts().bin_dir.display()
+    );
+    registry.plugins
+}
+
+/// Runs `body` for every built plugin of `role`, and fails naming each plugin whose body
+/// failed, so one broken backend does not hide another.
+pub fn for_each_plugin(role: remar_core::roles::Role, body: impl Fn(&remar::loader::LoadedPlugin)) {
+    let plugins: Vec<_> = built_plugins()
+        .into_iter()
+        .filter(|p| p.role == role)
+        .collect();
+    let mut failures = Vec::new();
+    for plugin in &plugins {
+        if let Err(panic) = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| body(plugin)))
+        {
+            let message = panic
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_default();
+            failures.push(format!("{}: {message}", plugin.id));
+        }
+    }
+    assert!(
+        failures.is_empty(),
+        "{} of {} {role} plugins failed:\n{}",
+        failures.len(),
+        plugins.len(),
+        failures.join("\n")
+    );
+}
+
+/// Every combination of one built plugin per listed role (roles without plugins are left
+/// out), as `(role, id)` lists.
+pub fn combinations(
+    roles: &[remar_core::roles::Role],
+) -> Vec<Vec<(remar_core::roles::Role, String)>> {
+    let plugins = built_plugins();
+    let mut all: Vec<Vec<(remar_core::roles::Role, String)>> = vec![Vec::new()];
+    for role in roles {
+        let ids: Vec<String> = plugins
+            .iter()
+            .filter(|p| p.role == *role)
+            .map(|p| p.id.clone())
+            .collect();
+        if ids.is_empty() {
+            continue;
+        }
+        all = all
+            .into_iter()
+            .flat_map(|c| {
+                ids.iter().map(move |id| {
+                    let mut d = c.clone();
+                    d.push((*role, id.clone()));
+                    d
+                })
+            })
+            .collect();
+    }
+    all
 }
