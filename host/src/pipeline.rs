@@ -25,8 +25,8 @@ use crate::{
     config::Config,
     loader::Registry,
     report::{
-        peak_rss_bytes, DatasetSection, MeshSection, PipelineSection, Report, SlamSection,
-        StageNote, StagesMs, Timing,
+        peak_rss_bytes, BytesSection, DatasetSection, MeshSection, OverlaySection, PipelineSection,
+        Report, SlamSection, StageNote, StagesMs, Timing,
     },
 };
 
@@ -399,6 +399,40 @@ pub fn run(
     let reprojection = snapshot
         .as_ref()
         .and_then(|m| metrics::reprojection::map_reprojection(m).ok());
+    // Control elements for the overlay figures: the config's file (authored in the SLAM
+    // frame), else the dataset's reference elements (in the ground truth's frame).
+    let reference = info.truth.as_ref().map(|t| t.instructions.clone());
+    if instructions.is_none() {
+        if let Some(reference) = &reference {
+            let path = out.join("instructions.json");
+            formats::write_text(&path, &reference.to_json()).map_err(write_error(&path))?;
+        }
+    }
+    let overlay_section = match (&instructions, &reference) {
+        (Some(file), _) => overlay_figures(&camera, file, false, &evaluated_pairs),
+        (None, Some(reference)) => overlay_figures(&camera, reference, true, &evaluated_pairs),
+        (None, None) => None,
+    };
+    let instructions_bytes = instructions
+        .as_ref()
+        .or(reference.as_ref())
+        .map(|i| i.to_json().len() as u64);
+    let duration_s = match (info.timestamps.first(), info.timestamps.last()) {
+        (Some(first), Some(last)) if info.timestamps.len() > 1 => {
+            (last - first) * info.timestamps.len() as f64 / (info.timestamps.len() - 1) as f64
+        }
+        _ => 0.0,
+    };
+    let model_bytes = ["model.glb", "mesh.ply"]
+        .iter()
+        .find_map(|f| std::fs::metadata(out.join(f)).ok())
+        .map(|m| m.len());
+    let bytes = BytesSection {
+        model: model_bytes,
+        instructions: instructions_bytes,
+        // The same sequence as H.264 at 1 Mbit/s, what a video call would send instead.
+        video_equivalent: (duration_s * 1_000_000.0 / 8.0).round() as u64,
+    };
     let slam_section = had_slam.then(|| SlamSection {
         frames: frames_read,
         frames_tracked: trajectory.len(),
@@ -438,6 +472,8 @@ pub fn run(
             vertices: m.positions.len(),
             triangles: m.triangles.len(),
         }),
+        overlay: overlay_section,
+        bytes,
         stages_ms,
         peak_rss_bytes: peak_rss_bytes(),
         skipped,
@@ -491,6 +527,48 @@ fn write_trajectory_plots(
     Ok(())
 }
 
+/// Pixel distance between each element's anchor drawn with the tracked pose and with the
+/// ground-truth pose, over the tracked frames with ground truth. Elements in the ground
+/// truth's frame are first carried into the SLAM frame by the trajectory's Sim(3).
+fn overlay_figures(
+    camera: &remar_core::Camera,
+    instructions: &Instructions,
+    in_truth_frame: bool,
+    pairs: &[(Isometry3<f64>, Isometry3<f64>)],
+) -> Option<OverlaySection> {
+    let (estimated, truth): (Vec<_>, Vec<_>) = pairs.iter().copied().unzip();
+    let (truth_from_estimate, _) =
+        metrics::trajectory::aligned_position_errors(&estimated, &truth, Alignment::Sim3).ok()?;
+    let estimate_from_truth = truth_from_estimate.inverse();
+    let anchors: Vec<[f64; 3]> = instructions
+        .elements
+        .iter()
+        .map(|e| {
+            let p = nalgebra::Point3::from(e.anchor.position);
+            if in_truth_frame {
+                (estimate_from_truth * p).coords.into()
+            } else {
+                e.anchor.position
+            }
+        })
+        .collect();
+    let mut errors = Vec::new();
+    for (world_from_camera, truth_world_from_camera) in pairs {
+        let reference =
+            remar_core::geometry::transform_pose(&estimate_from_truth, truth_world_from_camera);
+        errors.extend(metrics::reprojection::anchor_reprojection(
+            camera,
+            &anchors,
+            world_from_camera,
+            &reference,
+        ));
+    }
+    Some(OverlaySection {
+        elements: instructions.elements.len(),
+        reprojection_px: metrics::Summary::of(&errors),
+    })
+}
+
 fn read_colmap(config: &Config) -> anyhow::Result<(DatasetInfo, SceneMap)> {
     let spec = &config.dataset;
     let path = spec.path.as_ref().context("dataset colmap: `path` is required (the folder with cameras.txt, images.txt, points3D.txt)")?;
@@ -517,6 +595,7 @@ fn read_colmap(config: &Config) -> anyhow::Result<(DatasetInfo, SceneMap)> {
         timestamps: map.keyframes.iter().map(|k| k.timestamp).collect(),
         ground_truth: vec![None; map.keyframes.len()],
         has_depth: false,
+        truth: None,
     };
     Ok((info, map))
 }

@@ -16,6 +16,9 @@ pub struct Report {
     pub trajectory: Option<TrajectoryErrors>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mesh: Option<MeshSection>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub overlay: Option<OverlaySection>,
+    pub bytes: BytesSection,
     pub stages_ms: StagesMs,
     pub peak_rss_bytes: Option<u64>,
     /// Stages that did not run, and why.
@@ -61,6 +64,21 @@ pub struct SlamSection {
 pub struct MeshSection {
     pub vertices: usize,
     pub triangles: usize,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct OverlaySection {
+    pub elements: usize,
+    /// Anchors drawn with the tracked pose against the ground-truth pose (pixels).
+    pub reprojection_px: Option<Summary>,
+}
+
+/// What the session sends: the model (M), the instructions (G), and the video they replace.
+#[derive(Clone, Debug, Serialize)]
+pub struct BytesSection {
+    pub model: Option<u64>,
+    pub instructions: Option<u64>,
+    pub video_equivalent: u64,
 }
 
 #[derive(Clone, Copy, Debug, Default, Serialize)]
@@ -161,6 +179,24 @@ impl Report {
                 m.vertices, m.triangles
             );
         }
+        if let Some(o) = &self.overlay {
+            md += &format!("\n## Overlay\n\n{} elements", o.elements);
+            if let Some(r) = o.reprojection_px {
+                md += &format!("; anchor reprojection against ground truth: median {:.2} px, p95 {:.2} px, max {:.2} px", r.median, r.p95, r.max);
+            }
+            md += "\n";
+        }
+        let b = &self.bytes;
+        let kb = |v: Option<u64>| {
+            v.map(|v| format!("{:.1} kB", v as f64 / 1000.0))
+                .unwrap_or_else(|| "—".into())
+        };
+        md += &format!(
+            "\n## Bytes\n\n| | |\n| --- | --- |\n| model (M) | {} |\n| instructions (G) | {} |\n| the same sequence as 1 Mbit/s video | {:.1} kB |\n",
+            kb(b.model),
+            kb(b.instructions),
+            b.video_equivalent as f64 / 1000.0
+        );
         md += "\n## Cost\n\n| stage | ms |\n| --- | --- |\n";
         let t = &self.stages_ms;
         for (stage, ms) in [

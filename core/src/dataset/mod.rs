@@ -72,6 +72,15 @@ pub struct DatasetInfo {
     /// Per frame: the ground-truth world_from_camera associated to it.
     pub ground_truth: Vec<Option<Isometry3<f64>>>,
     pub has_depth: bool,
+    /// What is known of the scene itself, in the ground truth's frame (synthetic data).
+    pub truth: Option<std::sync::Arc<SceneTruth>>,
+}
+
+/// The scene's true surface and reference control elements, where a dataset knows them.
+#[derive(Debug)]
+pub struct SceneTruth {
+    pub mesh: crate::mesh::Mesh,
+    pub instructions: crate::instructions::Instructions,
 }
 
 impl DatasetInfo {
@@ -217,6 +226,7 @@ impl FileListing {
             timestamps: self.entries.iter().map(|e| e.timestamp).collect(),
             ground_truth: self.ground_truth,
             has_depth: self.entries.iter().any(|e| e.depth.is_some()),
+            truth: None,
         };
         let source = FileSource {
             entries: self.entries,

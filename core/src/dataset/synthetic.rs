@@ -1,7 +1,9 @@
 //! The synthetic scene as a dataset: frames rendered on demand, with depth and ground truth.
 use std::sync::Arc;
 
-use super::{Dataset, DatasetError, DatasetInfo, DatasetKind, DatasetSpec, FrameSource};
+use super::{
+    Dataset, DatasetError, DatasetInfo, DatasetKind, DatasetSpec, FrameSource, SceneTruth,
+};
 use crate::{map::Frame, synthetic::SyntheticSequence};
 
 struct SyntheticSource {
@@ -57,6 +59,10 @@ pub(super) fn open(spec: &DatasetSpec) -> Result<Dataset, DatasetError> {
             .map(|p| Some(*p))
             .collect(),
         has_depth: true,
+        truth: Some(Arc::new(SceneTruth {
+            mesh: sequence.scene.mesh.clone(),
+            instructions: sequence.scene.instructions.clone(),
+        })),
     };
     let sequence = Arc::new(sequence);
     Ok(Dataset {

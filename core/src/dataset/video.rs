@@ -160,6 +160,7 @@ pub(super) fn open_file(
         timestamps,
         ground_truth,
         has_depth: false,
+        truth: None,
     };
     let source = CaptureSource {
         ground_truth: info.ground_truth.clone(),
@@ -209,6 +210,7 @@ pub(super) fn open_camera(
         timestamps: Vec::new(),
         ground_truth: Vec::new(),
         has_depth: false,
+        truth: None,
     };
     let source = CaptureSource {
         ground_truth: info.ground_truth.clone(),

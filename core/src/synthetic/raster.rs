@@ -2,6 +2,7 @@
 //! bilinear texture sampling, near-plane clipping. Renders colour and depth through an
 //! ideal pinhole.
 use nalgebra::{Isometry3, Point3, Vector3};
+use rayon::prelude::*;
 
 use crate::image::{DepthImage, RgbImage};
 
@@ -111,6 +112,9 @@ pub fn render(
         .iter()
         .map(|v| (camera_from_world * Point3::from(*v)).coords)
         .collect();
+    // Clip and project every triangle once, then rasterise horizontal bands in parallel;
+    // each band owns its rows, so the result does not depend on the thread count.
+    let mut prepared: Vec<([[f64; 5]; 3], u16, f64)> = Vec::new();
     for triangle in &scene.triangles {
         let corners: Vec<ClipVertex> = (0..3)
             .map(|i| ClipVertex {
@@ -129,7 +133,6 @@ pub fn render(
         if polygon.len() < 3 {
             continue;
         }
-        let texture = &scene.textures[triangle.texture as usize];
         // Screen position, 1/z, u/z, v/z for each polygon corner.
         let projected: Vec<[f64; 5]> = polygon
             .iter()
@@ -145,16 +148,31 @@ pub fn render(
             })
             .collect();
         for k in 1..projected.len() - 1 {
-            draw_triangle(
-                [&projected[0], &projected[k], &projected[k + 1]],
-                texture,
+            prepared.push((
+                [projected[0], projected[k], projected[k + 1]],
+                triangle.texture,
                 triangle.shade,
-                (w, h),
-                &mut colour,
-                &mut inverse_depth,
-            );
+            ));
         }
     }
+    const BAND: usize = 16;
+    colour
+        .par_chunks_mut(BAND * w)
+        .zip(inverse_depth.par_chunks_mut(BAND * w))
+        .enumerate()
+        .for_each(|(band, (colour, inverse_depth))| {
+            let rows = (band * BAND, (band * BAND + colour.len() / w).min(h));
+            for (v, texture, shade) in &prepared {
+                draw_triangle(
+                    [&v[0], &v[1], &v[2]],
+                    &scene.textures[*texture as usize],
+                    *shade,
+                    (w, rows),
+                    colour,
+                    inverse_depth,
+                );
+            }
+        });
     let mut image = RgbImage::filled(camera.width, camera.height, background);
     let mut depth = DepthImage::filled(camera.width, camera.height, 0.0);
     for (i, (c, iz)) in colour.iter().zip(&inverse_depth).enumerate() {
@@ -170,11 +188,12 @@ pub fn render(
     (image, depth)
 }
 
+/// Rasterises one triangle into the rows `first..end` that `colour` and `inverse_depth` hold.
 fn draw_triangle(
     v: [&[f64; 5]; 3],
     texture: &RgbImage,
     shade: f64,
-    (w, h): (usize, usize),
+    (w, (first, end)): (usize, (usize, usize)),
     colour: &mut [[f64; 3]],
     inverse_depth: &mut [f64],
 ) {
@@ -202,14 +221,14 @@ fn draw_triangle(
         .map(|p| p[1])
         .fold(f64::INFINITY, f64::min)
         .ceil()
-        .max(0.0) as usize;
+        .max(first as f64) as usize;
     let max_y = v
         .iter()
         .map(|p| p[1])
         .fold(f64::NEG_INFINITY, f64::max)
         .floor()
-        .min(h as f64 - 1.0);
-    if max_x < 0.0 || max_y < 0.0 {
+        .min(end as f64 - 1.0);
+    if max_x < 0.0 || max_y < first as f64 {
         return;
     }
     let (max_x, max_y) = (max_x as usize, max_y as usize);
@@ -225,7 +244,7 @@ fn draw_triangle(
                 continue;
             }
             let iz = w0 * v[0][2] + w1 * v[1][2] + w2 * v[2][2];
-            let index = y * w + x;
+            let index = (y - first) * w + x;
             if iz <= inverse_depth[index] {
                 continue;
             }
