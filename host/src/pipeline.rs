@@ -10,7 +10,7 @@ use anyhow::{bail, Context};
 use indicatif::{ProgressBar, ProgressStyle};
 use remar_core::{
     abi::{DisplayHandle, IbrHandle, ReconstructionHandle, SlamHandle},
-    dataset::{self, CameraSpec, DatasetInfo, DatasetKind},
+    dataset::{self, CameraSpec, DatasetInfo, DatasetKind, SceneTruth},
     formats::{self, colmap, ply, tum::StampedPose},
     instructions::Instructions,
     map::SceneMap,
@@ -468,10 +468,9 @@ pub fn run(
         },
         slam: slam_section,
         trajectory: trajectory_section,
-        mesh: mesh.as_ref().map(|m| MeshSection {
-            vertices: m.positions.len(),
-            triangles: m.triangles.len(),
-        }),
+        mesh: mesh
+            .as_ref()
+            .map(|m| mesh_section(m, info.truth.as_deref(), &evaluated_pairs, &mut skipped)),
         overlay: overlay_section,
         bytes,
         stages_ms,
@@ -567,6 +566,43 @@ fn overlay_figures(
         elements: instructions.elements.len(),
         reprojection_px: metrics::Summary::of(&errors),
     })
+}
+
+/// Mesh size, and where the dataset knows the true surface, accuracy and completeness at
+/// τ = 1 cm after the trajectory's Sim(3).
+fn mesh_section(
+    mesh: &Mesh,
+    truth: Option<&SceneTruth>,
+    pairs: &[(Isometry3<f64>, Isometry3<f64>)],
+    skipped: &mut Vec<StageNote>,
+) -> MeshSection {
+    let mut section = MeshSection {
+        vertices: mesh.positions.len(),
+        triangles: mesh.triangles.len(),
+        accuracy_median_m: None,
+        accuracy_p90_m: None,
+        completeness: None,
+        tau_m: None,
+    };
+    let Some(truth) = truth else { return section };
+    let (estimated, truth_poses): (Vec<_>, Vec<_>) = pairs.iter().copied().unzip();
+    let aligned =
+        metrics::trajectory::aligned_position_errors(&estimated, &truth_poses, Alignment::Sim3);
+    match aligned.and_then(|(truth_from_estimate, _)| {
+        metrics::mesh::evaluate(mesh, &truth.mesh, &truth_from_estimate, 0.01, 100_000)
+    }) {
+        Ok(errors) => {
+            section.accuracy_median_m = Some(errors.accuracy_median_m);
+            section.accuracy_p90_m = Some(errors.accuracy_p90_m);
+            section.completeness = Some(errors.completeness);
+            section.tau_m = Some(errors.tau_m);
+        }
+        Err(e) => skipped.push(StageNote {
+            stage: "mesh".into(),
+            message: format!("not evaluated: {e}"),
+        }),
+    }
+    section
 }
 
 fn read_colmap(config: &Config) -> anyhow::Result<(DatasetInfo, SceneMap)> {

@@ -64,6 +64,11 @@ pub struct SlamSection {
 pub struct MeshSection {
     pub vertices: usize,
     pub triangles: usize,
+    /// Against the dataset's true surface, where it has one (metres of ground truth).
+    pub accuracy_median_m: Option<f64>,
+    pub accuracy_p90_m: Option<f64>,
+    pub completeness: Option<f64>,
+    pub tau_m: Option<f64>,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -178,6 +183,14 @@ impl Report {
                 "\n## Mesh\n\n{} vertices, {} triangles\n",
                 m.vertices, m.triangles
             );
+            if let (Some(median), Some(p90), Some(completeness), Some(tau)) = (
+                m.accuracy_median_m,
+                m.accuracy_p90_m,
+                m.completeness,
+                m.tau_m,
+            ) {
+                md += &format!("\naccuracy median {median:.4} m, p90 {p90:.4} m; completeness {:.1} % at τ = {tau} m\n", 100.0 * completeness);
+            }
         }
         if let Some(o) = &self.overlay {
             md += &format!("\n## Overlay\n\n{} elements", o.elements);

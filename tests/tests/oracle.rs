@@ -1,4 +1,6 @@
 //! The oracle SLAM plugin on the synthetic default and the real sequences, run in-process.
+//! (Each test binary links at most one plugin crate as a library: every plugin exports the
+//! same root-module symbol, so two in one binary do not link.)
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 mod support;
 
@@ -9,8 +11,14 @@ use remar::{
     loader::{LoadedPlugin, Registry},
     pipeline::{self, RunOptions},
 };
-use remar_core::abi::slam_module;
+use remar_core::{
+    abi::{slam_module, Describe},
+    map::SceneMap,
+    roles::Plugin,
+    PluginError,
+};
 use remar_plugin_slam_oracle::Oracle;
+use serde::{Deserialize, Serialize};
 
 fn run(dataset: &str) -> remar::report::Report {
     let mut registry = Registry::default();
@@ -84,4 +92,87 @@ fn euroc_start_reports_no_parallax() {
         report.errors
     );
     assert_eq!(report.slam.unwrap().points, 0);
+}
+
+/// A reconstruction test double: hands back the mesh in a PLY file, whatever the map.
+struct MeshFromFile {
+    mesh: remar_core::Mesh,
+}
+
+#[derive(Serialize, Deserialize, Default)]
+#[serde(default)]
+struct MeshFromFileOptions {
+    file: PathBuf,
+}
+
+impl Describe for MeshFromFile {
+    const ID: &'static str = "mesh-from-file";
+    const VERSION: &'static str = "0.0.0";
+}
+
+impl Plugin for MeshFromFile {
+    type Config = MeshFromFileOptions;
+    fn new(options: MeshFromFileOptions) -> Result<Self, PluginError> {
+        let mesh = remar_core::formats::ply_read::read_mesh(&options.file)
+            .map_err(|e| PluginError::config(e.to_string()))?;
+        Ok(MeshFromFile { mesh })
+    }
+}
+
+impl remar_core::roles::ReconstructionBackend for MeshFromFile {
+    fn build(&mut self, _map: &SceneMap) -> Result<remar_core::Mesh, PluginError> {
+        Ok(self.mesh.clone())
+    }
+}
+
+#[test]
+fn a_mesh_on_the_true_surface_scores_zero_accuracy_and_full_completeness() {
+    let work = tempfile::tempdir().unwrap();
+    let sequence =
+        remar_core::synthetic::SyntheticSequence::new(remar_core::synthetic::SyntheticOptions {
+            frames: 1,
+            width: 32,
+            height: 24,
+            ..Default::default()
+        })
+        .unwrap();
+    let truth = work.path().join("truth.ply");
+    remar_core::formats::ply::write_mesh(&truth, &sequence.scene.mesh).unwrap();
+    let mut registry = Registry::default();
+    registry.add(LoadedPlugin::from_module(slam_module::<Oracle>(), None));
+    registry.add(LoadedPlugin::from_module(
+        remar_core::abi::reconstruction_module::<MeshFromFile>(),
+        None,
+    ));
+    let text = format!(
+        "[dataset]\nkind = \"synthetic\"\nsynthetic = {{ frames = 20, width = 160, height = 120 }}\n[pipeline]\nslam = \"oracle\"\nreconstruction = \"mesh-from-file\"\n[reconstruction.mesh-from-file]\nfile = {truth:?}\n"
+    );
+    let config = config::resolve(
+        &Source {
+            text,
+            origin: "test".into(),
+            base_dir: PathBuf::new(),
+        },
+        &[],
+        &registry,
+    )
+    .unwrap();
+    let outcome = pipeline::run(
+        &config,
+        &registry,
+        &RunOptions {
+            output_dir: work.path().join("run"),
+            quiet: true,
+        },
+    )
+    .unwrap();
+    assert!(
+        outcome.report.errors.is_empty(),
+        "{:?}",
+        outcome.report.errors
+    );
+    let mesh = outcome.report.mesh.unwrap();
+    assert!(mesh.accuracy_p90_m.unwrap() < 1e-6, "{mesh:?}");
+    assert!(mesh.completeness.unwrap() > 0.999, "{mesh:?}");
+    assert!(outcome.report.bytes.model.unwrap() > 0);
 }
