@@ -5,6 +5,7 @@ pub mod camera;
 pub mod dataset;
 pub mod error;
 pub mod features;
+pub mod filters;
 pub mod formats;
 pub mod geometry;
 pub mod image;
@@ -14,6 +15,7 @@ pub mod mesh;
 pub mod metrics;
 pub mod rng;
 pub mod roles;
+pub mod spatial;
 pub mod synthetic;
 
 pub use abi_stable;

@@ -6,7 +6,11 @@ use std::{
     path::{Path, PathBuf},
 };
 
-use remar_core::{dataset::DatasetSpec, roles::Role};
+use remar_core::{
+    dataset::DatasetSpec,
+    filters::{validate_chain, FilterSpec},
+    roles::Role,
+};
 use serde::Deserialize;
 use toml::Spanned;
 
@@ -43,8 +47,15 @@ struct RawConfig {
     reconstruction: Option<BTreeMap<Spanned<String>, toml::Value>>,
     ibr: Option<BTreeMap<Spanned<String>, toml::Value>>,
     display: Option<BTreeMap<Spanned<String>, toml::Value>>,
+    filters: Option<RawFilters>,
     instructions: Option<RawInstructions>,
     output: Option<RawOutput>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawFilters {
+    chain: Vec<FilterSpec>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -85,6 +96,8 @@ pub struct Config {
     pub dataset: DatasetSpec,
     pub stages: BTreeMap<Role, StageChoice>,
     pub instructions: Option<PathBuf>,
+    /// The point filters run before reconstruction.
+    pub filters: Vec<FilterSpec>,
     pub output_dir: PathBuf,
 }
 
@@ -285,12 +298,21 @@ pub fn resolve(
         .output
         .and_then(|o| o.dir)
         .unwrap_or_else(|| PathBuf::from("runs/latest"));
+    let filters = raw
+        .filters
+        .map(|f| f.chain)
+        .unwrap_or_else(FilterSpec::default_chain);
+    validate_chain(&filters).map_err(|e| ConfigError::Missing {
+        origin: origin.clone(),
+        message: e.to_string(),
+    })?;
     Ok(Config {
         text,
         base_dir: source.base_dir.clone(),
         dataset,
         stages,
         instructions,
+        filters,
         output_dir,
     })
 }

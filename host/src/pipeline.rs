@@ -354,9 +354,22 @@ pub fn run(
         stages_ms.display = Some(display_ms);
     }
 
+    // The point filters feed the reconstruction; without one they have nothing to do.
+    let mut filter_steps = Vec::new();
+    let filtered = match (&snapshot, stages.reconstruction.is_some()) {
+        (Some(map), true) => {
+            let start = Instant::now();
+            let (filtered, steps) = remar_core::filters::apply(map, &config.filters)?;
+            stages_ms.filters = Some(elapsed_ms(start));
+            ply::write_points(&out.join("points-filtered.ply"), &filtered.points)?;
+            filter_steps = steps;
+            Some(filtered)
+        }
+        _ => None,
+    };
     let mesh = run_reconstruction(
         &mut stages,
-        snapshot.as_ref(),
+        filtered.as_ref().or(snapshot.as_ref()),
         out,
         &mut stages_ms,
         &mut errors,
@@ -471,6 +484,7 @@ pub fn run(
         mesh: mesh
             .as_ref()
             .map(|m| mesh_section(m, info.truth.as_deref(), &evaluated_pairs, &mut skipped)),
+        filters: filter_steps,
         overlay: overlay_section,
         bytes,
         stages_ms,

@@ -1,6 +1,9 @@
 //! The run report: `report.json` for machines (format `remar-report/1`) and `report.md` for
 //! a person.
-use remar_core::metrics::{trajectory::TrajectoryErrors, Summary};
+use remar_core::{
+    filters::FilterStep,
+    metrics::{trajectory::TrajectoryErrors, Summary},
+};
 use serde::Serialize;
 
 pub const FORMAT: &str = "remar-report/1";
@@ -16,6 +19,8 @@ pub struct Report {
     pub trajectory: Option<TrajectoryErrors>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mesh: Option<MeshSection>,
+    /// What each point filter removed, in chain order (empty when no reconstruction ran).
+    pub filters: Vec<FilterStep>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub overlay: Option<OverlaySection>,
     pub bytes: BytesSection,
@@ -113,6 +118,7 @@ impl Timing {
 pub struct StagesMs {
     pub dataset: Option<f64>,
     pub slam: Option<f64>,
+    pub filters: Option<f64>,
     pub reconstruction: Option<f64>,
     pub ibr: Option<f64>,
     pub display: Option<f64>,
@@ -178,6 +184,15 @@ impl Report {
                 t.alignment, t.scale, t.ate_rmse_m, t.ate_static_m, t.rot_rmse_deg, t.rpe_trans, t.rpe_rot_deg, t.evaluated_frames
             );
         }
+        if !self.filters.is_empty() {
+            md += "\n## Point filters\n\n| step | removed | remaining |\n| --- | --- | --- |\n";
+            for step in &self.filters {
+                md += &format!(
+                    "| {} | {} | {} |\n",
+                    step.kind, step.removed, step.remaining
+                );
+            }
+        }
         if let Some(m) = &self.mesh {
             md += &format!(
                 "\n## Mesh\n\n{} vertices, {} triangles\n",
@@ -215,6 +230,7 @@ impl Report {
         for (stage, ms) in [
             ("dataset", t.dataset),
             ("slam", t.slam),
+            ("filters", t.filters),
             ("reconstruction", t.reconstruction),
             ("ibr", t.ibr),
             ("display", t.display),

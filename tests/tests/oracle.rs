@@ -175,4 +175,11 @@ fn a_mesh_on_the_true_surface_scores_zero_accuracy_and_full_completeness() {
     assert!(mesh.accuracy_p90_m.unwrap() < 1e-6, "{mesh:?}");
     assert!(mesh.completeness.unwrap() > 0.999, "{mesh:?}");
     assert!(outcome.report.bytes.model.unwrap() > 0);
+    // The default point filters ran before the reconstruction and said what they removed.
+    let steps: Vec<&str> = outcome.report.filters.iter().map(|s| s.kind).collect();
+    assert_eq!(steps, vec!["ratio", "statistical"]);
+    let filtered =
+        remar_core::formats::ply::read_points(&work.path().join("run").join("points-filtered.ply"))
+            .unwrap();
+    assert_eq!(filtered.len(), outcome.report.filters[1].remaining);
 }
