@@ -55,17 +55,12 @@ pub fn mesh(
     est: &Path,
     tau_m: f64,
     samples: usize,
+    truth_from_estimate: &remar_core::nalgebra::Similarity3<f64>,
 ) -> anyhow::Result<remar_core::metrics::mesh::MeshErrors> {
     let truth = remar_core::formats::ply_read::read_mesh(gt)?;
     let estimate = remar_core::formats::ply_read::read_mesh(est)?;
-    remar_core::metrics::mesh::evaluate(
-        &estimate,
-        &truth,
-        &remar_core::nalgebra::Similarity3::identity(),
-        tau_m,
-        samples,
-    )
-    .with_context(|| format!("evaluating {} against {}", est.display(), gt.display()))
+    remar_core::metrics::mesh::evaluate(&estimate, &truth, truth_from_estimate, tau_m, samples)
+        .with_context(|| format!("evaluating {} against {}", est.display(), gt.display()))
 }
 
 /// PSNR, SSIM and coverage of an image against a reference, over a mask (white = compare).
@@ -86,4 +81,49 @@ pub fn images(
         "ssim": images::ssim(&a, &b, &mask)?,
         "coverage": images::coverage(&mask),
     }))
+}
+
+/// Parses "scale tx ty tz qx qy qz qw" into truth_from_estimate.
+pub fn parse_sim3(text: &str) -> anyhow::Result<remar_core::nalgebra::Similarity3<f64>> {
+    use remar_core::nalgebra::{Quaternion, Similarity3, Translation3, UnitQuaternion};
+    let values: Vec<f64> = text
+        .split(|c: char| c.is_whitespace() || c == ',')
+        .filter(|s| !s.is_empty())
+        .map(|s| {
+            s.parse::<f64>()
+                .with_context(|| format!("--sim3: `{s}` is not a number"))
+        })
+        .collect::<anyhow::Result<_>>()?;
+    let [scale, tx, ty, tz, qx, qy, qz, qw] = values[..] else {
+        bail!(
+            "--sim3: expected 8 numbers (scale tx ty tz qx qy qz qw), got {}",
+            values.len()
+        );
+    };
+    let q = Quaternion::new(qw, qx, qy, qz);
+    if !(scale.is_finite() && scale > 0.0) || (q.norm() - 1.0).abs() > 1e-3 {
+        bail!("--sim3: the scale must be positive and the quaternion of unit length");
+    }
+    Ok(Similarity3::from_parts(
+        Translation3::new(tx, ty, tz),
+        UnitQuaternion::from_quaternion(q),
+        scale,
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sim3_text_parses_and_bad_text_is_refused() {
+        let s = parse_sim3("2 1 0 0 0 0 0 1").unwrap();
+        let p = s * remar_core::nalgebra::Point3::new(1.0, 0.0, 0.0);
+        assert!((p.x - 3.0).abs() < 1e-12);
+        assert!(parse_sim3("1 2 3")
+            .unwrap_err()
+            .to_string()
+            .contains("8 numbers"));
+        assert!(parse_sim3("0 0 0 0 0 0 0 1").is_err());
+    }
 }

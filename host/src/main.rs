@@ -114,6 +114,10 @@ enum Eval {
         /// Points sampled on each surface.
         #[arg(long, default_value_t = 100_000)]
         samples: usize,
+        /// Move the estimate into the truth's frame first: "scale tx ty tz qx qy qz qw"
+        /// (e.g. the alignment of the run's trajectory).
+        #[arg(long, value_name = "S TX TY TZ QX QY QZ QW")]
+        sim3: Option<String>,
         #[arg(long)]
         json: bool,
     },
@@ -203,9 +207,15 @@ fn execute(cli: Cli) -> anyhow::Result<ExitCode> {
             est,
             tau,
             samples,
+            sim3,
             json,
         }) => {
-            let errors = remar::eval::mesh(&gt, &est, tau, samples)?;
+            let truth_from_estimate = sim3
+                .as_deref()
+                .map(remar::eval::parse_sim3)
+                .transpose()?
+                .unwrap_or_else(remar_core::nalgebra::Similarity3::identity);
+            let errors = remar::eval::mesh(&gt, &est, tau, samples, &truth_from_estimate)?;
             if json {
                 println!(
                     "{}",
