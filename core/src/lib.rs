@@ -3,6 +3,7 @@
 pub mod abi;
 pub mod camera;
 pub mod dataset;
+pub mod delaunay;
 pub mod error;
 pub mod features;
 pub mod filters;

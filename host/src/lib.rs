@@ -1,5 +1,6 @@
 //! The `remar` host as a library: config resolution, plugin loading, the pipeline and its
 //! reports. `main.rs` is the command line over it; tests drive it directly.
+pub mod bench;
 pub mod compare;
 pub mod config;
 pub mod eval;

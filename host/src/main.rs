@@ -63,6 +63,9 @@ enum Command {
     /// Metrics on files.
     #[command(subcommand)]
     Eval(Eval),
+    /// Speed measurements.
+    #[command(subcommand)]
+    Bench(Bench),
     /// Every combination of the listed backends on the listed datasets, side by side.
     #[command(args_conflicts_with_subcommands = true)]
     Compare {
@@ -75,6 +78,18 @@ enum Command {
         shard: Option<String>,
         #[arg(long, default_value = "runs/compare")]
         out: PathBuf,
+    },
+}
+
+#[derive(Subcommand)]
+enum Bench {
+    /// 3D Delaunay of random and surface-sampled points: points per second.
+    Delaunay {
+        /// Point counts to time.
+        #[arg(long, num_args = 1.., default_values_t = [10_000usize, 100_000])]
+        points: Vec<usize>,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
     },
 }
 
@@ -239,6 +254,25 @@ fn execute(cli: Cli) -> anyhow::Result<ExitCode> {
                 "{}",
                 serde_json::to_string_pretty(&serde_json::json!({ "ibr": values }))?
             );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench(Bench::Delaunay { points, seed }) => {
+            println!(
+                "{:<8} {:>9} {:>10} {:>12} {:>14}",
+                "points", "n", "seconds", "points/s", "tetrahedra"
+            );
+            for n in points {
+                for t in remar::bench::delaunay(n, seed)? {
+                    println!(
+                        "{:<8} {:>9} {:>10.3} {:>12.0} {:>14}",
+                        t.kind,
+                        t.points,
+                        t.seconds,
+                        t.points as f64 / t.seconds,
+                        t.tetrahedra
+                    );
+                }
+            }
             Ok(ExitCode::SUCCESS)
         }
         Command::Schema => {

@@ -1,0 +1,628 @@
+//! 3D Delaunay tetrahedralisation by incremental Bowyer–Watson insertion: exact orientation
+//! and in-sphere predicates (Shewchuk's, from `robust`), a visibility walk to locate each
+//! point, points inserted in Morton order, and an infinite vertex that closes the convex
+//! hull so that every facet has two tetrahedra. Points can be added to an existing
+//! triangulation. Duplicates map to the vertex already there.
+use robust::{insphere, orient3d, Coord3D};
+
+/// The vertex at infinity, shared by every tetrahedron on the hull.
+pub const INFINITE: u32 = u32::MAX;
+const NONE: u32 = u32::MAX;
+
+/// A tetrahedron: its vertices (positively oriented: `orient3d(v0, v1, v2, v3) > 0` with
+/// Shewchuk's sign), and the neighbour across the face opposite each vertex.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Tet {
+    pub vertices: [u32; 4],
+    pub neighbours: [u32; 4],
+}
+
+impl Tet {
+    pub fn is_infinite(&self) -> bool {
+        self.vertices.contains(&INFINITE)
+    }
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum DelaunayError {
+    #[error("Delaunay: needs at least 4 distinct points, got {0}")]
+    TooFew(usize),
+    #[error("Delaunay: point {index} is not finite: {point:?}")]
+    NotFinite { index: usize, point: [f64; 3] },
+    #[error("Delaunay: all points lie on one {0}; a volume needs points off it")]
+    Degenerate(&'static str),
+}
+
+pub struct Delaunay3 {
+    points: Vec<[f64; 3]>,
+    tets: Vec<Tet>,
+    alive: Vec<bool>,
+    free: Vec<u32>,
+    hint: u32,
+    /// Per tetrahedron, the insertion that last put it in a cavity.
+    mark: Vec<u64>,
+    stamp: u64,
+    /// Per input point given to `new` or `insert`, the vertex it became.
+    vertex_of_input: Vec<u32>,
+}
+
+fn coord(p: &[f64; 3]) -> Coord3D<f64> {
+    Coord3D {
+        x: p[0],
+        y: p[1],
+        z: p[2],
+    }
+}
+
+fn orient(a: &[f64; 3], b: &[f64; 3], c: &[f64; 3], d: &[f64; 3]) -> f64 {
+    orient3d(coord(a), coord(b), coord(c), coord(d))
+}
+
+/// Morton (Z-order) keys on a 21-bit grid over the bounding box: nearby points get nearby
+/// keys, so each walk starts close to where it ends.
+fn morton_order(points: &[[f64; 3]]) -> Vec<usize> {
+    let mut min = [f64::INFINITY; 3];
+    let mut max = [f64::NEG_INFINITY; 3];
+    for p in points {
+        for k in 0..3 {
+            min[k] = min[k].min(p[k]);
+            max[k] = max[k].max(p[k]);
+        }
+    }
+    let spread = |v: u64| {
+        let mut x = v & 0x1f_ffff;
+        x = (x | (x << 32)) & 0x1f00000000ffff;
+        x = (x | (x << 16)) & 0x1f0000ff0000ff;
+        x = (x | (x << 8)) & 0x100f00f00f00f00f;
+        x = (x | (x << 4)) & 0x10c30c30c30c30c3;
+        (x | (x << 2)) & 0x1249249249249249
+    };
+    let key = |p: &[f64; 3]| {
+        let cell = |k: usize| {
+            let extent = (max[k] - min[k]).max(1e-300);
+            (((p[k] - min[k]) / extent) * 2097151.0) as u64
+        };
+        spread(cell(0)) | (spread(cell(1)) << 1) | (spread(cell(2)) << 2)
+    };
+    let mut order: Vec<usize> = (0..points.len()).collect();
+    order.sort_by_key(|&i| (key(&points[i]), i));
+    order
+}
+
+impl Delaunay3 {
+    /// Triangulates the points (at least 4, not all on a plane).
+    pub fn new(points: &[[f64; 3]]) -> Result<Self, DelaunayError> {
+        if let Some((index, point)) = points
+            .iter()
+            .enumerate()
+            .find(|(_, p)| !p.iter().all(|v| v.is_finite()))
+        {
+            return Err(DelaunayError::NotFinite {
+                index,
+                point: *point,
+            });
+        }
+        let order = morton_order(points);
+        // The first tetrahedron: four points of the order spanning a volume.
+        let first = order[..].first().copied().ok_or(DelaunayError::TooFew(0))?;
+        let a = points[first];
+        let find = |start: usize, test: &dyn Fn(&[f64; 3]) -> bool| {
+            order[start..]
+                .iter()
+                .position(|&i| test(&points[i]))
+                .map(|k| k + start)
+        };
+        let distinct = points.iter().any(|p| *p != a);
+        let Some(ib) = find(1, &|p: &[f64; 3]| *p != a) else {
+            return Err(DelaunayError::TooFew(usize::from(distinct) + 1));
+        };
+        let b = points[order[ib]];
+        let collinear = |p: &[f64; 3]| {
+            let (u, v) = (
+                [b[0] - a[0], b[1] - a[1], b[2] - a[2]],
+                [p[0] - a[0], p[1] - a[1], p[2] - a[2]],
+            );
+            let cross = [
+                u[1] * v[2] - u[2] * v[1],
+                u[2] * v[0] - u[0] * v[2],
+                u[0] * v[1] - u[1] * v[0],
+            ];
+            // Exact enough for a seed choice: a wrong "not collinear" is caught by orient3d below.
+            cross.iter().all(|c| *c == 0.0)
+        };
+        let Some(ic) = find(ib + 1, &|p: &[f64; 3]| !collinear(p)) else {
+            return Err(if points.len() < 4 {
+                DelaunayError::TooFew(points.len())
+            } else {
+                DelaunayError::Degenerate("line")
+            });
+        };
+        let c = points[order[ic]];
+        let Some(id) = find(ic + 1, &|p: &[f64; 3]| orient(&a, &b, &c, p) != 0.0) else {
+            return Err(if points.len() < 4 {
+                DelaunayError::TooFew(points.len())
+            } else {
+                DelaunayError::Degenerate("plane")
+            });
+        };
+        let d = points[order[id]];
+        let mut triangulation = Delaunay3 {
+            points: vec![a, b, c, d],
+            tets: Vec::new(),
+            alive: Vec::new(),
+            free: Vec::new(),
+            hint: 0,
+            mark: Vec::new(),
+            stamp: 0,
+            vertex_of_input: vec![NONE; points.len()],
+        };
+        triangulation.seed();
+        let seeds = [order[0], order[ib], order[ic], order[id]];
+        for (v, &input) in seeds.iter().enumerate() {
+            triangulation.vertex_of_input[input] = v as u32;
+        }
+        for &i in &order {
+            if triangulation.vertex_of_input[i] == NONE {
+                let v = triangulation.insert_point(points[i]);
+                triangulation.vertex_of_input[i] = v;
+            }
+        }
+        Ok(triangulation)
+    }
+
+    /// Builds the first tetrahedron from vertices 0..4 and its four infinite neighbours.
+    fn seed(&mut self) {
+        let mut v = [0u32, 1, 2, 3];
+        if orient(
+            &self.points[0],
+            &self.points[1],
+            &self.points[2],
+            &self.points[3],
+        ) < 0.0
+        {
+            v.swap(0, 1);
+        }
+        self.tets.push(Tet {
+            vertices: v,
+            neighbours: [1, 2, 3, 4],
+        });
+        self.alive.push(true);
+        self.mark.push(0);
+        for i in 0..4 {
+            // Across face i: v[i] replaced by infinity, two others swapped to flip orientation.
+            let mut vertices = v;
+            vertices[i] = INFINITE;
+            let (j, k) = ((i + 1) % 4, (i + 2) % 4);
+            vertices.swap(j, k);
+            let mut neighbours = [NONE; 4];
+            neighbours[i] = 0;
+            self.tets.push(Tet {
+                vertices,
+                neighbours,
+            });
+            self.alive.push(true);
+            self.mark.push(0);
+        }
+        self.link_faces(&(1..5).collect::<Vec<u32>>());
+    }
+
+    /// Connects the faces the given tetrahedra share among themselves: open faces are
+    /// keyed by their sorted vertices, sorted, and paired.
+    fn link_faces(&mut self, tets: &[u32]) {
+        let mut open: Vec<([u32; 3], u32, usize)> = Vec::with_capacity(tets.len() * 3);
+        for &t in tets {
+            let tet = self.tets[t as usize];
+            for face in 0..4 {
+                if tet.neighbours[face] != NONE {
+                    continue;
+                }
+                let mut key = [0u32; 3];
+                let mut n = 0;
+                for (k, &v) in tet.vertices.iter().enumerate() {
+                    if k != face {
+                        key[n] = v;
+                        n += 1;
+                    }
+                }
+                key.sort_unstable();
+                open.push((key, t, face));
+            }
+        }
+        open.sort_unstable_by_key(|(key, _, _)| *key);
+        let mut i = 0;
+        while i + 1 < open.len() {
+            let ((ka, ta, fa), (kb, tb, fb)) = (open[i], open[i + 1]);
+            if ka == kb {
+                self.tets[ta as usize].neighbours[fa] = tb;
+                self.tets[tb as usize].neighbours[fb] = ta;
+                i += 2;
+            } else {
+                i += 1;
+            }
+        }
+    }
+
+    fn point(&self, v: u32) -> Option<&[f64; 3]> {
+        (v != INFINITE).then(|| &self.points[v as usize])
+    }
+
+    /// orient3d of tet `t` with vertex `slot` replaced by `p` (the infinite vertex too).
+    fn orient_with(&self, t: &Tet, slot: usize, p: &[f64; 3]) -> f64 {
+        let at = |k: usize| {
+            if k == slot {
+                *p
+            } else {
+                self.points[t.vertices[k] as usize]
+            }
+        };
+        orient(&at(0), &at(1), &at(2), &at(3))
+    }
+
+    fn in_conflict(&self, t: u32, p: &[f64; 3]) -> bool {
+        let tet = &self.tets[t as usize];
+        match tet.vertices.iter().position(|&v| v == INFINITE) {
+            None => {
+                let q = |k: usize| coord(&self.points[tet.vertices[k] as usize]);
+                insphere(q(0), q(1), q(2), q(3), coord(p)) > 0.0
+            }
+            Some(slot) => {
+                let side = self.orient_with(tet, slot, p);
+                // On the hull facet's plane: in conflict where it is inside the facet's
+                // circle, which is where the finite tetrahedron behind it is in conflict.
+                side > 0.0 || (side == 0.0 && self.in_conflict(tet.neighbours[slot], p))
+            }
+        }
+    }
+
+    /// A tetrahedron containing `p`, or an infinite one whose hull facet sees it.
+    fn locate(&self, p: &[f64; 3]) -> u32 {
+        let mut t = self.hint;
+        if !self.alive[t as usize] {
+            t = self.alive.iter().position(|a| *a).unwrap_or(0) as u32;
+        }
+        if let Some(slot) = self.tets[t as usize]
+            .vertices
+            .iter()
+            .position(|&v| v == INFINITE)
+        {
+            t = self.tets[t as usize].neighbours[slot];
+        }
+        let mut turn = 0usize;
+        'walk: loop {
+            let tet = self.tets[t as usize];
+            if tet.is_infinite() {
+                return t;
+            }
+            for k in 0..4 {
+                let face = (k + turn) % 4;
+                if self.orient_with(&tet, face, p) < 0.0 {
+                    t = tet.neighbours[face];
+                    turn += 1;
+                    continue 'walk;
+                }
+            }
+            return t;
+        }
+    }
+
+    fn insert_point(&mut self, p: [f64; 3]) -> u32 {
+        let start = self.locate(&p);
+        for &v in &self.tets[start as usize].vertices {
+            if self.point(v) == Some(&p) {
+                return v;
+            }
+        }
+        // The cavity: every tetrahedron whose circumsphere holds p, grown from where it is.
+        self.stamp += 1;
+        let stamp = self.stamp;
+        let mut cavity = vec![start];
+        self.mark[start as usize] = stamp;
+        let mut boundary: Vec<(u32, usize)> = Vec::new();
+        let mut k = 0;
+        while k < cavity.len() {
+            let t = cavity[k];
+            k += 1;
+            for face in 0..4 {
+                let n = self.tets[t as usize].neighbours[face];
+                if self.mark[n as usize] == stamp {
+                    continue;
+                }
+                if self.in_conflict(n, &p) {
+                    self.mark[n as usize] = stamp;
+                    cavity.push(n);
+                } else {
+                    boundary.push((t, face));
+                }
+            }
+        }
+        // Duplicates that the walk did not end beside are found here, on a cavity vertex.
+        for &t in &cavity {
+            for &v in &self.tets[t as usize].vertices {
+                if self.point(v) == Some(&p) {
+                    return v;
+                }
+            }
+        }
+        let vertex = self.points.len() as u32;
+        self.points.push(p);
+        let mut created = Vec::with_capacity(boundary.len());
+        for &(t, face) in &boundary {
+            let old = self.tets[t as usize];
+            let mut vertices = old.vertices;
+            vertices[face] = vertex;
+            let mut neighbours = [NONE; 4];
+            let outside = old.neighbours[face];
+            neighbours[face] = outside;
+            let id = self.allocate(Tet {
+                vertices,
+                neighbours,
+            });
+            let back = self.tets[outside as usize]
+                .neighbours
+                .iter()
+                .position(|&n| n == t)
+                .unwrap_or(0);
+            self.tets[outside as usize].neighbours[back] = id;
+            created.push(id);
+        }
+        for &t in &cavity {
+            self.alive[t as usize] = false;
+            self.free.push(t);
+        }
+        self.link_faces(&created);
+        self.hint = created
+            .iter()
+            .copied()
+            .find(|&t| !self.tets[t as usize].is_infinite())
+            .unwrap_or(created[0]);
+        vertex
+    }
+
+    fn allocate(&mut self, tet: Tet) -> u32 {
+        // Slots freed by earlier insertions are reused; this insertion's cavity is released
+        // only after its new tetrahedra exist.
+        if let Some(id) = self.free.pop() {
+            self.tets[id as usize] = tet;
+            self.alive[id as usize] = true;
+            return id;
+        }
+        self.tets.push(tet);
+        self.alive.push(true);
+        self.mark.push(0);
+        (self.tets.len() - 1) as u32
+    }
+
+    /// Adds points to the triangulation (incremental update); returns their vertices.
+    pub fn insert(&mut self, points: &[[f64; 3]]) -> Result<Vec<u32>, DelaunayError> {
+        if let Some((index, point)) = points
+            .iter()
+            .enumerate()
+            .find(|(_, p)| !p.iter().all(|v| v.is_finite()))
+        {
+            return Err(DelaunayError::NotFinite {
+                index,
+                point: *point,
+            });
+        }
+        let mut vertices = vec![NONE; points.len()];
+        for i in morton_order(points) {
+            vertices[i] = self.insert_point(points[i]);
+        }
+        self.vertex_of_input.extend(&vertices);
+        Ok(vertices)
+    }
+
+    pub fn points(&self) -> &[[f64; 3]] {
+        &self.points
+    }
+
+    /// The vertex each input point became (duplicates share one).
+    pub fn vertex_of_input(&self) -> &[u32] {
+        &self.vertex_of_input
+    }
+
+    /// Live tetrahedra (finite and infinite) with their ids.
+    pub fn tets(&self) -> impl Iterator<Item = (u32, &Tet)> {
+        self.tets
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| self.alive[*i])
+            .map(|(i, t)| (i as u32, t))
+    }
+
+    pub fn tet(&self, id: u32) -> &Tet {
+        &self.tets[id as usize]
+    }
+
+    pub fn finite_tets(&self) -> impl Iterator<Item = (u32, &Tet)> {
+        self.tets().filter(|(_, t)| !t.is_infinite())
+    }
+
+    /// Drops freed slots so ids are dense again; returns the old-to-new id map.
+    pub fn compact(&mut self) -> Vec<u32> {
+        let mut map = vec![NONE; self.tets.len()];
+        let mut next = 0u32;
+        for (i, alive) in self.alive.iter().enumerate() {
+            if *alive {
+                map[i] = next;
+                next += 1;
+            }
+        }
+        let tets: Vec<Tet> = self
+            .tets
+            .iter()
+            .zip(&self.alive)
+            .filter(|(_, a)| **a)
+            .map(|(t, _)| Tet {
+                vertices: t.vertices,
+                neighbours: t.neighbours.map(|n| map[n as usize]),
+            })
+            .collect();
+        self.alive = vec![true; tets.len()];
+        self.mark = vec![0; tets.len()];
+        self.tets = tets;
+        self.free.clear();
+        self.hint = map
+            .get(self.hint as usize)
+            .copied()
+            .filter(|&m| m != NONE)
+            .unwrap_or(0);
+        map
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Pcg32;
+
+    fn check(triangulation: &Delaunay3) {
+        let points = triangulation.points();
+        for (id, tet) in triangulation.tets() {
+            for face in 0..4 {
+                let n = tet.neighbours[face];
+                assert!(
+                    triangulation.alive[n as usize],
+                    "tet {id} points to a dead neighbour"
+                );
+                assert!(
+                    triangulation.tet(n).neighbours.contains(&id),
+                    "neighbours of {id} are not mutual"
+                );
+            }
+            if tet.is_infinite() {
+                continue;
+            }
+            let q = |k: usize| points[tet.vertices[k] as usize];
+            assert!(
+                orient(&q(0), &q(1), &q(2), &q(3)) > 0.0,
+                "tet {id} is flat or inverted"
+            );
+            for (i, p) in points.iter().enumerate() {
+                if tet.vertices.contains(&(i as u32)) {
+                    continue;
+                }
+                let inside = insphere(
+                    coord(&q(0)),
+                    coord(&q(1)),
+                    coord(&q(2)),
+                    coord(&q(3)),
+                    coord(p),
+                );
+                assert!(
+                    inside <= 0.0,
+                    "point {i} lies inside the circumsphere of tet {id}"
+                );
+            }
+        }
+    }
+
+    fn random(n: usize, seed: u64) -> Vec<[f64; 3]> {
+        let mut rng = Pcg32::new(seed, 9);
+        (0..n)
+            .map(|_| [rng.uniform(), rng.uniform(), rng.uniform()])
+            .collect()
+    }
+
+    #[test]
+    fn random_points_give_an_empty_sphere_triangulation() {
+        let points = random(300, 1);
+        let triangulation = Delaunay3::new(&points).unwrap();
+        check(&triangulation);
+        assert_eq!(triangulation.points().len(), 300);
+    }
+
+    #[test]
+    fn grid_points_are_cospherical_and_still_valid() {
+        let mut points = Vec::new();
+        for x in 0..5 {
+            for y in 0..5 {
+                for z in 0..5 {
+                    points.push([f64::from(x), f64::from(y), f64::from(z)]);
+                }
+            }
+        }
+        let triangulation = Delaunay3::new(&points).unwrap();
+        check(&triangulation);
+        // The cube's volume, 4³, is filled exactly.
+        let volume: f64 = triangulation
+            .finite_tets()
+            .map(|(_, t)| {
+                let p = |k: usize| triangulation.points()[t.vertices[k] as usize];
+                orient(&p(0), &p(1), &p(2), &p(3)) / 6.0
+            })
+            .sum();
+        assert!((volume - 64.0).abs() < 1e-9, "{volume}");
+    }
+
+    #[test]
+    fn duplicates_share_a_vertex_and_inserting_more_keeps_it_delaunay() {
+        let mut points = random(100, 2);
+        points.push(points[10]);
+        points.push(points[10]);
+        let mut triangulation = Delaunay3::new(&points).unwrap();
+        assert_eq!(triangulation.points().len(), 100);
+        let map = triangulation.vertex_of_input();
+        assert_eq!(map[100], map[10]);
+        assert_eq!(map[101], map[10]);
+        let more = random(50, 3);
+        let vertices = triangulation.insert(&more).unwrap();
+        assert_eq!(vertices.len(), 50);
+        check(&triangulation);
+        let before = triangulation.tets().count();
+        triangulation.compact();
+        assert_eq!(triangulation.tets().count(), before);
+        check(&triangulation);
+    }
+
+    #[test]
+    fn degenerate_inputs_are_errors() {
+        assert_eq!(
+            Delaunay3::new(&random(3, 4)).err(),
+            Some(DelaunayError::TooFew(3))
+        );
+        let plane: Vec<[f64; 3]> = random(20, 5)
+            .into_iter()
+            .map(|[x, y, _]| [x, y, 0.5])
+            .collect();
+        assert_eq!(
+            Delaunay3::new(&plane).err(),
+            Some(DelaunayError::Degenerate("plane"))
+        );
+        let line: Vec<[f64; 3]> = (0..10).map(|i| [f64::from(i), 0.0, 0.0]).collect();
+        assert_eq!(
+            Delaunay3::new(&line).err(),
+            Some(DelaunayError::Degenerate("line"))
+        );
+        assert_eq!(
+            Delaunay3::new(&[[0.0; 3]; 10]).err(),
+            Some(DelaunayError::TooFew(1))
+        );
+        let mut nan = random(10, 6);
+        nan[4][1] = f64::NAN;
+        assert!(matches!(
+            Delaunay3::new(&nan),
+            Err(DelaunayError::NotFinite { index: 4, .. })
+        ));
+    }
+
+    #[test]
+    fn points_on_a_sphere_and_on_the_hull_planes() {
+        let mut rng = Pcg32::new(7, 7);
+        let mut points: Vec<[f64; 3]> = (0..200)
+            .map(|_| {
+                let (z, a) = (rng.range(-1.0, 1.0), rng.range(0.0, std::f64::consts::TAU));
+                let r = (1.0f64 - z * z).sqrt();
+                [r * a.cos(), r * a.sin(), z]
+            })
+            .collect();
+        // Points exactly on the faces of a box around it, coplanar with hull facets.
+        for i in 0..30 {
+            let t = f64::from(i) / 30.0;
+            points.push([2.0, t * 2.0 - 1.0, 0.3]);
+            points.push([2.0, 0.7, t * 2.0 - 1.0]);
+        }
+        let triangulation = Delaunay3::new(&points).unwrap();
+        check(&triangulation);
+    }
+}
