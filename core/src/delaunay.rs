@@ -54,7 +54,9 @@ fn coord(p: &[f64; 3]) -> Coord3D<f64> {
     }
 }
 
-fn orient(a: &[f64; 3], b: &[f64; 3], c: &[f64; 3], d: &[f64; 3]) -> f64 {
+/// Shewchuk's exact orientation: positive when `d` lies below the plane of a, b, c (a, b, c
+/// counterclockwise seen from above).
+pub fn orient(a: &[f64; 3], b: &[f64; 3], c: &[f64; 3], d: &[f64; 3]) -> f64 {
     orient3d(coord(a), coord(b), coord(c), coord(d))
 }
 

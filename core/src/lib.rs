@@ -12,6 +12,7 @@ pub mod geometry;
 pub mod image;
 pub mod instructions;
 pub mod map;
+pub mod maxflow;
 pub mod mesh;
 pub mod metrics;
 pub mod rng;

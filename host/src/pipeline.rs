@@ -603,7 +603,7 @@ fn mesh_section(
     let aligned =
         metrics::trajectory::aligned_position_errors(&estimated, &truth_poses, Alignment::Sim3);
     match aligned.and_then(|(truth_from_estimate, _)| {
-        metrics::mesh::evaluate(mesh, &truth.mesh, &truth_from_estimate, 0.01, 100_000)
+        metrics::mesh::evaluate(mesh, &truth.mesh, &truth_from_estimate, 0.01, 30_000)
     }) {
         Ok(errors) => {
             section.accuracy_median_m = Some(errors.accuracy_median_m);

@@ -173,7 +173,7 @@ fn every_display_plugin_draws_over_a_frame_and_refuses_a_mismatched_one() {
 }
 
 #[test]
-fn every_combination_of_slam_and_display_runs_on_the_synthetic_scene() {
+fn every_combination_of_slam_reconstruction_and_display_runs_on_the_synthetic_scene() {
     let instructions = tempfile::tempdir().unwrap();
     let file = instructions.path().join("instructions.json");
     let sequence = SyntheticSequence::new(SyntheticOptions {
@@ -184,7 +184,7 @@ fn every_combination_of_slam_and_display_runs_on_the_synthetic_scene() {
     })
     .unwrap();
     std::fs::write(&file, sequence.scene.instructions.to_json()).unwrap();
-    for combination in support::combinations(&[Role::Slam, Role::Display]) {
+    for combination in support::combinations(&[Role::Slam, Role::Reconstruction, Role::Display]) {
         let out = tempfile::tempdir().unwrap();
         let mut sets: Vec<String> = combination
             .iter()

@@ -146,43 +146,77 @@ impl SurfaceDistance {
         })
     }
 
-    /// Distance from `p` to the nearest point of the surface.
+    /// Distance from `p` to the nearest point of the surface. Cells are visited nearest
+    /// first (best-first over the grid), so far queries stop as soon as nothing nearer is left.
     pub fn distance(&self, p: &Point3<f64>) -> f64 {
+        use std::{cmp::Reverse, collections::BinaryHeap};
+        let cell_distance = |c: [usize; 3]| {
+            let mut d2 = 0.0;
+            for k in 0..3 {
+                let lo = self.origin[k] + c[k] as f64 * self.cell;
+                let hi = lo + self.cell;
+                let gap = if p[k] < lo {
+                    lo - p[k]
+                } else if p[k] > hi {
+                    p[k] - hi
+                } else {
+                    0.0
+                };
+                d2 += gap * gap;
+            }
+            d2.sqrt()
+        };
         let start = [0, 1, 2].map(|k| {
             ((((p[k] - self.origin[k]) / self.cell).floor()).max(0.0) as usize)
-                .min(self.dims[k] - 1) as i64
+                .min(self.dims[k] - 1)
         });
+        let index = |c: [usize; 3]| (c[2] * self.dims[1] + c[1]) * self.dims[0] + c[0];
+        let mut queued = std::collections::HashSet::from([index(start)]);
+        let mut heap = BinaryHeap::from([Reverse((OrderedDistance(cell_distance(start)), start))]);
         let mut best = f64::INFINITY;
-        let max_ring = *self.dims.iter().max().unwrap_or(&1) as i64;
         let mut seen = std::collections::HashSet::new();
-        for ring in 0..=max_ring {
-            for dz in -ring..=ring {
-                for dy in -ring..=ring {
-                    for dx in -ring..=ring {
-                        if dx.abs().max(dy.abs()).max(dz.abs()) != ring {
-                            continue;
-                        }
-                        let c = [start[0] + dx, start[1] + dy, start[2] + dz];
-                        if (0..3).any(|k| c[k] < 0 || c[k] >= self.dims[k] as i64) {
-                            continue;
-                        }
-                        let index = (c[2] as usize * self.dims[1] + c[1] as usize) * self.dims[0]
-                            + c[0] as usize;
-                        for &t in &self.cells[index] {
-                            if seen.insert(t) {
-                                best = best.min(
-                                    (closest_on_triangle(p, &self.tris[t as usize]) - p).norm(),
-                                );
-                            }
-                        }
+        while let Some(Reverse((OrderedDistance(d), c))) = heap.pop() {
+            if d >= best {
+                break;
+            }
+            for &t in &self.cells[index(c)] {
+                if seen.insert(t) {
+                    best = best.min((closest_on_triangle(p, &self.tris[t as usize]) - p).norm());
+                }
+            }
+            for k in 0..3 {
+                for step in [-1i64, 1] {
+                    let v = c[k] as i64 + step;
+                    if v < 0 || v >= self.dims[k] as i64 {
+                        continue;
+                    }
+                    let mut n = c;
+                    n[k] = v as usize;
+                    if queued.insert(index(n)) {
+                        heap.push(Reverse((OrderedDistance(cell_distance(n)), n)));
                     }
                 }
             }
-            if best <= ring as f64 * self.cell {
-                break;
-            }
         }
         best
+    }
+}
+
+/// A distance that sorts (never NaN here: built from finite coordinates).
+#[derive(Clone, Copy, PartialEq)]
+struct OrderedDistance(f64);
+
+impl Eq for OrderedDistance {}
+
+impl PartialOrd for OrderedDistance {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl Ord for OrderedDistance {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        self.0.total_cmp(&other.0)
     }
 }
 
