@@ -40,7 +40,7 @@ impl Default for Options {
             alpha_free: 1.0,
             alpha_occ: 1.0,
             beta_vis: 1.0,
-            beta_init: 0.01,
+            beta_init: 1.0,
             max_edge_ratio: 10.0,
         }
     }
