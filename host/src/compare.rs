@@ -32,7 +32,6 @@ struct RawCompare {
     ibr: Option<toml::Table>,
     display: Option<toml::Table>,
     instructions: Option<toml::Table>,
-    output: Option<toml::Table>,
 }
 
 #[derive(Debug, Default, Deserialize, Serialize, Clone, PartialEq)]
@@ -212,7 +211,6 @@ fn plan(text: &str, origin: &str) -> anyhow::Result<Plan> {
             combinations.push((combination, toml::to_string(&doc)?));
         }
     }
-    let _ = raw.output;
     Ok(Plan {
         combinations,
         digest: digest(text),

@@ -54,7 +54,6 @@ pub fn anchor_reprojection(
 mod tests {
     use super::*;
     use crate::camera::Pinhole;
-    use nalgebra::Vector3;
 
     #[test]
     fn shifted_pose_moves_anchors_by_focal_times_shift_over_depth() {
@@ -68,6 +67,5 @@ mod tests {
         );
         assert_eq!(errors.len(), 1, "the anchor behind is skipped");
         assert!((errors[0] - 2.5).abs() < 1e-9);
-        let _ = Vector3::<f64>::zeros();
     }
 }

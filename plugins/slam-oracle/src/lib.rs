@@ -204,7 +204,6 @@ impl Oracle {
     /// prediction, with the patch of the keyframe that made it.
     fn find_by_patch(
         &self,
-        camera: &Camera,
         point: &MapPoint,
         stored: &Stored,
         predicted: Point2<f64>,
@@ -217,7 +216,6 @@ impl Oracle {
         let reference = Patch::sample(&source.gray, first.pixel[0], first.pixel[1], PATCH)?;
         let (found, score) = epipolar::refine(&reference, &stored.gray, predicted, PATCH)?;
         let per_sample = score / (PATCH * PATCH) as f64;
-        let _ = camera;
         (per_sample < EpipolarOptions::default().max_score_per_sample
             && (found - predicted).norm() <= self.options.max_reprojection_px)
             .then_some(found)
@@ -257,7 +255,7 @@ impl Oracle {
             let found = if stored.depth.is_some() {
                 self.depth_agrees(&stored, pixel, z).then_some(pixel)
             } else {
-                self.find_by_patch(&camera, &self.points[i], &stored, pixel)
+                self.find_by_patch(&self.points[i], &stored, pixel)
             };
             let point = &mut self.points[i];
             match found {
@@ -447,7 +445,6 @@ impl Oracle {
         }
         // Each new point is then looked for in the remaining keyframes.
         for (position, colour, mut observations, matched_index) in made {
-            let newest_id = self.keyframes[newest_index].keyframe.id;
             let probe = MapPoint {
                 id: 0,
                 position,
@@ -463,7 +460,7 @@ impl Oracle {
                     continue;
                 }
                 if let Some((predicted, _)) = Self::predict(camera, stored, &position) {
-                    if let Some(found) = self.find_by_patch(camera, &probe, stored, predicted) {
+                    if let Some(found) = self.find_by_patch(&probe, stored, predicted) {
                         observations.push(Observation {
                             keyframe_id: stored.keyframe.id,
                             pixel: [found.x, found.y],
@@ -471,7 +468,6 @@ impl Oracle {
                     }
                 }
             }
-            let _ = newest_id;
             observations.sort_by_key(|o| o.keyframe_id);
             self.push_point(position, colour, observations, time);
         }
