@@ -26,7 +26,7 @@ use crate::{
     loader::Registry,
     report::{
         peak_rss_bytes, BytesSection, DatasetSection, MeshSection, OverlaySection, PipelineSection,
-        Report, SlamSection, StageNote, StagesMs, Timing,
+        Report, SlamSection, StageNote, StagesMs,
     },
 };
 
@@ -458,7 +458,8 @@ pub fn run(
         keyframes: snapshot.as_ref().map_or(0, |m| m.keyframes.len()),
         points: snapshot.as_ref().map_or(0, |m| m.points.len()),
         relocalisations,
-        track_ms: Timing::of(&track_ms),
+        // A SLAM stage that failed before its first frame reports zeros.
+        track_ms: metrics::Summary::of(&track_ms).unwrap_or_default(),
         reprojection_px: reprojection,
     });
     let name = |role: Role| config.stage(role).map(|s| s.plugin.clone());

@@ -60,7 +60,7 @@ pub struct SlamSection {
     pub keyframes: usize,
     pub points: usize,
     pub relocalisations: usize,
-    pub track_ms: Timing,
+    pub track_ms: Summary,
     /// Reprojection error of the map's points in their observing keyframes (pixels).
     pub reprojection_px: Option<Summary>,
 }
@@ -89,29 +89,6 @@ pub struct BytesSection {
     pub model: Option<u64>,
     pub instructions: Option<u64>,
     pub video_equivalent: u64,
-}
-
-#[derive(Clone, Copy, Debug, Default, Serialize)]
-pub struct Timing {
-    pub median: f64,
-    pub p95: f64,
-    pub max: f64,
-}
-
-impl Timing {
-    pub fn of(samples_ms: &[f64]) -> Timing {
-        if samples_ms.is_empty() {
-            return Timing::default();
-        }
-        let mut sorted = samples_ms.to_vec();
-        sorted.sort_by(f64::total_cmp);
-        let at = |q: f64| sorted[((sorted.len() - 1) as f64 * q).round() as usize];
-        Timing {
-            median: at(0.5),
-            p95: at(0.95),
-            max: sorted[sorted.len() - 1],
-        }
-    }
 }
 
 #[derive(Clone, Debug, Default, Serialize)]
@@ -256,18 +233,5 @@ impl Report {
             md += &format!("- **{}**: {}\n", note.stage, note.message);
         }
         md
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn timing_percentiles() {
-        let samples: Vec<f64> = (1..=100).map(f64::from).collect();
-        let t = Timing::of(&samples);
-        assert_eq!((t.median, t.p95, t.max), (51.0, 95.0, 100.0));
-        assert_eq!(Timing::of(&[]).max, 0.0);
     }
 }

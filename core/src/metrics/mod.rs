@@ -46,3 +46,16 @@ impl Summary {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn summary_percentiles() {
+        let samples: Vec<f64> = (1..=100).map(f64::from).collect();
+        let s = Summary::of(&samples).unwrap();
+        assert_eq!((s.median, s.p95, s.max), (51.0, 95.0, 100.0));
+        assert_eq!(Summary::of(&[]).unwrap_or_default().max, 0.0);
+    }
+}
