@@ -16,7 +16,7 @@ use remar_core::{
     map::SceneMap,
     mesh::Mesh,
     metrics::{self, trajectory::Alignment},
-    nalgebra::{self, Isometry3},
+    nalgebra::{self, Isometry3, Similarity3},
     roles::{Role, SlamCommand},
     PluginError,
 };
@@ -385,11 +385,22 @@ pub fn run(
         &mut skipped,
     )?;
 
+    // The trajectory's Sim(3), computed once for the plots, the overlay and the mesh figures.
+    let (estimated, truth): (Vec<_>, Vec<_>) = evaluated_pairs.iter().copied().unzip();
+    let alignment =
+        metrics::trajectory::aligned_position_errors(&estimated, &truth, Alignment::Sim3);
     let trajectory_section = if had_slam && !evaluated_pairs.is_empty() {
-        let (estimated, truth): (Vec<_>, Vec<_>) = evaluated_pairs.iter().copied().unzip();
         match metrics::trajectory::evaluate(&estimated, &truth, Alignment::Sim3) {
             Ok(errors) => {
-                write_trajectory_plots(out, &evaluated_pairs, &evaluated_times)?;
+                if let Ok((truth_from_estimate, position_errors)) = &alignment {
+                    write_trajectory_plots(
+                        out,
+                        &evaluated_pairs,
+                        &evaluated_times,
+                        truth_from_estimate,
+                        position_errors,
+                    )?;
+                }
                 Some(errors)
             }
             Err(e) => {
@@ -422,8 +433,10 @@ pub fn run(
         }
     }
     let overlay_section = match (&instructions, &reference) {
-        (Some(file), _) => overlay_figures(&camera, file, false, &evaluated_pairs),
-        (None, Some(reference)) => overlay_figures(&camera, reference, true, &evaluated_pairs),
+        (Some(file), _) => overlay_figures(&camera, file, false, &evaluated_pairs, &alignment),
+        (None, Some(reference)) => {
+            overlay_figures(&camera, reference, true, &evaluated_pairs, &alignment)
+        }
         (None, None) => None,
     };
     let instructions_bytes = instructions
@@ -484,7 +497,7 @@ pub fn run(
         trajectory: trajectory_section,
         mesh: mesh
             .as_ref()
-            .map(|m| mesh_section(m, info.truth.as_deref(), &evaluated_pairs, &mut skipped)),
+            .map(|m| mesh_section(m, info.truth.as_deref(), &alignment, &mut skipped)),
         filters: filter_steps,
         overlay: overlay_section,
         bytes,
@@ -503,18 +516,18 @@ pub fn run(
     })
 }
 
+/// The trajectory's `truth_from_estimate` and the position error of each frame after it.
+type Alignment3 = Result<(Similarity3<f64>, Vec<f64>), metrics::MetricError>;
+
 /// `trajectory.svg` (top-down, estimate aligned onto the truth) and `trajectory-error.svg`.
 fn write_trajectory_plots(
     out: &Path,
     pairs: &[(Isometry3<f64>, Isometry3<f64>)],
     times: &[f64],
+    truth_from_estimate: &Similarity3<f64>,
+    errors: &[f64],
 ) -> anyhow::Result<()> {
     let (estimated, truth): (Vec<_>, Vec<_>) = pairs.iter().copied().unzip();
-    let Ok((truth_from_estimate, errors)) =
-        metrics::trajectory::aligned_position_errors(&estimated, &truth, Alignment::Sim3)
-    else {
-        return Ok(());
-    };
     let truth_positions: Vec<[f64; 3]> =
         truth.iter().map(|p| p.translation.vector.into()).collect();
     let estimate_positions: Vec<[f64; 3]> = estimated
@@ -534,7 +547,7 @@ fn write_trajectory_plots(
     );
     formats::write_text(&out.join("trajectory.svg"), &top)
         .map_err(write_error(&out.join("trajectory.svg")))?;
-    let samples: Vec<(f64, f64)> = times.iter().copied().zip(errors).collect();
+    let samples: Vec<(f64, f64)> = times.iter().copied().zip(errors.iter().copied()).collect();
     let error = crate::plots::over_time("Position error after Sim(3) alignment", "m", &samples);
     formats::write_text(&out.join("trajectory-error.svg"), &error)
         .map_err(write_error(&out.join("trajectory-error.svg")))?;
@@ -549,10 +562,9 @@ fn overlay_figures(
     instructions: &Instructions,
     in_truth_frame: bool,
     pairs: &[(Isometry3<f64>, Isometry3<f64>)],
+    alignment: &Alignment3,
 ) -> Option<OverlaySection> {
-    let (estimated, truth): (Vec<_>, Vec<_>) = pairs.iter().copied().unzip();
-    let (truth_from_estimate, _) =
-        metrics::trajectory::aligned_position_errors(&estimated, &truth, Alignment::Sim3).ok()?;
+    let (truth_from_estimate, _) = alignment.as_ref().ok()?;
     let estimate_from_truth = truth_from_estimate.inverse();
     let anchors: Vec<[f64; 3]> = instructions
         .elements
@@ -588,7 +600,7 @@ fn overlay_figures(
 fn mesh_section(
     mesh: &Mesh,
     truth: Option<&SceneTruth>,
-    pairs: &[(Isometry3<f64>, Isometry3<f64>)],
+    alignment: &Alignment3,
     skipped: &mut Vec<StageNote>,
 ) -> MeshSection {
     let mut section = MeshSection {
@@ -600,12 +612,13 @@ fn mesh_section(
         tau_m: None,
     };
     let Some(truth) = truth else { return section };
-    let (estimated, truth_poses): (Vec<_>, Vec<_>) = pairs.iter().copied().unzip();
-    let aligned =
-        metrics::trajectory::aligned_position_errors(&estimated, &truth_poses, Alignment::Sim3);
-    match aligned.and_then(|(truth_from_estimate, _)| {
-        metrics::mesh::evaluate(mesh, &truth.mesh, &truth_from_estimate, 0.01, 30_000)
-    }) {
+    let evaluated = match alignment {
+        Ok((truth_from_estimate, _)) => {
+            metrics::mesh::evaluate(mesh, &truth.mesh, truth_from_estimate, 0.01, 30_000)
+        }
+        Err(e) => Err(e.clone()),
+    };
+    match evaluated {
         Ok(errors) => {
             section.accuracy_median_m = Some(errors.accuracy_median_m);
             section.accuracy_p90_m = Some(errors.accuracy_p90_m);

@@ -5,7 +5,7 @@ pub mod mesh;
 pub mod reprojection;
 pub mod trajectory;
 
-#[derive(Debug, thiserror::Error, PartialEq)]
+#[derive(Clone, Debug, thiserror::Error, PartialEq)]
 pub enum MetricError {
     #[error("{what}: needs at least {needed}, got {got}")]
     TooFew {
