@@ -44,6 +44,17 @@ pub struct Delaunay3 {
     stamp: u64,
     /// Per input point given to `new` or `insert`, the vertex it became.
     vertex_of_input: Vec<u32>,
+    /// Per vertex, one tetrahedron that has it as a corner.
+    vertex_tet: Vec<u32>,
+    journal: Option<Journal>,
+}
+
+/// The tetrahedra an insertion destroyed and made, in slot ids; a slot can be in both when
+/// it was freed and reused.
+#[derive(Clone, Debug, Default)]
+pub struct Journal {
+    pub destroyed: Vec<u32>,
+    pub created: Vec<u32>,
 }
 
 fn coord(p: &[f64; 3]) -> Coord3D<f64> {
@@ -157,6 +168,8 @@ impl Delaunay3 {
             mark: Vec::new(),
             stamp: 0,
             vertex_of_input: vec![NONE; points.len()],
+            vertex_tet: vec![0; 4],
+            journal: None,
         };
         triangulation.seed();
         let seeds = [order[0], order[ib], order[ic], order[id]];
@@ -206,6 +219,7 @@ impl Delaunay3 {
             self.mark.push(0);
         }
         self.link_faces(&(1..5).collect::<Vec<u32>>());
+        self.vertex_tet = vec![0; 4];
     }
 
     /// Connects the faces the given tetrahedra share among themselves: open faces are
@@ -347,6 +361,7 @@ impl Delaunay3 {
         }
         let vertex = self.points.len() as u32;
         self.points.push(p);
+        self.vertex_tet.push(start);
         let mut created = Vec::with_capacity(boundary.len());
         for &(t, face) in &boundary {
             let old = self.tets[t as usize];
@@ -371,6 +386,9 @@ impl Delaunay3 {
             self.alive[t as usize] = false;
             self.free.push(t);
         }
+        if let Some(journal) = &mut self.journal {
+            journal.destroyed.extend(&cavity);
+        }
         self.link_faces(&created);
         self.hint = created
             .iter()
@@ -383,15 +401,25 @@ impl Delaunay3 {
     fn allocate(&mut self, tet: Tet) -> u32 {
         // Slots freed by earlier insertions are reused; this insertion's cavity is released
         // only after its new tetrahedra exist.
-        if let Some(id) = self.free.pop() {
+        let id = if let Some(id) = self.free.pop() {
             self.tets[id as usize] = tet;
             self.alive[id as usize] = true;
-            return id;
+            id
+        } else {
+            self.tets.push(tet);
+            self.alive.push(true);
+            self.mark.push(0);
+            (self.tets.len() - 1) as u32
+        };
+        for &v in &tet.vertices {
+            if v != INFINITE {
+                self.vertex_tet[v as usize] = id;
+            }
         }
-        self.tets.push(tet);
-        self.alive.push(true);
-        self.mark.push(0);
-        (self.tets.len() - 1) as u32
+        if let Some(journal) = &mut self.journal {
+            journal.created.push(id);
+        }
+        id
     }
 
     /// Adds points to the triangulation (incremental update); returns their vertices.
@@ -412,6 +440,46 @@ impl Delaunay3 {
         }
         self.vertex_of_input.extend(&vertices);
         Ok(vertices)
+    }
+
+    /// Starts recording which tetrahedra insertions destroy and make.
+    pub fn start_journal(&mut self) {
+        self.journal = Some(Journal::default());
+    }
+
+    /// The record since `start_journal`, which it ends.
+    pub fn take_journal(&mut self) -> Journal {
+        self.journal.take().unwrap_or_default()
+    }
+
+    /// Every slot, dead ones included: ids stay valid until `compact`.
+    pub fn slots(&self) -> &[Tet] {
+        &self.tets
+    }
+
+    pub fn is_alive(&self, id: u32) -> bool {
+        self.alive[id as usize]
+    }
+
+    /// The tetrahedra (infinite ones included) with `vertex` as a corner, in a fixed order.
+    pub fn star(&self, vertex: u32) -> Vec<u32> {
+        let start = self.vertex_tet[vertex as usize];
+        let mut star = vec![start];
+        let mut k = 0;
+        while k < star.len() {
+            let tet = self.tets[star[k] as usize];
+            k += 1;
+            for face in 0..4 {
+                if tet.vertices[face] == vertex {
+                    continue;
+                }
+                let n = tet.neighbours[face];
+                if !star.contains(&n) {
+                    star.push(n);
+                }
+            }
+        }
+        star
     }
 
     pub fn points(&self) -> &[[f64; 3]] {
@@ -460,6 +528,9 @@ impl Delaunay3 {
                 neighbours: t.neighbours.map(|n| map[n as usize]),
             })
             .collect();
+        for t in &mut self.vertex_tet {
+            *t = map[*t as usize];
+        }
         self.alive = vec![true; tets.len()];
         self.mark = vec![0; tets.len()];
         self.tets = tets;
@@ -626,5 +697,31 @@ mod tests {
         }
         let triangulation = Delaunay3::new(&points).unwrap();
         check(&triangulation);
+    }
+}
+#[cfg(test)]
+mod star_tests {
+    use super::*;
+
+    #[test]
+    fn stars_hold_their_vertex() {
+        let mut rng = crate::rng::Pcg32::new(1, 1);
+        let points: Vec<[f64; 3]> = (0..2000)
+            .map(|_| [rng.uniform(), rng.uniform(), rng.uniform()])
+            .collect();
+        let d = Delaunay3::new(&points).unwrap();
+        let mut total = 0;
+        for v in 0..d.points().len() as u32 {
+            let star = d.star(v);
+            assert!(
+                star.iter().all(|&t| d.tet(t).vertices.contains(&v)),
+                "vertex {v} star {}",
+                star.len()
+            );
+            total += star.len();
+        }
+        // About 27 tetrahedra per vertex for random points (Okabe et al.).
+        let mean = total as f64 / 2000.0;
+        assert!((20.0..35.0).contains(&mean), "mean star {mean}");
     }
 }

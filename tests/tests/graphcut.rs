@@ -8,7 +8,7 @@ use remar_core::{
     abi_stable::std_types::RArc,
     formats::ply_read::read_mesh,
     map::{Keyframe, MapPoint, Observation, SceneMap},
-    metrics::mesh::{evaluate, sample_surface},
+    metrics::mesh::evaluate,
     nalgebra::{Point3, Similarity3, Vector3},
     rng::Pcg32,
     synthetic::{
@@ -41,14 +41,41 @@ fn bunny_with_noise_and_outliers_gives_an_accurate_complete_surface() {
     let centre = Point3::from((min + max) / 2.0);
 
     // 20,000 surface samples with noise of 0.2 % of the diagonal, and 5 % outliers in the box.
+    // Each sample keeps its triangle's outward normal: the scan is open at the base, and a
+    // camera looking in through those holes would see the inside of the shell, which a solid
+    // bunny does not show.
     let mut rng = Pcg32::new(42, 1);
-    let mut points: Vec<Point3<f64>> = sample_surface(&tris, 20_000, 7)
-        .into_iter()
-        .map(|p| {
-            p + Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * (0.002 * diagonal)
+    let areas: Vec<f64> = tris
+        .iter()
+        .map(|[a, b, c]| (b - a).cross(&(c - a)).norm() / 2.0)
+        .collect();
+    let total: f64 = areas.iter().sum();
+    let mut cumulative = Vec::with_capacity(areas.len());
+    let mut sum = 0.0;
+    for a in &areas {
+        sum += a / total;
+        cumulative.push(sum);
+    }
+    let mut normals: Vec<Option<Vector3<f64>>> = Vec::new();
+    let mut points: Vec<Point3<f64>> = (0..20_000)
+        .map(|_| {
+            let pick = rng.uniform();
+            let t = cumulative
+                .partition_point(|&c| c < pick)
+                .min(tris.len() - 1);
+            let [a, b, c] = tris[t];
+            let (mut u, mut v) = (rng.uniform(), rng.uniform());
+            if u + v > 1.0 {
+                (u, v) = (1.0 - u, 1.0 - v);
+            }
+            normals.push(Some((b - a).cross(&(c - a)).normalize()));
+            a + (b - a) * u
+                + (c - a) * v
+                + Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * (0.002 * diagonal)
         })
         .collect();
     for _ in 0..1000 {
+        normals.push(None);
         points.push(Point3::new(
             rng.range(min.x, max.x),
             rng.range(min.y, max.y),
@@ -56,7 +83,9 @@ fn bunny_with_noise_and_outliers_gives_an_accurate_complete_surface() {
         ));
     }
 
-    // 30 cameras on a sphere (Fibonacci), each seeing what its depth buffer does not hide.
+    // 30 cameras on the sphere's upper half (Fibonacci; the bunny's up is +y), each seeing
+    // what its depth buffer does not hide. Not from below: the scan is open at its base, and
+    // cameras under the table would look into the shell through those holes.
     let scene = TexturedScene {
         vertices: truth.positions.iter().map(|p| p.map(f64::from)).collect(),
         triangles: truth
@@ -87,12 +116,12 @@ fn bunny_with_noise_and_outliers_gives_an_accurate_complete_surface() {
     let mut keyframes = Vec::new();
     let mut observations: Vec<Vec<Observation>> = vec![Vec::new(); points.len()];
     for k in 0..30 {
-        let z = 1.0 - 2.0 * (f64::from(k) + 0.5) / 30.0;
+        let up = (f64::from(k) + 0.5) / 30.0;
         let a = f64::from(k) * 2.399963;
         let direction = Vector3::new(
-            (1.0 - z * z).sqrt() * a.cos(),
-            (1.0 - z * z).sqrt() * a.sin(),
-            z,
+            (1.0 - up * up).sqrt() * a.cos(),
+            up,
+            (1.0 - up * up).sqrt() * a.sin(),
         );
         // Keep the look-at well defined near the poles.
         let eye = centre
@@ -113,7 +142,8 @@ fn bunny_with_noise_and_outliers_gives_an_accurate_complete_surface() {
                     .get(pixel.x.round() as u32, pixel.y.round() as u32)
                     .unwrap(),
             );
-            if surface == 0.0 || in_camera.z <= surface + 0.01 * diagonal {
+            let facing = normals[i].is_none_or(|n| n.dot(&(eye - p)) > 0.0);
+            if facing && (surface == 0.0 || in_camera.z <= surface + 0.01 * diagonal) {
                 observations[i].push(Observation {
                     keyframe_id: k as u64,
                     pixel: [pixel.x, pixel.y],
@@ -156,10 +186,16 @@ fn bunny_with_noise_and_outliers_gives_an_accurate_complete_surface() {
         remar_core::filters::apply(&map, &remar_core::filters::FilterSpec::default_chain())
             .unwrap();
     eprintln!("bunny: filters {steps:?}");
-    let result = reconstruct(&map, &Options::default()).unwrap();
-    let mesh = result.mesh;
+    // A closed object seen from all around: no long facets to prune (pruning, which the
+    // default does for the hull of scenes filmed from inside, would open it).
+    let options = Options {
+        max_edge_ratio: 0.0,
+        ..Options::default()
+    };
+    let result = reconstruct(&map, &options).unwrap();
+    let mesh = &result.mesh;
     let errors = evaluate(
-        &mesh,
+        mesh,
         &truth,
         &Similarity3::identity(),
         0.01 * diagonal,
@@ -182,8 +218,7 @@ fn bunny_with_noise_and_outliers_gives_an_accurate_complete_surface() {
         "completeness {}",
         errors.completeness
     );
-    // Manifoldness is measured, not yet asserted: the cut can leave edges shared by four
-    // triangles where tetrahedra of both labels meet (issue 6 asks for a post-process).
+    // Closed and manifold: each directed edge once, its reverse present.
     let mut edges = std::collections::HashMap::new();
     for t in mesh.triangles.iter() {
         for k in 0..3 {
@@ -195,5 +230,9 @@ fn bunny_with_noise_and_outliers_gives_an_accurate_complete_surface() {
         .keys()
         .filter(|(a, b)| !edges.contains_key(&(*b, *a)))
         .count();
-    eprintln!("bunny: {non_manifold} non-manifold and {border} border edges");
+    eprintln!(
+        "bunny: {} tetrahedra relabelled and {} vertices split for manifoldness; {non_manifold} non-manifold and {border} border edges",
+        result.carved, result.cleanup.split_vertices
+    );
+    assert_eq!((non_manifold, border), (0, 0));
 }

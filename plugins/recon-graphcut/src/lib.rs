@@ -4,19 +4,25 @@
 //! its point occupied, and the facets it crosses should not carry the surface. An exact
 //! s-t minimum cut (Boykov–Kolmogorov) labels every tetrahedron free or occupied; the
 //! surface is the facets between the two, facing free space.
+mod dirty;
+mod labelling;
+mod model;
+mod surface;
 mod visibility;
+
+use std::time::Instant;
 
 use remar_core::{
     abi::Describe,
-    delaunay::{Delaunay3, INFINITE},
     map::SceneMap,
-    maxflow::Graph,
     mesh::Mesh,
-    nalgebra::Vector3,
     roles::{Plugin, ReconstructionBackend},
     PluginError,
 };
 use serde::{Deserialize, Serialize};
+
+pub use model::{Model, Update};
+pub use surface::Cleanup;
 
 /// The `[reconstruction.graphcut]` table. Costs are per ray.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -30,8 +36,22 @@ pub struct Options {
     pub beta_vis: f64,
     /// Cost of any surface facet (smoothness), per facet.
     pub beta_init: f64,
-    /// Drop surface facets with an edge longer than this many times the median edge (0: keep all).
+    /// The points' noise as a multiple of their median nearest-neighbour spacing: rays say
+    /// "free" only softly within it of their point, and "occupied" this far behind it.
+    pub sigma_spacing: f64,
+    /// Drop surface facets with an edge longer than this many times the median surface edge
+    /// (0: keep all). Dropping opens the surface there.
     pub max_edge_ratio: f64,
+    /// Carve the tetrahedra that make the surface non-manifold (edges on four or more
+    /// facets, vertices where surface sheets touch).
+    pub manifold: bool,
+    /// Drop surface components of fewer facets than this (0 or 1: keep all).
+    pub min_component_facets: usize,
+    /// Taubin smoothing passes (each a λ = 0.5 and a μ = −0.53 step; 0: none).
+    pub smoothing_iterations: usize,
+    /// An update treats points and keyframes moved by less than this fraction of the map's
+    /// bounding-box diagonal as unmoved; a larger move, or a removal, rebuilds.
+    pub update_tolerance: f64,
 }
 
 impl Default for Options {
@@ -41,18 +61,27 @@ impl Default for Options {
             alpha_occ: 1.0,
             beta_vis: 1.0,
             beta_init: 1.0,
+            sigma_spacing: 1.0,
             max_edge_ratio: 10.0,
+            manifold: true,
+            min_component_facets: 50,
+            smoothing_iterations: 2,
+            update_tolerance: 1e-3,
         }
     }
 }
 
 pub struct GraphCut {
     options: Options,
+    model: Option<Model>,
+    /// How the last `update` went (for tests and reports).
+    pub last_update: Option<Update>,
 }
 
 impl Describe for GraphCut {
     const ID: &'static str = "graphcut";
     const VERSION: &'static str = env!("CARGO_PKG_VERSION");
+    const CAPABILITIES: &'static [&'static str] = &["incremental"];
 }
 
 impl Plugin for GraphCut {
@@ -65,6 +94,8 @@ impl Plugin for GraphCut {
             ("beta_vis", options.beta_vis),
             ("beta_init", options.beta_init),
             ("max_edge_ratio", options.max_edge_ratio),
+            ("sigma_spacing", options.sigma_spacing),
+            ("update_tolerance", options.update_tolerance),
         ] {
             if !(value.is_finite() && value >= 0.0) {
                 return Err(PluginError::config(format!(
@@ -72,142 +103,125 @@ impl Plugin for GraphCut {
                 )));
             }
         }
-        Ok(GraphCut { options })
+        Ok(GraphCut {
+            options,
+            model: None,
+            last_update: None,
+        })
     }
 }
 
-/// A labelling's result, for tests and reports.
+/// Seconds spent in each step.
+#[derive(Clone, Debug, Default)]
+pub struct Timings {
+    /// Tetrahedralisation and ray casting (or, in an update, insertion and re-casting).
+    pub model_s: f64,
+    pub maxflow_s: f64,
+    pub manifold_s: f64,
+    pub surface_s: f64,
+}
+
+/// A labelling's result, for tests, benchmarks and reports.
 #[derive(Debug)]
 pub struct Reconstruction {
     pub mesh: Mesh,
     pub tetrahedra: usize,
     pub rays: usize,
     pub flow: f64,
+    /// Tetrahedra carved free to make the surface manifold.
+    pub carved: usize,
+    pub cleanup: Cleanup,
+    pub timings: Timings,
 }
 
-/// Builds the surface of the map.
-pub fn reconstruct(map: &SceneMap, options: &Options) -> Result<Reconstruction, PluginError> {
-    let used: Vec<usize> = (0..map.points.len())
-        .filter(|&i| !map.points[i].observations.is_empty())
-        .collect();
-    let positions: Vec<[f64; 3]> = used.iter().map(|&i| map.points[i].position).collect();
-    let mut delaunay = Delaunay3::new(&positions)
-        .map_err(|e| PluginError::input(format!("{e} (map points with observations)")))?;
-    delaunay.compact();
-    let tets: Vec<_> = delaunay.tets().map(|(_, t)| *t).collect();
-    let vertex_of_point = delaunay.vertex_of_input().to_vec();
-
-    let mut graph = Graph::new(tets.len());
-    let mut votes = visibility::Votes::new(tets.len());
-    let centres: std::collections::HashMap<u64, [f64; 3]> = map
-        .keyframes
-        .iter()
-        .map(|k| (k.id, k.world_from_camera.translation))
-        .collect();
-    let index = visibility::VertexIndex::new(&tets, delaunay.points().len());
-    let mut rays = 0;
-    for (k, &i) in used.iter().enumerate() {
-        let vertex = vertex_of_point[k];
-        for observation in map.points[i].observations.iter() {
-            let Some(centre) = centres.get(&observation.keyframe_id) else {
-                continue;
-            };
-            visibility::cast(&tets, delaunay.points(), &index, vertex, centre, &mut votes);
-            rays += 1;
-        }
+/// Labels the model's tetrahedra and extracts the surface.
+pub fn surface_of(model: &Model, options: &Options, model_s: f64) -> Reconstruction {
+    let start = Instant::now();
+    let mut labels = labelling::solve(&model.delaunay, &model.votes, options);
+    let maxflow_s = start.elapsed().as_secs_f64();
+    let start = Instant::now();
+    if options.manifold {
+        labelling::make_manifold(&model.delaunay, &mut labels);
     }
-    const FORCED: f64 = 1e9;
-    for (t, tet) in tets.iter().enumerate() {
-        let source = if tet.is_infinite() {
-            FORCED
-        } else {
-            options.alpha_free * votes.crossed[t]
-        };
-        graph.add_terminal(t, source, options.alpha_occ * votes.behind[t]);
-    }
-    for (t, tet) in tets.iter().enumerate() {
-        for face in 0..4 {
-            let n = tet.neighbours[face] as usize;
-            if n <= t {
-                continue;
-            }
-            let crossings = votes
-                .facet_crossings
-                .get(&visibility::facet_key(t, n))
-                .copied()
-                .unwrap_or(0.0);
-            let weight = options.beta_init + options.beta_vis * crossings;
-            graph.add_edge(t, n, weight, weight);
-        }
-    }
-    let flow = graph.maxflow();
-
-    // The surface: facets between an occupied tetrahedron and a free one, facing the free one.
-    let points = delaunay.points();
-    let mut triangles: Vec<[u32; 3]> = Vec::new();
-    for (t, tet) in tets.iter().enumerate() {
-        if tet.is_infinite() || graph.is_source_side(t) {
-            continue;
-        }
-        for face in 0..4 {
-            let n = tet.neighbours[face] as usize;
-            if !graph.is_source_side(n) {
-                continue;
-            }
-            let mut corner: Vec<u32> = (0..4)
-                .filter(|&k| k != face)
-                .map(|k| tet.vertices[k])
-                .collect();
-            let p = |v: u32| Vector3::from(points[v as usize]);
-            let normal = (p(corner[1]) - p(corner[0])).cross(&(p(corner[2]) - p(corner[0])));
-            if normal.dot(&(p(tet.vertices[face]) - p(corner[0]))) > 0.0 {
-                corner.swap(1, 2);
-            }
-            triangles.push([corner[0], corner[1], corner[2]]);
-        }
-    }
-    if options.max_edge_ratio > 0.0 && !triangles.is_empty() {
-        let longest = |t: &[u32; 3]| {
-            let p = |v: u32| Vector3::from(points[v as usize]);
-            (0..3)
-                .map(|k| (p(t[k]) - p(t[(k + 1) % 3])).norm())
-                .fold(0.0, f64::max)
-        };
-        let mut lengths: Vec<f64> = triangles.iter().map(longest).collect();
-        lengths.sort_by(f64::total_cmp);
-        let limit = lengths[lengths.len() / 2] * options.max_edge_ratio;
-        triangles.retain(|t| longest(t) <= limit);
-    }
-    // Compact the vertices the surface uses; colour them from their points.
-    let mut colour_of_vertex = vec![[200u8, 200, 200]; points.len()];
-    for (k, &i) in used.iter().enumerate() {
-        colour_of_vertex[vertex_of_point[k] as usize] = map.points[i].colour;
-    }
-    let mut remap = vec![INFINITE; points.len()];
-    let mut mesh = Mesh::default();
-    for t in &mut triangles {
-        for v in t.iter_mut() {
-            if remap[*v as usize] == INFINITE {
-                remap[*v as usize] = mesh.positions.len() as u32;
-                let p = points[*v as usize];
-                mesh.positions.push([p[0] as f32, p[1] as f32, p[2] as f32]);
-                mesh.colours.push(colour_of_vertex[*v as usize]);
-            }
-            *v = remap[*v as usize];
-        }
-        mesh.triangles.push(*t);
-    }
-    Ok(Reconstruction {
+    let manifold_s = start.elapsed().as_secs_f64();
+    let start = Instant::now();
+    let (mesh, cleanup) =
+        surface::extract(&model.delaunay, &labels.occupied, &model.colours, options);
+    Reconstruction {
         mesh,
-        tetrahedra: tets.len(),
-        rays,
-        flow,
-    })
+        tetrahedra: model.delaunay.tets().count(),
+        rays: model.ray_count,
+        flow: labels.flow,
+        carved: labels.carved,
+        cleanup,
+        timings: Timings {
+            model_s,
+            maxflow_s,
+            manifold_s,
+            surface_s: start.elapsed().as_secs_f64(),
+        },
+    }
+}
+
+/// Builds the surface of the map from scratch.
+pub fn reconstruct(map: &SceneMap, options: &Options) -> Result<Reconstruction, PluginError> {
+    let start = Instant::now();
+    let model = Model::build(map, options.sigma_spacing)?;
+    Ok(surface_of(&model, options, start.elapsed().as_secs_f64()))
+}
+
+/// The bounding-box diagonal of the map's points.
+fn diagonal(map: &SceneMap) -> f64 {
+    let mut min = [f64::INFINITY; 3];
+    let mut max = [f64::NEG_INFINITY; 3];
+    for p in map.points.iter() {
+        for k in 0..3 {
+            min[k] = min[k].min(p.position[k]);
+            max[k] = max[k].max(p.position[k]);
+        }
+    }
+    (0..3)
+        .map(|k| (max[k] - min[k]).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
+impl GraphCut {
+    /// The full result of a build.
+    pub fn build_reconstruction(&mut self, map: &SceneMap) -> Result<Reconstruction, PluginError> {
+        self.model = None;
+        let start = Instant::now();
+        let model = Model::build(map, self.options.sigma_spacing)?;
+        let result = surface_of(&model, &self.options, start.elapsed().as_secs_f64());
+        self.model = Some(model);
+        Ok(result)
+    }
+
+    /// The full result of an update: incremental where the map extends the last one.
+    pub fn update_reconstruction(&mut self, map: &SceneMap) -> Result<Reconstruction, PluginError> {
+        let Some(mut model) = self.model.take() else {
+            self.last_update = Some(Update::NeedsRebuild("nothing built yet".into()));
+            return self.build_reconstruction(map);
+        };
+        let start = Instant::now();
+        let update = model.update(map, self.options.update_tolerance * diagonal(map))?;
+        self.last_update = Some(update.clone());
+        if let Update::NeedsRebuild(_) = update {
+            return self.build_reconstruction(map);
+        }
+        let result = surface_of(&model, &self.options, start.elapsed().as_secs_f64());
+        self.model = Some(model);
+        Ok(result)
+    }
 }
 
 impl ReconstructionBackend for GraphCut {
     fn build(&mut self, map: &SceneMap) -> Result<Mesh, PluginError> {
-        reconstruct(map, &self.options).map(|r| r.mesh)
+        self.build_reconstruction(map).map(|r| r.mesh)
+    }
+
+    fn update(&mut self, map: &SceneMap) -> Result<Mesh, PluginError> {
+        self.update_reconstruction(map).map(|r| r.mesh)
     }
 }
 
@@ -216,6 +230,7 @@ remar_core::export_plugin!(Reconstruction, GraphCut);
 #[cfg(test)]
 mod tests {
     use super::*;
+    use remar_core::nalgebra::Vector3;
     use remar_core::{
         abi_stable::std_types::RArc,
         map::{Keyframe, MapPoint, Observation},

@@ -1,48 +1,36 @@
 //! Walking camera-to-point rays through the tetrahedra and collecting their votes.
-use std::collections::HashMap;
+use remar_core::delaunay::{orient, Delaunay3, Tet};
 
-use remar_core::delaunay::{orient, Tet, INFINITE};
-
-/// For each vertex, the tetrahedra it belongs to.
-pub struct VertexIndex {
-    incident: Vec<Vec<u32>>,
-}
-
-impl VertexIndex {
-    pub fn new(tets: &[Tet], vertices: usize) -> Self {
-        let mut incident = vec![Vec::new(); vertices];
-        for (t, tet) in tets.iter().enumerate() {
-            for &v in &tet.vertices {
-                if v != INFINITE {
-                    incident[v as usize].push(t as u32);
-                }
-            }
-        }
-        VertexIndex { incident }
-    }
-}
-
+/// Per tetrahedron slot, what the rays say about it.
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct Votes {
-    /// Rays crossing each tetrahedron between a point and its camera.
+    /// Rays crossing the tetrahedron between a point and its camera.
     pub crossed: Vec<f64>,
-    /// Rays whose point lies just in front of each tetrahedron.
+    /// Rays whose point lies just in front of the tetrahedron (it is on their extension).
     pub behind: Vec<f64>,
-    /// Rays crossing each facet, by the pair of tetrahedra sharing it.
-    pub facet_crossings: HashMap<(u32, u32), f64>,
+    /// Rays crossing each face (indexed like the neighbours).
+    pub facets: Vec<[f64; 4]>,
 }
 
 impl Votes {
-    pub fn new(tets: usize) -> Self {
-        Votes {
-            crossed: vec![0.0; tets],
-            behind: vec![0.0; tets],
-            facet_crossings: HashMap::new(),
-        }
+    pub fn new(slots: usize) -> Self {
+        let mut votes = Votes::default();
+        votes.resize(slots);
+        votes
     }
-}
 
-pub fn facet_key(a: usize, b: usize) -> (u32, u32) {
-    (a.min(b) as u32, a.max(b) as u32)
+    pub fn resize(&mut self, slots: usize) {
+        self.crossed.resize(slots, 0.0);
+        self.behind.resize(slots, 0.0);
+        self.facets.resize(slots, [0.0; 4]);
+    }
+
+    pub fn clear(&mut self, slot: u32) {
+        let s = slot as usize;
+        self.crossed[s] = 0.0;
+        self.behind[s] = 0.0;
+        self.facets[s] = [0.0; 4];
+    }
 }
 
 /// orient3d of the tetrahedron with vertex `slot` replaced by `q`.
@@ -57,15 +45,16 @@ fn orient_with(tet: &Tet, points: &[[f64; 3]], slot: usize, q: &[f64; 3]) -> f64
     orient(&at(0), &at(1), &at(2), &at(3))
 }
 
-/// The finite tetrahedron at `vertex` whose corner holds the direction towards `target`.
+/// The finite tetrahedron of `star` (the tetrahedra at `vertex`) whose corner at `vertex`
+/// holds the direction towards `target`.
 fn cone_containing(
     tets: &[Tet],
     points: &[[f64; 3]],
-    index: &VertexIndex,
+    star: &[u32],
     vertex: u32,
     target: &[f64; 3],
 ) -> Option<u32> {
-    index.incident[vertex as usize].iter().copied().find(|&t| {
+    star.iter().copied().find(|&t| {
         let tet = &tets[t as usize];
         !tet.is_infinite()
             && (0..4).all(|slot| {
@@ -74,47 +63,106 @@ fn cone_containing(
     })
 }
 
-/// Casts the ray from the point at `vertex` to the camera at `centre`.
+/// How strongly a ray says "free" at distance `d` from its point: hardly at all within the
+/// noise `sigma` of it (Labatut et al. 2009's soft visibility), fully beyond.
+fn free_weight(d: f64, sigma: f64) -> f64 {
+    1.0 - (-(d * d) / (2.0 * sigma * sigma)).exp()
+}
+
+/// The finite tetrahedra from `start` towards `target` (a visibility walk, which keeps close
+/// to the segment), ending at the one that holds it or where the walk leaves the hull.
+fn walk_to(tets: &[Tet], points: &[[f64; 3]], start: u32, target: &[f64; 3]) -> Vec<u32> {
+    let mut path = Vec::new();
+    let mut t = start;
+    let mut turn = 0usize;
+    'walk: for _ in 0..256 {
+        let tet = tets[t as usize];
+        if tet.is_infinite() {
+            break;
+        }
+        path.push(t);
+        for k in 0..4 {
+            let face = (k + turn) % 4;
+            if orient_with(&tet, points, face, target) < 0.0 {
+                t = tet.neighbours[face];
+                turn += 1;
+                continue 'walk;
+            }
+        }
+        break;
+    }
+    path
+}
+
+/// Casts the ray from the point at `vertex` (whose tetrahedra are `star`) to the camera at
+/// `centre`, adding `weight` to the votes of the tetrahedra and facets it meets: "free"
+/// along the ray, softened within `sigma` of the point, and "occupied" for the tetrahedra
+/// up to `sigma` behind the point. With `only`, votes go only to slots it marks (the rest are
+/// already counted).
+#[allow(clippy::too_many_arguments)]
 pub fn cast(
-    tets: &[Tet],
-    points: &[[f64; 3]],
-    index: &VertexIndex,
+    delaunay: &Delaunay3,
+    star: &[u32],
     vertex: u32,
     centre: &[f64; 3],
+    sigma: f64,
+    weight: f64,
+    only: Option<&[bool]>,
     votes: &mut Votes,
 ) {
+    let (tets, points) = (delaunay.slots(), delaunay.points());
+    let counts = |t: u32| only.is_none_or(|marked| marked[t as usize]);
     let p = points[vertex as usize];
-    // Just behind the point, on the ray's extension: that tetrahedron should be occupied.
-    let beyond = [
-        2.0 * p[0] - centre[0],
-        2.0 * p[1] - centre[1],
-        2.0 * p[2] - centre[2],
-    ];
-    if let Some(t) = cone_containing(tets, points, index, vertex, &beyond) {
-        votes.behind[t as usize] += 1.0;
+    let to_camera = [centre[0] - p[0], centre[1] - p[1], centre[2] - p[2]];
+    let length = (to_camera[0].powi(2) + to_camera[1].powi(2) + to_camera[2].powi(2)).sqrt();
+    if length == 0.0 {
+        return;
     }
-    let Some(mut current) = cone_containing(tets, points, index, vertex, centre) else {
+    let direction = to_camera.map(|c| c / length);
+    let behind = [0, 1, 2].map(|k| p[k] - sigma * direction[k]);
+    if let Some(cone) = cone_containing(tets, points, star, vertex, &behind) {
+        for t in walk_to(tets, points, cone, &behind) {
+            if counts(t) {
+                votes.behind[t as usize] += weight;
+            }
+        }
+    }
+    let Some(mut current) = cone_containing(tets, points, star, vertex, centre) else {
         return;
     };
     let mut entry: Option<usize> = None;
-    for _ in 0..100_000 {
-        votes.crossed[current as usize] += 1.0;
+    let mut entered_at = 0.0;
+    // A ray crosses each tetrahedron once; the bound only guards against a broken mesh.
+    for _ in 0..tets.len() {
+        if counts(current) {
+            votes.crossed[current as usize] += weight * free_weight(entered_at, sigma);
+        }
         let tet = tets[current as usize];
-        // The faces the camera lies beyond; the ray leaves through the one it crosses.
-        let candidates: Vec<usize> = (0..4)
-            .filter(|&f| Some(f) != entry && tet.vertices[f] != vertex)
-            .filter(|&f| orient_with(&tet, points, f, centre) < 0.0)
-            .collect();
-        let exit = match candidates.as_slice() {
-            [] => return,
-            [only] => *only,
-            several => *several
+        // The ray leaves through a face the camera lies beyond; when several, the one whose
+        // triangle it passes through.
+        let mut candidates = [0usize; 4];
+        let mut count = 0;
+        for f in 0..4 {
+            if Some(f) != entry && orient_with(&tet, points, f, centre) < 0.0 {
+                candidates[count] = f;
+                count += 1;
+            }
+        }
+        let corners = |f: usize| {
+            let mut corner = [[0.0; 3]; 3];
+            for (n, k) in (0..4).filter(|&k| k != f).enumerate() {
+                corner[n] = points[tet.vertices[k] as usize];
+            }
+            corner
+        };
+        let exit = match count {
+            0 => return,
+            1 => candidates[0],
+            _ => candidates[..count]
                 .iter()
-                .find(|&&f| {
-                    let corner: Vec<[f64; 3]> = (0..4)
-                        .filter(|&k| k != f)
-                        .map(|k| points[tet.vertices[k] as usize])
-                        .collect();
+                .copied()
+                .find(|&f| {
+                    let corner = corners(f);
                     let s = [
                         orient(&p, centre, &corner[0], &corner[1]),
                         orient(&p, centre, &corner[1], &corner[2]),
@@ -122,18 +170,102 @@ pub fn cast(
                     ];
                     s.iter().all(|v| *v >= 0.0) || s.iter().all(|v| *v <= 0.0)
                 })
-                .unwrap_or(&several[0]),
+                .unwrap_or(candidates[0]),
         };
+        // Where the ray meets the exit face's plane, as a distance from the point.
+        let [a, b, c] = corners(exit);
+        let (u, v) = (
+            [b[0] - a[0], b[1] - a[1], b[2] - a[2]],
+            [c[0] - a[0], c[1] - a[1], c[2] - a[2]],
+        );
+        let normal = [
+            u[1] * v[2] - u[2] * v[1],
+            u[2] * v[0] - u[0] * v[2],
+            u[0] * v[1] - u[1] * v[0],
+        ];
+        let along = normal[0] * direction[0] + normal[1] * direction[1] + normal[2] * direction[2];
+        let offset =
+            normal[0] * (a[0] - p[0]) + normal[1] * (a[1] - p[1]) + normal[2] * (a[2] - p[2]);
+        let left_at = if along != 0.0 {
+            (offset / along).clamp(entered_at, length)
+        } else {
+            entered_at
+        };
+        let crossing = weight * free_weight(left_at, sigma);
         let next = tet.neighbours[exit];
-        *votes
-            .facet_crossings
-            .entry(facet_key(current as usize, next as usize))
-            .or_insert(0.0) += 1.0;
         let next_tet = &tets[next as usize];
+        let back = next_tet.neighbours.iter().position(|&n| n == current);
+        if counts(current) {
+            votes.facets[current as usize][exit] += crossing;
+        }
+        if let Some(back) = back {
+            if counts(next) {
+                votes.facets[next as usize][back] += crossing;
+            }
+        }
         if next_tet.is_infinite() {
             return;
         }
-        entry = next_tet.neighbours.iter().position(|&n| n == current);
+        entry = back;
+        entered_at = left_at;
         current = next;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use remar_core::rng::Pcg32;
+
+    #[test]
+    fn a_ray_votes_exactly_the_tetrahedra_along_its_segment() {
+        let mut rng = Pcg32::new(1, 1);
+        let points: Vec<[f64; 3]> = (0..500)
+            .map(|_| [rng.uniform(), rng.uniform(), rng.uniform()])
+            .collect();
+        let delaunay = Delaunay3::new(&points).unwrap();
+        let tets = delaunay.slots();
+        let contains = |t: usize, q: &[f64; 3]| {
+            !tets[t].is_infinite()
+                && delaunay.is_alive(t as u32)
+                && (0..4).all(|f| orient_with(&tets[t], delaunay.points(), f, q) > 0.0)
+        };
+        for (i, &p) in points.iter().enumerate().take(20) {
+            let vertex = delaunay.vertex_of_input()[i];
+            let centre = [
+                rng.range(-1.0, 2.0),
+                rng.range(-1.0, 2.0),
+                rng.range(-1.0, 2.0),
+            ];
+            let mut votes = Votes::new(tets.len());
+            let star = delaunay.star(vertex);
+            cast(
+                &delaunay, &star, vertex, &centre, 1e-12, 1.0, None, &mut votes,
+            );
+            let crossed: Vec<usize> = (0..tets.len())
+                .filter(|&t| votes.crossed[t] > 0.0)
+                .collect();
+            let mut along = Vec::new();
+            for s in 1..4000 {
+                let u = f64::from(s) / 4000.0;
+                let q = [0, 1, 2].map(|k| p[k] + u * (centre[k] - p[k]));
+                if let Some(t) = (0..tets.len()).find(|&t| contains(t, &q)) {
+                    if !along.contains(&t) {
+                        along.push(t);
+                    }
+                }
+            }
+            along.sort_unstable();
+            // The first tetrahedron, at the point, is within sigma and gets no free vote.
+            let missed: Vec<&usize> = along.iter().filter(|t| !crossed.contains(t)).collect();
+            assert!(
+                missed.len() <= 1 && missed.iter().all(|&&t| tets[t].vertices.contains(&vertex)),
+                "ray {i}: tetrahedra {missed:?} on the segment not voted; voted {crossed:?}"
+            );
+            assert!(
+                crossed.len() <= along.len() + 2,
+                "ray {i}: voted {crossed:?}, along {along:?}"
+            );
+        }
     }
 }

@@ -1,0 +1,86 @@
+//! Reconstruction timings on SLAM-like maps of the synthetic panel: a full build per size
+//! (and its steps), and an update adding 5 % new points against a rebuild.
+//! `cargo bench -p remar-plugin-recon-graphcut [-- POINTS…]`
+mod panel;
+
+use std::time::Instant;
+
+use remar_core::{map::SceneMap, roles::Plugin};
+use remar_plugin_recon_graphcut::{GraphCut, Options, Update};
+
+fn main() {
+    let sizes: Vec<usize> = std::env::args()
+        .skip(1)
+        .filter_map(|a| a.parse().ok())
+        .collect();
+    let sizes = if sizes.is_empty() {
+        vec![10_000, 100_000]
+    } else {
+        sizes
+    };
+    const RAYS: usize = 10;
+    println!("points  rays      tets  total_s  model_s  maxflow_s  manifold_s  surface_s  triangles  carved");
+    for &n in &sizes {
+        let map = panel::panel_map(n, RAYS, 1);
+        let Ok(mut plugin) = GraphCut::new(Options::default()) else {
+            return;
+        };
+        let start = Instant::now();
+        let result = match plugin.build_reconstruction(&map) {
+            Ok(r) => r,
+            Err(e) => {
+                eprintln!("{n} points: {}", e.message());
+                continue;
+            }
+        };
+        let total = start.elapsed().as_secs_f64();
+        let t = &result.timings;
+        println!(
+            "{n:>6} {:>5} {:>9} {total:>8.3} {:>8.3} {:>10.3} {:>11.3} {:>10.3} {:>10} {:>7}",
+            result.rays,
+            result.tetrahedra,
+            t.model_s,
+            t.maxflow_s,
+            t.manifold_s,
+            t.surface_s,
+            result.mesh.triangles.len(),
+            result.carved
+        );
+    }
+    println!();
+    println!("points  update_s  rebuild_s  ratio  rewalked_rays  (update adds 5 % new points)");
+    for &n in &sizes {
+        let full = panel::panel_map(n, RAYS, 1);
+        // The first 95 % of the points, as an earlier snapshot of the same map.
+        let mut earlier: SceneMap = full.clone();
+        let keep = n * 95 / 100;
+        earlier.points = full.points[..keep].to_vec().into();
+        let (Ok(mut incremental), Ok(mut fresh)) = (
+            GraphCut::new(Options::default()),
+            GraphCut::new(Options::default()),
+        ) else {
+            return;
+        };
+        if incremental.build_reconstruction(&earlier).is_err() {
+            continue;
+        }
+        let start = Instant::now();
+        let Ok(_) = incremental.update_reconstruction(&full) else {
+            continue;
+        };
+        let update_s = start.elapsed().as_secs_f64();
+        let start = Instant::now();
+        let Ok(_) = fresh.build_reconstruction(&full) else {
+            continue;
+        };
+        let rebuild_s = start.elapsed().as_secs_f64();
+        let rewalked = match &incremental.last_update {
+            Some(Update::Incremental { rewalked, .. }) => rewalked.to_string(),
+            other => format!("{other:?}"),
+        };
+        println!(
+            "{n:>6} {update_s:>9.3} {rebuild_s:>10.3} {:>6.2} {rewalked:>14}",
+            update_s / rebuild_s
+        );
+    }
+}

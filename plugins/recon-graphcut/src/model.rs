@@ -1,0 +1,253 @@
+//! The tetrahedralisation of the map's points and the rays' votes on it, built once and
+//! brought up to date from newer snapshots (Hoppe et al. 2013): new points are inserted, and
+//! only the rays that crossed the re-triangulated region are walked again.
+use std::collections::{BTreeMap, BTreeSet};
+
+use remar_core::{delaunay::Delaunay3, map::SceneMap, PluginError};
+
+use crate::{dirty::DirtyRegion, visibility};
+
+/// What the model was built from, to tell an extension of it from a different map.
+#[derive(Clone, Copy, Debug)]
+struct Seen {
+    vertex: u32,
+    position: [f64; 3],
+}
+
+pub struct Model {
+    pub delaunay: Delaunay3,
+    pub votes: visibility::Votes,
+    /// Camera centre per keyframe id.
+    centres: BTreeMap<u64, [f64; 3]>,
+    points: BTreeMap<u64, Seen>,
+    /// The rays cast: per vertex, the keyframe ids of its cameras.
+    rays: BTreeMap<u32, Vec<u64>>,
+    pub colours: Vec<[u8; 3]>,
+    pub ray_count: usize,
+    /// The points' noise, in map units: `sigma_spacing` times their median spacing, fixed at
+    /// the build so that updates vote as a rebuild would.
+    pub sigma: f64,
+}
+
+/// The median over vertices of the distance to the nearest other vertex (always a Delaunay
+/// neighbour).
+fn median_spacing(delaunay: &Delaunay3) -> f64 {
+    let points = delaunay.points();
+    let mut nearest = vec![f64::INFINITY; points.len()];
+    for (_, tet) in delaunay.finite_tets() {
+        for i in 0..4 {
+            for j in i + 1..4 {
+                let (a, b) = (tet.vertices[i] as usize, tet.vertices[j] as usize);
+                let d = distance(&points[a], &points[b]);
+                nearest[a] = nearest[a].min(d);
+                nearest[b] = nearest[b].min(d);
+            }
+        }
+    }
+    let mut finite: Vec<f64> = nearest.into_iter().filter(|d| d.is_finite()).collect();
+    if finite.is_empty() {
+        return 0.0;
+    }
+    let middle = finite.len() / 2;
+    *finite.select_nth_unstable_by(middle, f64::total_cmp).1
+}
+
+/// How an update went.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Update {
+    Incremental {
+        new_points: usize,
+        new_rays: usize,
+        /// Old rays walked again because they crossed the re-triangulated region.
+        rewalked: usize,
+    },
+    /// The map is not an extension of the model's (why).
+    NeedsRebuild(String),
+}
+
+fn unseen_point_error(e: remar_core::delaunay::DelaunayError) -> PluginError {
+    PluginError::input(format!("{e} (map points with observations)"))
+}
+
+impl Model {
+    pub fn build(map: &SceneMap, sigma_spacing: f64) -> Result<Self, PluginError> {
+        let used: Vec<usize> = (0..map.points.len())
+            .filter(|&i| !map.points[i].observations.is_empty())
+            .collect();
+        let positions: Vec<[f64; 3]> = used.iter().map(|&i| map.points[i].position).collect();
+        let delaunay = Delaunay3::new(&positions).map_err(unseen_point_error)?;
+        let sigma = (sigma_spacing * median_spacing(&delaunay)).max(f64::MIN_POSITIVE);
+        let mut model = Model {
+            sigma,
+            votes: visibility::Votes::new(delaunay.slots().len()),
+            colours: vec![[200, 200, 200]; delaunay.points().len()],
+            delaunay,
+            centres: map
+                .keyframes
+                .iter()
+                .map(|k| (k.id, k.world_from_camera.translation))
+                .collect(),
+            points: BTreeMap::new(),
+            rays: BTreeMap::new(),
+            ray_count: 0,
+        };
+        let vertices = model.delaunay.vertex_of_input().to_vec();
+        for (k, &i) in used.iter().enumerate() {
+            model.add_point(map, i, vertices[k]);
+        }
+        let new: Vec<(u32, Vec<u64>)> = model.rays.iter().map(|(v, c)| (*v, c.clone())).collect();
+        for (vertex, cameras) in new {
+            model.cast_all(vertex, &cameras, None);
+        }
+        Ok(model)
+    }
+
+    /// Records point `i` of the map as `vertex` and its observations as rays to cast.
+    fn add_point(&mut self, map: &SceneMap, i: usize, vertex: u32) -> Vec<u64> {
+        let point = &map.points[i];
+        // The triangulation keeps the position the point was inserted at.
+        self.points.entry(point.id).or_insert(Seen {
+            vertex,
+            position: point.position,
+        });
+        self.colours[vertex as usize] = point.colour;
+        let cast = self.rays.entry(vertex).or_default();
+        let mut new = Vec::new();
+        for observation in point.observations.iter() {
+            let id = observation.keyframe_id;
+            if self.centres.contains_key(&id) && !cast.contains(&id) {
+                cast.push(id);
+                new.push(id);
+            }
+        }
+        new
+    }
+
+    fn cast_all(&mut self, vertex: u32, cameras: &[u64], only: Option<&[bool]>) {
+        let star = self.delaunay.star(vertex);
+        for id in cameras {
+            if let Some(centre) = self.centres.get(id) {
+                visibility::cast(
+                    &self.delaunay,
+                    &star,
+                    vertex,
+                    centre,
+                    self.sigma,
+                    1.0,
+                    only,
+                    &mut self.votes,
+                );
+                if only.is_none() {
+                    self.ray_count += 1;
+                }
+            }
+        }
+    }
+
+    /// Brings the model up to `map` when `map` extends what it was built from: the same
+    /// keyframes and points (moved by at most `tolerance`, in map units) plus new ones.
+    pub fn update(&mut self, map: &SceneMap, tolerance: f64) -> Result<Update, PluginError> {
+        for keyframe in map.keyframes.iter() {
+            if let Some(old) = self.centres.get(&keyframe.id) {
+                if distance(old, &keyframe.world_from_camera.translation) > tolerance {
+                    return Ok(Update::NeedsRebuild(format!(
+                        "keyframe {} moved",
+                        keyframe.id
+                    )));
+                }
+            }
+        }
+        let present: BTreeSet<u64> = map.points.iter().map(|p| p.id).collect();
+        if let Some(id) = self.points.keys().find(|id| !present.contains(id)) {
+            return Ok(Update::NeedsRebuild(format!("point {id} was removed")));
+        }
+        let keyframes: BTreeSet<u64> = map.keyframes.iter().map(|k| k.id).collect();
+        if let Some(id) = self.centres.keys().find(|id| !keyframes.contains(id)) {
+            return Ok(Update::NeedsRebuild(format!("keyframe {id} was removed")));
+        }
+        let mut fresh = Vec::new();
+        for (i, point) in map.points.iter().enumerate() {
+            match self.points.get(&point.id) {
+                Some(seen) if distance(&seen.position, &point.position) > tolerance => {
+                    return Ok(Update::NeedsRebuild(format!("point {} moved", point.id)));
+                }
+                Some(_) => {}
+                None if !point.observations.is_empty() => fresh.push(i),
+                None => {}
+            }
+        }
+        // Insert the new points, noting the tetrahedra that changed.
+        let positions: Vec<[f64; 3]> = fresh.iter().map(|&i| map.points[i].position).collect();
+        let old_rays: Vec<(u32, Vec<u64>)> =
+            self.rays.iter().map(|(v, c)| (*v, c.clone())).collect();
+        self.delaunay.start_journal();
+        let inserted = self.delaunay.insert(&positions).map_err(unseen_point_error);
+        let journal = self.delaunay.take_journal();
+        let vertices = inserted?;
+        for keyframe in map.keyframes.iter() {
+            self.centres
+                .entry(keyframe.id)
+                .or_insert(keyframe.world_from_camera.translation);
+        }
+        let slots = self.delaunay.slots().len();
+        self.votes.resize(slots);
+        self.colours
+            .resize(self.delaunay.points().len(), [200, 200, 200]);
+        let mut changed = vec![false; slots];
+        for &t in journal.destroyed.iter().chain(&journal.created) {
+            self.votes.clear(t);
+        }
+        for &t in &journal.created {
+            changed[t as usize] = self.delaunay.is_alive(t);
+        }
+
+        // Old rays through the changed region count again there.
+        let region = DirtyRegion::new(&self.delaunay, &changed, self.centres.values());
+        let mut rewalked = 0;
+        for (vertex, cameras) in &old_rays {
+            let p = self.delaunay.points()[*vertex as usize];
+            let crossing: Vec<u64> = cameras
+                .iter()
+                .copied()
+                .filter(|id| {
+                    self.centres
+                        .get(id)
+                        .is_some_and(|c| region.segment_may_touch(&p, c))
+                })
+                .collect();
+            if !crossing.is_empty() {
+                rewalked += crossing.len();
+                self.cast_all(*vertex, &crossing, Some(&changed));
+            }
+        }
+
+        // New rays: those of new points and new observations of old points.
+        let mut new_rays = Vec::new();
+        for (k, &i) in fresh.iter().enumerate() {
+            let cameras = self.add_point(map, i, vertices[k]);
+            new_rays.push((vertices[k], cameras));
+        }
+        for (i, point) in map.points.iter().enumerate() {
+            if let Some(seen) = self.points.get(&point.id).copied() {
+                let cameras = self.add_point(map, i, seen.vertex);
+                if !cameras.is_empty() {
+                    new_rays.push((seen.vertex, cameras));
+                }
+            }
+        }
+        let mut count = 0;
+        for (vertex, cameras) in new_rays {
+            count += cameras.len();
+            self.cast_all(vertex, &cameras, None);
+        }
+        Ok(Update::Incremental {
+            new_points: fresh.len(),
+            new_rays: count,
+            rewalked,
+        })
+    }
+}
+
+fn distance(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
