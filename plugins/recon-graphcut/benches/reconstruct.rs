@@ -48,39 +48,56 @@ fn main() {
         );
     }
     println!();
-    println!("points  update_s  rebuild_s  ratio  rewalked_rays  (update adds 5 % new points)");
+    println!("points  new_points  update_s  rebuild_s  ratio  rewalked_rays");
     for &n in &sizes {
         let full = panel::panel_map(n, RAYS, 1);
-        // The first 95 % of the points, as an earlier snapshot of the same map.
-        let mut earlier: SceneMap = full.clone();
-        let keep = n * 95 / 100;
-        earlier.points = full.points[..keep].to_vec().into();
-        let (Ok(mut incremental), Ok(mut fresh)) = (
-            GraphCut::new(Options::default()),
-            GraphCut::new(Options::default()),
-        ) else {
-            return;
-        };
-        if incremental.build_reconstruction(&earlier).is_err() {
-            continue;
+        // An earlier snapshot of the same map without 5 % of its points: either spread over
+        // the scene, or (as when the camera reaches a new part) the 5 % of largest x.
+        let mut by_x: Vec<usize> = (0..n).collect();
+        by_x.sort_by(|&a, &b| full.points[a].position[0].total_cmp(&full.points[b].position[0]));
+        let spread: Vec<usize> = (0..n).filter(|i| i % 20 == 19).collect();
+        let local: Vec<usize> = by_x[n - n / 20..].to_vec();
+        for (kind, missing) in [("spread", spread), ("local", local)] {
+            let mut absent = vec![false; n];
+            for &i in &missing {
+                absent[i] = true;
+            }
+            let mut earlier: SceneMap = full.clone();
+            earlier.points = full
+                .points
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| !absent[*i])
+                .map(|(_, p)| p.clone())
+                .collect::<Vec<_>>()
+                .into();
+            let (Ok(mut incremental), Ok(mut fresh)) = (
+                GraphCut::new(Options::default()),
+                GraphCut::new(Options::default()),
+            ) else {
+                return;
+            };
+            if incremental.build_reconstruction(&earlier).is_err() {
+                continue;
+            }
+            let start = Instant::now();
+            let Ok(_) = incremental.update_reconstruction(&full) else {
+                continue;
+            };
+            let update_s = start.elapsed().as_secs_f64();
+            let start = Instant::now();
+            let Ok(_) = fresh.build_reconstruction(&full) else {
+                continue;
+            };
+            let rebuild_s = start.elapsed().as_secs_f64();
+            let rewalked = match &incremental.last_update {
+                Some(Update::Incremental { rewalked, .. }) => rewalked.to_string(),
+                other => format!("{other:?}"),
+            };
+            println!(
+                "{n:>6} {kind:>11} {update_s:>9.3} {rebuild_s:>10.3} {:>6.2} {rewalked:>14}",
+                update_s / rebuild_s
+            );
         }
-        let start = Instant::now();
-        let Ok(_) = incremental.update_reconstruction(&full) else {
-            continue;
-        };
-        let update_s = start.elapsed().as_secs_f64();
-        let start = Instant::now();
-        let Ok(_) = fresh.build_reconstruction(&full) else {
-            continue;
-        };
-        let rebuild_s = start.elapsed().as_secs_f64();
-        let rewalked = match &incremental.last_update {
-            Some(Update::Incremental { rewalked, .. }) => rewalked.to_string(),
-            other => format!("{other:?}"),
-        };
-        println!(
-            "{n:>6} {update_s:>9.3} {rebuild_s:>10.3} {:>6.2} {rewalked:>14}",
-            update_s / rebuild_s
-        );
     }
 }

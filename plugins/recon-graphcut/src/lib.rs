@@ -240,6 +240,11 @@ mod tests {
 
     /// Points on a unit sphere, seen by cameras on a ring around it.
     fn sphere_map(n: usize) -> SceneMap {
+        noisy_sphere_map(n, 0.0)
+    }
+
+    /// Points on a sphere of radius 1 ± `noise` (noise puts them in general position).
+    fn noisy_sphere_map(n: usize, noise: f64) -> SceneMap {
         let mut rng = Pcg32::new(3, 3);
         let camera = Camera::pinhole(4, 4, Pinhole::ideal(2.0, 2.0, 1.5, 1.5));
         let centres: Vec<[f64; 3]> = (0..16)
@@ -268,7 +273,8 @@ mod tests {
             .map(|i| {
                 let (z, a) = (rng.range(-1.0, 1.0), rng.range(0.0, std::f64::consts::TAU));
                 let r = (1.0f64 - z * z).sqrt();
-                let p = [r * a.cos(), r * a.sin(), z];
+                let radius = 1.0 + noise * rng.range(-1.0, 1.0);
+                let p = [r * a.cos(), r * a.sin(), z].map(|c| c * radius);
                 // A camera sees the point when it is on the point's side of the sphere.
                 let observations = centres
                     .iter()
@@ -329,6 +335,94 @@ mod tests {
             n.dot(&(p(t[0]) + p(t[1]) + p(t[2]))) > 0.0
         });
         assert_eq!(outward.count(), mesh.triangles.len());
+    }
+
+    /// Votes keyed by the tetrahedron's corners (slot ids differ between two builds).
+    fn votes_by_corners(model: &Model) -> std::collections::BTreeMap<[u64; 4], (f64, f64)> {
+        let points = model.delaunay.points();
+        model
+            .delaunay
+            .finite_tets()
+            .map(|(t, tet)| {
+                let mut key = tet.vertices.map(|v| {
+                    let p = points[v as usize];
+                    p[0].to_bits() ^ p[1].to_bits().rotate_left(21) ^ p[2].to_bits().rotate_left(42)
+                });
+                key.sort_unstable();
+                (
+                    key,
+                    (
+                        model.votes.crossed[t as usize],
+                        model.votes.behind[t as usize],
+                    ),
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn an_update_with_new_points_votes_as_a_rebuild_does() {
+        let full = noisy_sphere_map(1500, 0.02);
+        let mut earlier = full.clone();
+        // The earlier snapshot lacks every tenth point and the newest keyframe.
+        earlier.points = full
+            .points
+            .iter()
+            .filter(|p| p.id % 10 != 3)
+            .cloned()
+            .map(|mut p| {
+                p.observations = p
+                    .observations
+                    .iter()
+                    .filter(|o| o.keyframe_id != 15)
+                    .cloned()
+                    .collect::<Vec<_>>()
+                    .into();
+                p
+            })
+            .collect::<Vec<_>>()
+            .into();
+        earlier.keyframes = full.keyframes[..15].to_vec().into();
+        let mut model = Model::build(&earlier, 1.0).unwrap();
+        let sigma = model.sigma;
+        let update = model.update(&full, 1e-9).unwrap();
+        let Update::Incremental {
+            new_points,
+            new_rays,
+            rewalked,
+        } = update
+        else {
+            panic!("{update:?}");
+        };
+        assert_eq!(new_points, 150);
+        assert!(new_rays > 0 && rewalked > 0, "{new_rays} {rewalked}");
+        // The same sigma as the incremental model, so the votes can agree.
+        let mut rebuilt = Model::build(&full, 1.0).unwrap();
+        rebuilt.sigma = sigma;
+        rebuilt.votes = visibility::Votes::new(rebuilt.delaunay.slots().len());
+        rebuilt.ray_count = 0;
+        let work: Vec<(u32, Vec<u64>)> = rebuilt
+            .rays_by_vertex()
+            .map(|(v, c)| (v, c.to_vec()))
+            .collect();
+        rebuilt.cast_batch(&work, None);
+        assert_eq!(model.ray_count, rebuilt.ray_count);
+        let (a, b) = (votes_by_corners(&model), votes_by_corners(&rebuilt));
+        assert_eq!(a.len(), b.len(), "the same tetrahedra");
+        for (key, (crossed, behind)) in &a {
+            let (c, d) = b.get(key).expect("a tetrahedron of the rebuild");
+            assert!(
+                (crossed - c).abs() < 1e-9 && (behind - d).abs() < 1e-9,
+                "{key:?}: update ({crossed}, {behind}), rebuild ({c}, {d})"
+            );
+        }
+        // A moved point is not an extension: the update asks for a rebuild.
+        let mut moved = full.clone();
+        moved.points[0].position[0] += 0.5;
+        assert!(matches!(
+            model.update(&moved, 1e-3).unwrap(),
+            Update::NeedsRebuild(_)
+        ));
     }
 
     #[test]

@@ -3,6 +3,7 @@
 //! only the rays that crossed the re-triangulated region are walked again.
 use std::collections::{BTreeMap, BTreeSet};
 
+use rayon::prelude::*;
 use remar_core::{delaunay::Delaunay3, map::SceneMap, PluginError};
 
 use crate::{dirty::DirtyRegion, visibility};
@@ -95,11 +96,14 @@ impl Model {
         for (k, &i) in used.iter().enumerate() {
             model.add_point(map, i, vertices[k]);
         }
-        let new: Vec<(u32, Vec<u64>)> = model.rays.iter().map(|(v, c)| (*v, c.clone())).collect();
-        for (vertex, cameras) in new {
-            model.cast_all(vertex, &cameras, None);
-        }
+        let work: Vec<(u32, Vec<u64>)> = model.rays.iter().map(|(v, c)| (*v, c.clone())).collect();
+        model.cast_batch(&work, None);
         Ok(model)
+    }
+
+    #[cfg(test)]
+    pub(crate) fn rays_by_vertex(&self) -> impl Iterator<Item = (u32, &[u64])> {
+        self.rays.iter().map(|(v, c)| (*v, c.as_slice()))
     }
 
     /// Records point `i` of the map as `vertex` and its observations as rays to cast.
@@ -123,23 +127,38 @@ impl Model {
         new
     }
 
-    fn cast_all(&mut self, vertex: u32, cameras: &[u64], only: Option<&[bool]>) {
-        let star = self.delaunay.star(vertex);
-        for id in cameras {
-            if let Some(centre) = self.centres.get(id) {
-                visibility::cast(
-                    &self.delaunay,
-                    &star,
-                    vertex,
-                    centre,
-                    self.sigma,
-                    1.0,
-                    only,
-                    &mut self.votes,
-                );
-                if only.is_none() {
-                    self.ray_count += 1;
+    /// Casts the rays of each (vertex, cameras) entry. The work is cut into a fixed number
+    /// of chunks cast in parallel and summed in order, so the votes do not depend on the
+    /// number of threads.
+    pub(crate) fn cast_batch(&mut self, work: &[(u32, Vec<u64>)], only: Option<&[bool]>) {
+        const CHUNKS: usize = 8;
+        if work.is_empty() {
+            return;
+        }
+        let slots = self.delaunay.slots().len();
+        let size = work.len().div_ceil(CHUNKS);
+        let (delaunay, centres, sigma) = (&self.delaunay, &self.centres, self.sigma);
+        let partial: Vec<(visibility::Votes, usize)> = work
+            .par_chunks(size)
+            .map(|chunk| {
+                let mut votes = visibility::Votes::new(slots);
+                let mut rays = 0;
+                for (vertex, cameras) in chunk {
+                    let star = delaunay.star(*vertex);
+                    for centre in cameras.iter().filter_map(|id| centres.get(id)) {
+                        visibility::cast(
+                            delaunay, &star, *vertex, centre, sigma, 1.0, only, &mut votes,
+                        );
+                        rays += 1;
+                    }
                 }
+                (votes, rays)
+            })
+            .collect();
+        for (votes, rays) in partial {
+            self.votes.add(&votes);
+            if only.is_none() {
+                self.ray_count += rays;
             }
         }
     }
@@ -203,23 +222,27 @@ impl Model {
 
         // Old rays through the changed region count again there.
         let region = DirtyRegion::new(&self.delaunay, &changed, self.centres.values());
-        let mut rewalked = 0;
-        for (vertex, cameras) in &old_rays {
-            let p = self.delaunay.points()[*vertex as usize];
-            let crossing: Vec<u64> = cameras
-                .iter()
-                .copied()
-                .filter(|id| {
-                    self.centres
-                        .get(id)
-                        .is_some_and(|c| region.segment_may_touch(&p, c))
-                })
-                .collect();
-            if !crossing.is_empty() {
-                rewalked += crossing.len();
-                self.cast_all(*vertex, &crossing, Some(&changed));
-            }
-        }
+        let crossing: Vec<(u32, Vec<u64>)> = old_rays
+            .par_iter()
+            .filter_map(|(vertex, cameras)| {
+                let p = self.delaunay.points()[*vertex as usize];
+                let crossing: Vec<u64> = cameras
+                    .iter()
+                    .copied()
+                    .filter(|id| {
+                        self.centres.get(id).is_some_and(|c| {
+                            // From sigma behind the point, where its "occupied" votes go.
+                            let d = distance(&p, c);
+                            let behind = [0, 1, 2].map(|k| p[k] - self.sigma * (c[k] - p[k]) / d);
+                            d > 0.0 && region.segment_may_touch(&behind, c)
+                        })
+                    })
+                    .collect();
+                (!crossing.is_empty()).then_some((*vertex, crossing))
+            })
+            .collect();
+        let rewalked = crossing.iter().map(|(_, c)| c.len()).sum();
+        self.cast_batch(&crossing, Some(&changed));
 
         // New rays: those of new points and new observations of old points.
         let mut new_rays = Vec::new();
@@ -235,11 +258,8 @@ impl Model {
                 }
             }
         }
-        let mut count = 0;
-        for (vertex, cameras) in new_rays {
-            count += cameras.len();
-            self.cast_all(vertex, &cameras, None);
-        }
+        let count = new_rays.iter().map(|(_, c)| c.len()).sum();
+        self.cast_batch(&new_rays, None);
         Ok(Update::Incremental {
             new_points: fresh.len(),
             new_rays: count,

@@ -25,6 +25,20 @@ impl Votes {
         self.facets.resize(slots, [0.0; 4]);
     }
 
+    pub fn add(&mut self, other: &Votes) {
+        for (a, b) in self.crossed.iter_mut().zip(&other.crossed) {
+            *a += b;
+        }
+        for (a, b) in self.behind.iter_mut().zip(&other.behind) {
+            *a += b;
+        }
+        for (a, b) in self.facets.iter_mut().zip(&other.facets) {
+            for k in 0..4 {
+                a[k] += b[k];
+            }
+        }
+    }
+
     pub fn clear(&mut self, slot: u32) {
         let s = slot as usize;
         self.crossed[s] = 0.0;
@@ -33,16 +47,39 @@ impl Votes {
     }
 }
 
+/// Shewchuk's orient3d, det[a−d, b−d, c−d], in plain floating point when its magnitude is
+/// clear of the rounding error (the bound of his static filter), exactly otherwise.
+#[inline]
+fn fast_orient(a: &[f64; 3], b: &[f64; 3], c: &[f64; 3], d: &[f64; 3]) -> f64 {
+    let (ax, ay, az) = (a[0] - d[0], a[1] - d[1], a[2] - d[2]);
+    let (bx, by, bz) = (b[0] - d[0], b[1] - d[1], b[2] - d[2]);
+    let (cx, cy, cz) = (c[0] - d[0], c[1] - d[1], c[2] - d[2]);
+    let (bxcy, cxby) = (bx * cy, cx * by);
+    let (cxay, axcy) = (cx * ay, ax * cy);
+    let (axby, bxay) = (ax * by, bx * ay);
+    let det = az * (bxcy - cxby) + bz * (cxay - axcy) + cz * (axby - bxay);
+    let permanent = (bxcy.abs() + cxby.abs()) * az.abs()
+        + (cxay.abs() + axcy.abs()) * bz.abs()
+        + (axby.abs() + bxay.abs()) * cz.abs();
+    // Shewchuk's o3derrboundA = (7 + 56ε)ε with ε = 2⁻⁵³.
+    const ERROR_BOUND: f64 = 7.771561172376103e-16;
+    if det.abs() > ERROR_BOUND * permanent {
+        det
+    } else {
+        orient(a, b, c, d)
+    }
+}
+
 /// orient3d of the tetrahedron with vertex `slot` replaced by `q`.
 fn orient_with(tet: &Tet, points: &[[f64; 3]], slot: usize, q: &[f64; 3]) -> f64 {
     let at = |k: usize| {
         if k == slot {
-            *q
+            q
         } else {
-            points[tet.vertices[k] as usize]
+            &points[tet.vertices[k] as usize]
         }
     };
-    orient(&at(0), &at(1), &at(2), &at(3))
+    fast_orient(at(0), at(1), at(2), at(3))
 }
 
 /// The finite tetrahedron of `star` (the tetrahedra at `vertex`) whose corner at `vertex`
@@ -63,87 +100,87 @@ fn cone_containing(
     })
 }
 
+/// Beyond this many sigma from its point a ray's free vote is whole (1 − e^(−18)).
+const FULL_VOTE_SIGMAS: f64 = 6.0;
+
+/// The distance from `p` along `direction` at which the ray meets the plane of `corner`,
+/// kept within [`from`, `to`].
+fn exit_distance(
+    corner: &[[f64; 3]; 3],
+    p: &[f64; 3],
+    direction: &[f64; 3],
+    from: f64,
+    to: f64,
+) -> f64 {
+    let [a, b, c] = corner;
+    let (u, v) = (
+        [b[0] - a[0], b[1] - a[1], b[2] - a[2]],
+        [c[0] - a[0], c[1] - a[1], c[2] - a[2]],
+    );
+    let normal = [
+        u[1] * v[2] - u[2] * v[1],
+        u[2] * v[0] - u[0] * v[2],
+        u[0] * v[1] - u[1] * v[0],
+    ];
+    let along = normal[0] * direction[0] + normal[1] * direction[1] + normal[2] * direction[2];
+    let offset = normal[0] * (a[0] - p[0]) + normal[1] * (a[1] - p[1]) + normal[2] * (a[2] - p[2]);
+    if along != 0.0 {
+        (offset / along).clamp(from, to)
+    } else {
+        from
+    }
+}
+
 /// How strongly a ray says "free" at distance `d` from its point: hardly at all within the
 /// noise `sigma` of it (Labatut et al. 2009's soft visibility), fully beyond.
 fn free_weight(d: f64, sigma: f64) -> f64 {
+    if d >= FULL_VOTE_SIGMAS * sigma {
+        return 1.0;
+    }
     1.0 - (-(d * d) / (2.0 * sigma * sigma)).exp()
 }
 
-/// The finite tetrahedra from `start` towards `target` (a visibility walk, which keeps close
-/// to the segment), ending at the one that holds it or where the walk leaves the hull.
-fn walk_to(tets: &[Tet], points: &[[f64; 3]], start: u32, target: &[f64; 3]) -> Vec<u32> {
-    let mut path = Vec::new();
-    let mut t = start;
-    let mut turn = 0usize;
-    'walk: for _ in 0..256 {
-        let tet = tets[t as usize];
-        if tet.is_infinite() {
-            break;
-        }
-        path.push(t);
-        for k in 0..4 {
-            let face = (k + turn) % 4;
-            if orient_with(&tet, points, face, target) < 0.0 {
-                t = tet.neighbours[face];
-                turn += 1;
-                continue 'walk;
-            }
-        }
-        break;
-    }
-    path
+/// What a straight walk meets.
+enum Met {
+    /// A tetrahedron, entered at this distance from the start.
+    Tet(u32, f64),
+    /// A facet: (tetrahedron, face) and the same facet seen from the other side when that
+    /// side is finite, crossed at this distance.
+    Facet(u32, usize, Option<(u32, usize)>, f64),
 }
 
-/// Casts the ray from the point at `vertex` (whose tetrahedra are `star`) to the camera at
-/// `centre`, adding `weight` to the votes of the tetrahedra and facets it meets: "free"
-/// along the ray, softened within `sigma` of the point, and "occupied" for the tetrahedra
-/// up to `sigma` behind the point. With `only`, votes go only to slots it marks (the rest are
-/// already counted).
-#[allow(clippy::too_many_arguments)]
-pub fn cast(
-    delaunay: &Delaunay3,
-    star: &[u32],
-    vertex: u32,
-    centre: &[f64; 3],
-    sigma: f64,
-    weight: f64,
-    only: Option<&[bool]>,
-    votes: &mut Votes,
+/// Walks the segment from `p` (a vertex, whose tetrahedron `start` holds the segment's
+/// beginning) to `target`, reporting each tetrahedron and facet crossed, until the
+/// tetrahedron holding `target` or the hull. Distances only matter within `near`; beyond,
+/// they are not computed and read as `near`.
+fn walk_line(
+    tets: &[Tet],
+    points: &[[f64; 3]],
+    p: &[f64; 3],
+    start: u32,
+    target: &[f64; 3],
+    near: f64,
+    mut met: impl FnMut(Met),
 ) {
-    let (tets, points) = (delaunay.slots(), delaunay.points());
-    let counts = |t: u32| only.is_none_or(|marked| marked[t as usize]);
-    let p = points[vertex as usize];
-    let to_camera = [centre[0] - p[0], centre[1] - p[1], centre[2] - p[2]];
-    let length = (to_camera[0].powi(2) + to_camera[1].powi(2) + to_camera[2].powi(2)).sqrt();
+    let to_target = [target[0] - p[0], target[1] - p[1], target[2] - p[2]];
+    let length = (to_target[0].powi(2) + to_target[1].powi(2) + to_target[2].powi(2)).sqrt();
     if length == 0.0 {
         return;
     }
-    let direction = to_camera.map(|c| c / length);
-    let behind = [0, 1, 2].map(|k| p[k] - sigma * direction[k]);
-    if let Some(cone) = cone_containing(tets, points, star, vertex, &behind) {
-        for t in walk_to(tets, points, cone, &behind) {
-            if counts(t) {
-                votes.behind[t as usize] += weight;
-            }
-        }
-    }
-    let Some(mut current) = cone_containing(tets, points, star, vertex, centre) else {
-        return;
-    };
+    let direction = to_target.map(|c| c / length);
+    let mut current = start;
     let mut entry: Option<usize> = None;
     let mut entered_at = 0.0;
-    // A ray crosses each tetrahedron once; the bound only guards against a broken mesh.
+    // A segment crosses each tetrahedron once; the bound only guards against a broken mesh.
     for _ in 0..tets.len() {
-        if counts(current) {
-            votes.crossed[current as usize] += weight * free_weight(entered_at, sigma);
-        }
+        met(Met::Tet(current, entered_at));
         let tet = tets[current as usize];
-        // The ray leaves through a face the camera lies beyond; when several, the one whose
-        // triangle it passes through.
+        // The segment leaves through a face the target lies beyond; when several, the one
+        // whose triangle it passes through.
         let mut candidates = [0usize; 4];
         let mut count = 0;
         for f in 0..4 {
-            if Some(f) != entry && orient_with(&tet, points, f, centre) < 0.0 {
+            if Some(f) != entry && orient_with(&tet, points, f, target) < 0.0 {
                 candidates[count] = f;
                 count += 1;
             }
@@ -164,45 +201,24 @@ pub fn cast(
                 .find(|&f| {
                     let corner = corners(f);
                     let s = [
-                        orient(&p, centre, &corner[0], &corner[1]),
-                        orient(&p, centre, &corner[1], &corner[2]),
-                        orient(&p, centre, &corner[2], &corner[0]),
+                        fast_orient(p, target, &corner[0], &corner[1]),
+                        fast_orient(p, target, &corner[1], &corner[2]),
+                        fast_orient(p, target, &corner[2], &corner[0]),
                     ];
                     s.iter().all(|v| *v >= 0.0) || s.iter().all(|v| *v <= 0.0)
                 })
                 .unwrap_or(candidates[0]),
         };
-        // Where the ray meets the exit face's plane, as a distance from the point.
-        let [a, b, c] = corners(exit);
-        let (u, v) = (
-            [b[0] - a[0], b[1] - a[1], b[2] - a[2]],
-            [c[0] - a[0], c[1] - a[1], c[2] - a[2]],
-        );
-        let normal = [
-            u[1] * v[2] - u[2] * v[1],
-            u[2] * v[0] - u[0] * v[2],
-            u[0] * v[1] - u[1] * v[0],
-        ];
-        let along = normal[0] * direction[0] + normal[1] * direction[1] + normal[2] * direction[2];
-        let offset =
-            normal[0] * (a[0] - p[0]) + normal[1] * (a[1] - p[1]) + normal[2] * (a[2] - p[2]);
-        let left_at = if along != 0.0 {
-            (offset / along).clamp(entered_at, length)
+        let left_at = if entered_at >= near {
+            near
         } else {
-            entered_at
+            exit_distance(&corners(exit), p, &direction, entered_at, length).min(near)
         };
-        let crossing = weight * free_weight(left_at, sigma);
         let next = tet.neighbours[exit];
         let next_tet = &tets[next as usize];
         let back = next_tet.neighbours.iter().position(|&n| n == current);
-        if counts(current) {
-            votes.facets[current as usize][exit] += crossing;
-        }
-        if let Some(back) = back {
-            if counts(next) {
-                votes.facets[next as usize][back] += crossing;
-            }
-        }
+        let other = back.filter(|_| !next_tet.is_infinite()).map(|b| (next, b));
+        met(Met::Facet(current, exit, other, left_at));
         if next_tet.is_infinite() {
             return;
         }
@@ -212,10 +228,89 @@ pub fn cast(
     }
 }
 
+/// Casts the ray from the point at `vertex` (whose tetrahedra are `star`) to the camera at
+/// `centre`, adding `weight` to the votes of the tetrahedra and facets it meets: "free"
+/// along the ray, softened within `sigma` of the point, and "occupied" for the tetrahedra
+/// on the ray's extension up to `sigma` behind the point. With `only`, votes go only to
+/// slots it marks (the rest are already counted).
+#[allow(clippy::too_many_arguments)]
+pub fn cast(
+    delaunay: &Delaunay3,
+    star: &[u32],
+    vertex: u32,
+    centre: &[f64; 3],
+    sigma: f64,
+    weight: f64,
+    only: Option<&[bool]>,
+    votes: &mut Votes,
+) {
+    let (tets, points) = (delaunay.slots(), delaunay.points());
+    let counts = |t: u32| only.is_none_or(|marked| marked[t as usize]);
+    let p = points[vertex as usize];
+    let to_camera = [centre[0] - p[0], centre[1] - p[1], centre[2] - p[2]];
+    let length = (to_camera[0].powi(2) + to_camera[1].powi(2) + to_camera[2].powi(2)).sqrt();
+    if length == 0.0 {
+        return;
+    }
+    let behind = [0, 1, 2].map(|k| p[k] - sigma * to_camera[k] / length);
+    if let Some(cone) = cone_containing(tets, points, star, vertex, &behind) {
+        walk_line(tets, points, &p, cone, &behind, 0.0, |met| {
+            if let Met::Tet(t, _) = met {
+                if counts(t) {
+                    votes.behind[t as usize] += weight;
+                }
+            }
+        });
+    }
+    let Some(cone) = cone_containing(tets, points, star, vertex, centre) else {
+        return;
+    };
+    let near = FULL_VOTE_SIGMAS * sigma;
+    walk_line(tets, points, &p, cone, centre, near, |met| match met {
+        Met::Tet(t, at) => {
+            if counts(t) {
+                votes.crossed[t as usize] += weight * free_weight(at, sigma);
+            }
+        }
+        Met::Facet(t, face, other, at) => {
+            let crossing = weight * free_weight(at, sigma);
+            if counts(t) {
+                votes.facets[t as usize][face] += crossing;
+            }
+            if let Some((n, back)) = other {
+                if counts(n) {
+                    votes.facets[n as usize][back] += crossing;
+                }
+            }
+        }
+    });
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use remar_core::rng::Pcg32;
+
+    #[test]
+    fn the_filtered_orientation_agrees_with_the_exact_one() {
+        let mut rng = Pcg32::new(5, 5);
+        for _ in 0..20_000 {
+            let mut p = [[0.0; 3]; 4];
+            for q in &mut p {
+                *q = [rng.uniform(), rng.uniform(), rng.uniform()];
+            }
+            let [a, b, c, off_plane] = p;
+            // Near-degenerate too: d on the plane of a, b, c up to rounding.
+            let (u, v) = (rng.uniform(), rng.uniform());
+            let on_plane = [0, 1, 2].map(|k| a[k] + u * (b[k] - a[k]) + v * (c[k] - a[k]));
+            for d in [off_plane, on_plane] {
+                assert_eq!(
+                    fast_orient(&a, &b, &c, &d).signum(),
+                    orient(&a, &b, &c, &d).signum()
+                );
+            }
+        }
+    }
 
     #[test]
     fn a_ray_votes_exactly_the_tetrahedra_along_its_segment() {
