@@ -495,9 +495,16 @@ pub fn run(
         },
         slam: slam_section,
         trajectory: trajectory_section,
-        mesh: mesh
-            .as_ref()
-            .map(|m| mesh_section(m, info.truth.as_deref(), &alignment, &mut skipped)),
+        mesh: mesh.as_ref().map(|m| {
+            let keyframes = snapshot.as_ref().map_or(&[][..], |s| &s.keyframes[..]);
+            mesh_section(
+                m,
+                info.truth.as_deref(),
+                keyframes,
+                &alignment,
+                &mut skipped,
+            )
+        }),
         filters: filter_steps,
         overlay: overlay_section,
         bytes,
@@ -595,11 +602,82 @@ fn overlay_figures(
     })
 }
 
+/// Which points of the true surface (truth frame) some keyframe saw: in its image, in front,
+/// and not hidden behind the true surface (its depth rendered from the keyframe's pose,
+/// moved into the truth frame).
+fn seen_by_keyframes(
+    truth: &Mesh,
+    keyframes: &[remar_core::Keyframe],
+    truth_from_estimate: &remar_core::nalgebra::Similarity3<f64>,
+) -> impl Fn(&remar_core::nalgebra::Point3<f64>) -> bool {
+    use remar_core::synthetic::raster;
+    let scene = raster::TexturedScene {
+        vertices: truth.positions.iter().map(|p| p.map(f64::from)).collect(),
+        triangles: truth
+            .triangles
+            .iter()
+            .map(|t| raster::SceneTriangle {
+                vertices: *t,
+                uvs: [[0.0; 2]; 3],
+                texture: 0,
+                shade: 1.0,
+            })
+            .collect(),
+        textures: vec![remar_core::RgbImage::filled(1, 1, [0, 0, 0])],
+    };
+    let scale = truth_from_estimate.scaling();
+    let views: Vec<_> = keyframes
+        .iter()
+        .map(|k| {
+            // The keyframe's camera in the truth frame (metres), at a quarter of its size.
+            let pose = k.world_from_camera.to_isometry();
+            let mut truth_from_camera = truth_from_estimate.isometry * pose;
+            truth_from_camera.translation.vector = truth_from_estimate.isometry.rotation
+                * (pose.translation.vector * scale)
+                + truth_from_estimate.isometry.translation.vector;
+            let (fx, fy, cx, cy) = k.camera.intrinsics();
+            let pinhole = raster::Pinhole {
+                width: (k.camera.width / 4).max(1),
+                height: (k.camera.height / 4).max(1),
+                fx: fx / 4.0,
+                fy: fy / 4.0,
+                cx: (cx + 0.5) / 4.0 - 0.5,
+                cy: (cy + 0.5) / 4.0 - 0.5,
+            };
+            let camera_from_truth = truth_from_camera.inverse();
+            let (_, depth) = raster::render(&scene, &pinhole, &camera_from_truth, [0, 0, 0]);
+            (pinhole, camera_from_truth, depth)
+        })
+        .collect();
+    move |p| {
+        views.iter().any(|(pinhole, camera_from_truth, depth)| {
+            let q = camera_from_truth * p;
+            if q.z <= 0.0 {
+                return false;
+            }
+            let (u, v) = (
+                pinhole.fx * q.x / q.z + pinhole.cx,
+                pinhole.fy * q.y / q.z + pinhole.cy,
+            );
+            let (x, y) = (u.round(), v.round());
+            if x < 0.0 || y < 0.0 || x >= f64::from(pinhole.width) || y >= f64::from(pinhole.height)
+            {
+                return false;
+            }
+            let surface = depth.get(x as u32, y as u32).map_or(0.0, |d| f64::from(*d));
+            // 1 cm of slack (and 1 % of the depth) for the coarse depth image.
+            surface > 0.0 && q.z <= surface * 1.01 + 0.01
+        })
+    }
+}
+
 /// Mesh size, and where the dataset knows the true surface, accuracy and completeness at
-/// τ = 1 cm after the trajectory's Sim(3).
+/// τ = 1 cm after the trajectory's Sim(3); completeness over the part of the true surface
+/// that the keyframes saw.
 fn mesh_section(
     mesh: &Mesh,
     truth: Option<&SceneTruth>,
+    keyframes: &[remar_core::Keyframe],
     alignment: &Alignment3,
     skipped: &mut Vec<StageNote>,
 ) -> MeshSection {
@@ -614,7 +692,15 @@ fn mesh_section(
     let Some(truth) = truth else { return section };
     let evaluated = match alignment {
         Ok((truth_from_estimate, _)) => {
-            metrics::mesh::evaluate(mesh, &truth.mesh, truth_from_estimate, 0.01, 30_000)
+            let seen = seen_by_keyframes(&truth.mesh, keyframes, truth_from_estimate);
+            metrics::mesh::evaluate_where(
+                mesh,
+                &truth.mesh,
+                truth_from_estimate,
+                0.01,
+                30_000,
+                &seen,
+            )
         }
         Err(e) => Err(e.clone()),
     };

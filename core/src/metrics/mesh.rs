@@ -229,6 +229,26 @@ pub fn evaluate(
     tau_m: f64,
     samples: usize,
 ) -> Result<MeshErrors, MetricError> {
+    evaluate_where(
+        estimate,
+        truth,
+        truth_from_estimate,
+        tau_m,
+        samples,
+        &|_| true,
+    )
+}
+
+/// As `evaluate`, with completeness only over the true surface where `counts` holds (the
+/// part the cameras saw, say).
+pub fn evaluate_where(
+    estimate: &Mesh,
+    truth: &Mesh,
+    truth_from_estimate: &Similarity3<f64>,
+    tau_m: f64,
+    samples: usize,
+    counts: &dyn Fn(&Point3<f64>) -> bool,
+) -> Result<MeshErrors, MetricError> {
     if !(tau_m.is_finite() && tau_m > 0.0) {
         return Err(MetricError::Degenerate(format!(
             "tau = {tau_m} must be a positive distance"
@@ -237,10 +257,13 @@ pub fn evaluate(
     let estimate_tris = triangles(estimate, truth_from_estimate);
     let truth_tris = triangles(truth, &Similarity3::identity());
     let estimate_samples = sample_surface(&estimate_tris, samples, 1);
-    let truth_samples = sample_surface(&truth_tris, samples, 2);
+    let truth_samples: Vec<Point3<f64>> = sample_surface(&truth_tris, samples, 2)
+        .into_iter()
+        .filter(|p| counts(p))
+        .collect();
     if estimate_samples.is_empty() || truth_samples.is_empty() {
         return Err(MetricError::Degenerate(
-            "a mesh has no area to sample".into(),
+            "a mesh has no area to sample (or none of the true surface counts)".into(),
         ));
     }
     let to_truth = SurfaceDistance::new(truth_tris)?;

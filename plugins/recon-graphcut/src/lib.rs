@@ -62,7 +62,7 @@ impl Default for Options {
             beta_vis: 1.0,
             beta_init: 1.0,
             sigma_spacing: 1.0,
-            max_edge_ratio: 10.0,
+            max_edge_ratio: 30.0,
             manifold: true,
             min_component_facets: 50,
             smoothing_iterations: 2,
@@ -423,6 +423,50 @@ mod tests {
             model.update(&moved, 1e-3).unwrap(),
             Update::NeedsRebuild(_)
         ));
+    }
+
+    #[test]
+    fn the_same_map_gives_the_same_mesh_and_bad_points_are_errors_or_skipped() {
+        let map = noisy_sphere_map(600, 0.01);
+        let (a, b) = (
+            reconstruct(&map, &Options::default()).unwrap().mesh,
+            reconstruct(&map, &Options::default()).unwrap().mesh,
+        );
+        assert_eq!(a.triangles, b.triangles);
+        let bits = |m: &Mesh| -> Vec<u32> {
+            m.positions
+                .iter()
+                .flat_map(|p| p.map(f32::to_bits))
+                .collect()
+        };
+        assert_eq!(bits(&a), bits(&b));
+
+        // Duplicates and a point nobody saw change nothing.
+        let mut more = map.clone();
+        let mut copy = map.points[5].clone();
+        copy.id = 10_000;
+        more.points.push(copy);
+        let mut unseen = map.points[6].clone();
+        unseen.id = 10_001;
+        unseen.position = [0.0, 0.0, 0.0];
+        unseen.observations = Default::default();
+        more.points.push(unseen);
+        assert_eq!(
+            reconstruct(&more, &Options::default())
+                .unwrap()
+                .mesh
+                .triangles,
+            a.triangles
+        );
+
+        // A NaN position is an error that names it.
+        let mut broken = map.clone();
+        broken.points[7].position[1] = f64::NAN;
+        let message = reconstruct(&broken, &Options::default())
+            .unwrap_err()
+            .message()
+            .to_string();
+        assert!(message.contains("not finite"), "{message}");
     }
 
     #[test]
