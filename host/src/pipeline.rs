@@ -673,7 +673,7 @@ fn seen_by_keyframes(
 
 /// Mesh size, and where the dataset knows the true surface, accuracy and completeness at
 /// τ = 1 cm after the trajectory's Sim(3); completeness over the part of the true surface
-/// that the keyframes saw.
+/// that the keyframes saw, inside the dataset's focus box where it has one.
 fn mesh_section(
     mesh: &Mesh,
     truth: Option<&SceneTruth>,
@@ -693,6 +693,11 @@ fn mesh_section(
     let evaluated = match alignment {
         Ok((truth_from_estimate, _)) => {
             let seen = seen_by_keyframes(&truth.mesh, keyframes, truth_from_estimate);
+            let focus = truth.focus;
+            let seen = move |p: &remar_core::nalgebra::Point3<f64>| {
+                focus.is_none_or(|[low, high]| (0..3).all(|k| low[k] <= p[k] && p[k] <= high[k]))
+                    && seen(p)
+            };
             metrics::mesh::evaluate_where(
                 mesh,
                 &truth.mesh,

@@ -79,7 +79,7 @@ fn dataset_check_on_the_euroc_start() {
 }
 
 #[test]
-fn the_built_in_default_is_the_synthetic_scene_through_the_oracle() {
+fn the_built_in_default_is_the_synthetic_scene_through_the_oracle_and_graphcut() {
     let out = tempfile::tempdir().unwrap();
     let output = remar(&["run", "--quiet", "--out", out.path().to_str().unwrap()]);
     assert!(output.status.success(), "{}", text(&output));
@@ -109,6 +109,17 @@ fn the_built_in_default_is_the_synthetic_scene_through_the_oracle() {
     assert_eq!(
         points.len() as u64,
         json["slam"]["points"].as_u64().unwrap()
+    );
+    // Issue 6: the surface within 1 cm (p90) and covering 80 % of the panel and table the
+    // keyframes saw, at τ = 1 cm.
+    assert_eq!(json["pipeline"]["reconstruction"], "graphcut");
+    let mesh = &json["mesh"];
+    assert!(mesh["accuracy_p90_m"].as_f64().unwrap() <= 0.01, "{mesh}");
+    assert!(mesh["completeness"].as_f64().unwrap() >= 0.8, "{mesh}");
+    let written = remar_core::formats::ply_read::read_mesh(&out.path().join("mesh.ply")).unwrap();
+    assert_eq!(
+        written.triangles.len() as u64,
+        mesh["triangles"].as_u64().unwrap()
     );
 }
 

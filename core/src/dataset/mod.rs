@@ -81,6 +81,9 @@ pub struct DatasetInfo {
 pub struct SceneTruth {
     pub mesh: crate::mesh::Mesh,
     pub instructions: crate::instructions::Instructions,
+    /// The box (min, max corners, metres) around what the sequence is about — the object,
+    /// not the room around it; mesh completeness is counted inside it where given.
+    pub focus: Option<[[f64; 3]; 2]>,
 }
 
 impl DatasetInfo {

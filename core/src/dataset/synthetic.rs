@@ -62,6 +62,7 @@ pub(super) fn open(spec: &DatasetSpec) -> Result<Dataset, DatasetError> {
         truth: Some(Arc::new(SceneTruth {
             mesh: sequence.scene.mesh.clone(),
             instructions: sequence.scene.instructions.clone(),
+            focus: Some(sequence.scene.focus),
         })),
     };
     let sequence = Arc::new(sequence);

@@ -26,6 +26,9 @@ pub struct Scene {
     pub mesh: Mesh,
     /// Reference control elements on the knobs, keys, door, button and lever.
     pub instructions: Instructions,
+    /// The table and what stands on it (min, max corners): the part the sequence films, as
+    /// opposed to the room.
+    pub focus: [[f64; 3]; 2],
 }
 
 struct Builder {
@@ -355,6 +358,8 @@ pub fn control_panel(seed: u64) -> Scene {
         geometry: b.scene,
         mesh: b.mesh,
         instructions,
+        // The table slab with 1 mm of margin, up past the panel's top.
+        focus: [[-0.801, -0.551, -0.041], [0.801, 0.551, 0.301]],
     }
 }
 
