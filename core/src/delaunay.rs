@@ -18,6 +18,7 @@ pub struct Tet {
 }
 
 impl Tet {
+    #[inline]
     pub fn is_infinite(&self) -> bool {
         self.vertices.contains(&INFINITE)
     }

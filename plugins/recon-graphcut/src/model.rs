@@ -127,39 +127,57 @@ impl Model {
         new
     }
 
-    /// Casts the rays of each (vertex, cameras) entry. The work is cut into a fixed number
-    /// of chunks cast in parallel and summed in order, so the votes do not depend on the
-    /// number of threads.
+    /// Casts the rays of each (vertex, cameras) entry. Rays are cast camera by camera, the
+    /// points in insertion (Morton) order, so that consecutive rays cross nearly the same
+    /// tetrahedra and find them in cache. The work is cut into a fixed number of chunks cast
+    /// in parallel and summed in order, so the votes do not depend on the number of threads.
     pub(crate) fn cast_batch(&mut self, work: &[(u32, Vec<u64>)], only: Option<&[bool]>) {
         const CHUNKS: usize = 8;
-        if work.is_empty() {
+        let mut rays: Vec<(u64, u32, u32)> = Vec::new();
+        for (k, (vertex, cameras)) in work.iter().enumerate() {
+            for id in cameras {
+                if self.centres.contains_key(id) {
+                    rays.push((*id, *vertex, k as u32));
+                }
+            }
+        }
+        if rays.is_empty() {
             return;
         }
+        rays.sort_unstable();
+        let stars: Vec<Vec<u32>> = work
+            .par_iter()
+            .map(|(vertex, _)| self.delaunay.star(*vertex))
+            .collect();
         let slots = self.delaunay.slots().len();
-        let size = work.len().div_ceil(CHUNKS);
+        let size = rays.len().div_ceil(CHUNKS);
         let (delaunay, centres, sigma) = (&self.delaunay, &self.centres, self.sigma);
-        let partial: Vec<(visibility::Votes, usize)> = work
+        let partial: Vec<visibility::Votes> = rays
             .par_chunks(size)
             .map(|chunk| {
                 let mut votes = visibility::Votes::new(slots);
-                let mut rays = 0;
-                for (vertex, cameras) in chunk {
-                    let star = delaunay.star(*vertex);
-                    for centre in cameras.iter().filter_map(|id| centres.get(id)) {
+                for &(id, vertex, k) in chunk {
+                    if let Some(centre) = centres.get(&id) {
                         visibility::cast(
-                            delaunay, &star, *vertex, centre, sigma, 1.0, only, &mut votes,
+                            delaunay,
+                            &stars[k as usize],
+                            vertex,
+                            centre,
+                            sigma,
+                            1.0,
+                            only,
+                            &mut votes,
                         );
-                        rays += 1;
                     }
                 }
-                (votes, rays)
+                votes
             })
             .collect();
-        for (votes, rays) in partial {
+        for votes in partial {
             self.votes.add(&votes);
-            if only.is_none() {
-                self.ray_count += rays;
-            }
+        }
+        if only.is_none() {
+            self.ray_count += rays.len();
         }
     }
 
