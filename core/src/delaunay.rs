@@ -293,7 +293,13 @@ impl Delaunay3 {
 
     /// A tetrahedron containing `p`, or an infinite one whose hull facet sees it.
     fn locate(&self, p: &[f64; 3]) -> u32 {
-        let mut t = self.hint;
+        self.locate_from(self.hint, p)
+    }
+
+    /// The tetrahedron holding `p` (an infinite one when `p` is outside the hull), found by
+    /// a visibility walk from `hint`.
+    pub fn locate_from(&self, hint: u32, p: &[f64; 3]) -> u32 {
+        let mut t = hint;
         if !self.alive[t as usize] {
             t = self.alive.iter().position(|a| *a).unwrap_or(0) as u32;
         }

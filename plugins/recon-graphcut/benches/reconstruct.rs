@@ -91,11 +91,15 @@ fn main() {
             };
             let rebuild_s = start.elapsed().as_secs_f64();
             let rewalked = match &incremental.last_update {
-                Some(Update::Incremental { rewalked, .. }) => rewalked.to_string(),
+                Some(Update::Incremental {
+                    rewalked,
+                    rewalked_partly,
+                    ..
+                }) => format!("{rewalked} ({rewalked_partly} partly)"),
                 other => format!("{other:?}"),
             };
             println!(
-                "{n:>6} {kind:>11} {update_s:>9.3} {rebuild_s:>10.3} {:>6.2} {rewalked:>14}",
+                "{n:>6} {kind:>11} {update_s:>9.3} {rebuild_s:>10.3} {:>6.2} {rewalked:>22}",
                 update_s / rebuild_s
             );
         }

@@ -360,21 +360,21 @@ mod tests {
             .collect()
     }
 
-    #[test]
-    fn an_update_with_new_points_votes_as_a_rebuild_does() {
-        let full = noisy_sphere_map(1500, 0.02);
+    /// Builds from `full` without the points `missing` picks and its last keyframe, updates
+    /// to `full`, and compares the votes with a rebuild's; returns the update's account.
+    fn update_matches_rebuild(full: &SceneMap, missing: impl Fn(&MapPoint) -> bool) -> Update {
+        let last = full.keyframes.len() as u64 - 1;
         let mut earlier = full.clone();
-        // The earlier snapshot lacks every tenth point and the newest keyframe.
         earlier.points = full
             .points
             .iter()
-            .filter(|p| p.id % 10 != 3)
+            .filter(|p| !missing(p))
             .cloned()
             .map(|mut p| {
                 p.observations = p
                     .observations
                     .iter()
-                    .filter(|o| o.keyframe_id != 15)
+                    .filter(|o| o.keyframe_id != last)
                     .cloned()
                     .collect::<Vec<_>>()
                     .into();
@@ -382,22 +382,12 @@ mod tests {
             })
             .collect::<Vec<_>>()
             .into();
-        earlier.keyframes = full.keyframes[..15].to_vec().into();
+        earlier.keyframes = full.keyframes[..last as usize].to_vec().into();
         let mut model = Model::build(&earlier, 1.0).unwrap();
         let sigma = model.sigma;
-        let update = model.update(&full, 1e-9).unwrap();
-        let Update::Incremental {
-            new_points,
-            new_rays,
-            rewalked,
-        } = update
-        else {
-            panic!("{update:?}");
-        };
-        assert_eq!(new_points, 150);
-        assert!(new_rays > 0 && rewalked > 0, "{new_rays} {rewalked}");
+        let update = model.update(full, 1e-9).unwrap();
         // The same sigma as the incremental model, so the votes can agree.
-        let mut rebuilt = Model::build(&full, 1.0).unwrap();
+        let mut rebuilt = Model::build(full, 1.0).unwrap();
         rebuilt.sigma = sigma;
         rebuilt.votes = visibility::Votes::new(rebuilt.delaunay.slots().len());
         rebuilt.ray_count = 0;
@@ -423,6 +413,40 @@ mod tests {
             model.update(&moved, 1e-3).unwrap(),
             Update::NeedsRebuild(_)
         ));
+        update
+    }
+
+    #[test]
+    fn an_update_with_new_points_votes_as_a_rebuild_does() {
+        let update = update_matches_rebuild(&noisy_sphere_map(1500, 0.02), |p| p.id % 10 == 3);
+        let Update::Incremental {
+            new_points,
+            new_rays,
+            rewalked,
+            ..
+        } = update
+        else {
+            panic!("{update:?}");
+        };
+        assert_eq!(new_points, 150);
+        assert!(new_rays > 0 && rewalked > 0, "{new_rays} {rewalked}");
+
+        // Points filling a cube, whose rays cross far through the tetrahedra, and new ones in
+        // one corner of it: old rays from elsewhere are walked again only over the stretch
+        // near the new points.
+        let mut cube = noisy_sphere_map(1500, 0.0);
+        let mut rng = Pcg32::new(8, 8);
+        for p in cube.points.iter_mut() {
+            p.position = [0, 1, 2].map(|_| rng.range(-0.8, 0.8));
+        }
+        let update = update_matches_rebuild(&cube, |p| p.position[0] > 0.5 && p.position[1] > 0.5);
+        let Update::Incremental {
+            rewalked_partly, ..
+        } = update
+        else {
+            panic!("{update:?}");
+        };
+        assert!(rewalked_partly > 100, "{update:?}");
     }
 
     #[test]

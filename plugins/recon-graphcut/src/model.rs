@@ -6,7 +6,14 @@ use std::collections::{BTreeMap, BTreeSet};
 use rayon::prelude::*;
 use remar_core::{delaunay::Delaunay3, map::SceneMap, PluginError};
 
-use crate::{dirty::DirtyRegion, visibility};
+use crate::{
+    dirty::DirtyRegion,
+    visibility::{self, Span, FULL_VOTE_SIGMAS},
+};
+
+/// A ray to walk again: its vertex, its keyframe, and where to start (tetrahedron, stretch);
+/// None for the whole ray.
+type RayPart = (u32, u64, Option<(u32, Span)>);
 
 /// What the model was built from, to tell an extension of it from a different map.
 #[derive(Clone, Copy, Debug)]
@@ -61,6 +68,8 @@ pub enum Update {
         new_rays: usize,
         /// Old rays walked again because they crossed the re-triangulated region.
         rewalked: usize,
+        /// Of those, the ones walked over a stretch away from their point only.
+        rewalked_partly: usize,
     },
     /// The map is not an extension of the model's (why).
     NeedsRebuild(String),
@@ -181,6 +190,54 @@ impl Model {
         }
     }
 
+    /// Casts stretches of rays (vertex, keyframe id, where to start and stop), voting only
+    /// for the `changed` slots; chunked like `cast_batch`.
+    fn cast_parts(&mut self, parts: &[RayPart], changed: &[bool]) {
+        const CHUNKS: usize = 8;
+        if parts.is_empty() {
+            return;
+        }
+        let slots = self.delaunay.slots().len();
+        let size = parts.len().div_ceil(CHUNKS);
+        let (delaunay, centres, sigma) = (&self.delaunay, &self.centres, self.sigma);
+        let partial: Vec<visibility::Votes> = parts
+            .par_chunks(size)
+            .map(|chunk| {
+                let mut votes = visibility::Votes::new(slots);
+                let mut star_of: Option<(u32, Vec<u32>)> = None;
+                for &(vertex, id, part) in chunk {
+                    let Some(centre) = centres.get(&id) else {
+                        continue;
+                    };
+                    let from_point = part.is_none_or(|(_, span)| span.from == 0.0);
+                    let star: &[u32] = if from_point {
+                        if star_of.as_ref().is_none_or(|(v, _)| *v != vertex) {
+                            star_of = Some((vertex, delaunay.star(vertex)));
+                        }
+                        star_of.as_ref().map_or(&[], |(_, s)| s.as_slice())
+                    } else {
+                        &[]
+                    };
+                    visibility::cast_span(
+                        delaunay,
+                        star,
+                        vertex,
+                        centre,
+                        sigma,
+                        1.0,
+                        Some(changed),
+                        part,
+                        &mut votes,
+                    );
+                }
+                votes
+            })
+            .collect();
+        for votes in partial {
+            self.votes.add(&votes);
+        }
+    }
+
     /// Brings the model up to `map` when `map` extends what it was built from: the same
     /// keyframes and points (moved by at most `tolerance`, in map units) plus new ones.
     pub fn update(&mut self, map: &SceneMap, tolerance: f64) -> Result<Update, PluginError> {
@@ -240,27 +297,45 @@ impl Model {
 
         // Old rays through the changed region count again there.
         let region = DirtyRegion::new(&self.delaunay, &changed, self.centres.values());
-        let crossing: Vec<(u32, Vec<u64>)> = old_rays
+        // Each ray that may cross it is walked again over the stretch that may, from the
+        // point itself where that stretch begins within reach of the point's own votes.
+        let reach = (1.0 + FULL_VOTE_SIGMAS) * self.sigma;
+        let (delaunay, centres, sigma, region) =
+            (&self.delaunay, &self.centres, self.sigma, &region);
+        let partial: Vec<RayPart> = old_rays
             .par_iter()
-            .filter_map(|(vertex, cameras)| {
-                let p = self.delaunay.points()[*vertex as usize];
-                let crossing: Vec<u64> = cameras
-                    .iter()
-                    .copied()
-                    .filter(|id| {
-                        self.centres.get(id).is_some_and(|c| {
-                            // From sigma behind the point, where its "occupied" votes go.
-                            let d = distance(&p, c);
-                            let behind = [0, 1, 2].map(|k| p[k] - self.sigma * (c[k] - p[k]) / d);
-                            d > 0.0 && region.segment_may_touch(&behind, c)
-                        })
-                    })
-                    .collect();
-                (!crossing.is_empty()).then_some((*vertex, crossing))
+            .flat_map_iter(|(vertex, cameras)| {
+                let p = delaunay.points()[*vertex as usize];
+                cameras.iter().filter_map(move |id| {
+                    let c = centres.get(id)?;
+                    let d = distance(&p, c);
+                    if d == 0.0 {
+                        return None;
+                    }
+                    // From sigma behind the point, where its "occupied" votes go.
+                    let behind = [0, 1, 2].map(|k| p[k] - sigma * (c[k] - p[k]) / d);
+                    let touch = region.touch(&behind, c)?;
+                    let (from, to) = (touch.from - sigma, touch.to - sigma);
+                    if from <= reach {
+                        return Some((*vertex, *id, Some((0, Span { from: 0.0, to }))));
+                    }
+                    let start = [0, 1, 2].map(|k| p[k] + from * (c[k] - p[k]) / d);
+                    let tet = delaunay.locate_from(touch.hint, &start);
+                    // Outside the hull there is nothing further to meet.
+                    (!delaunay.slots()[tet as usize].is_infinite()).then_some((
+                        *vertex,
+                        *id,
+                        Some((tet, Span { from, to })),
+                    ))
+                })
             })
             .collect();
-        let rewalked = crossing.iter().map(|(_, c)| c.len()).sum();
-        self.cast_batch(&crossing, Some(&changed));
+        let rewalked = partial.len();
+        let rewalked_partly = partial
+            .iter()
+            .filter(|(_, _, part)| part.is_some_and(|(_, span)| span.from > 0.0))
+            .count();
+        self.cast_parts(&partial, &changed);
 
         // New rays: those of new points and new observations of old points.
         let mut new_rays = Vec::new();
@@ -282,6 +357,7 @@ impl Model {
             new_points: fresh.len(),
             new_rays: count,
             rewalked,
+            rewalked_partly,
         })
     }
 }

@@ -101,7 +101,7 @@ fn cone_containing(
 }
 
 /// Beyond this many sigma from its point a ray's free vote is whole (1 − e^(−18)).
-const FULL_VOTE_SIGMAS: f64 = 6.0;
+pub const FULL_VOTE_SIGMAS: f64 = 6.0;
 
 /// The distance from `p` along `direction` at which the ray meets the plane of `corner`,
 /// kept within [`from`, `to`].
@@ -140,6 +140,21 @@ fn free_weight(d: f64, sigma: f64) -> f64 {
     1.0 - (-(d * d) / (2.0 * sigma * sigma)).exp()
 }
 
+/// The part of a segment to walk, as distances from its start: from `from` (where the
+/// start tetrahedron is; 0 at the point itself) until past `to`.
+#[derive(Clone, Copy, Debug)]
+pub struct Span {
+    pub from: f64,
+    pub to: f64,
+}
+
+impl Span {
+    pub const WHOLE: Span = Span {
+        from: 0.0,
+        to: f64::INFINITY,
+    };
+}
+
 /// What a straight walk meets.
 enum Met {
     /// A tetrahedron, entered at this distance from the start.
@@ -153,6 +168,7 @@ enum Met {
 /// beginning) to `target`, reporting each tetrahedron and facet crossed, until the
 /// tetrahedron holding `target` or the hull. Distances only matter within `near`; beyond,
 /// they are not computed and read as `near`.
+#[allow(clippy::too_many_arguments)]
 fn walk_line(
     tets: &[Tet],
     points: &[[f64; 3]],
@@ -160,6 +176,7 @@ fn walk_line(
     start: u32,
     target: &[f64; 3],
     near: f64,
+    span: Span,
     mut met: impl FnMut(Met),
 ) {
     let to_target = [target[0] - p[0], target[1] - p[1], target[2] - p[2]];
@@ -170,7 +187,7 @@ fn walk_line(
     let direction = to_target.map(|c| c / length);
     let mut current = start;
     let mut entry: Option<usize> = None;
-    let mut entered_at = 0.0;
+    let mut entered_at = span.from;
     // A segment crosses each tetrahedron once; the bound only guards against a broken mesh.
     for _ in 0..tets.len() {
         met(Met::Tet(current, entered_at));
@@ -209,10 +226,10 @@ fn walk_line(
                 })
                 .unwrap_or(candidates[0]),
         };
-        let left_at = if entered_at >= near {
+        let left_at = if entered_at >= near && span.to.is_infinite() {
             near
         } else {
-            exit_distance(&corners(exit), p, &direction, entered_at, length).min(near)
+            exit_distance(&corners(exit), p, &direction, entered_at, length)
         };
         let next = tet.neighbours[exit];
         let next_tet = &tets[next as usize];
@@ -220,6 +237,9 @@ fn walk_line(
         let other = back.filter(|_| !next_tet.is_infinite()).map(|b| (next, b));
         met(Met::Facet(current, exit, other, left_at));
         if next_tet.is_infinite() {
+            return;
+        }
+        if left_at > span.to {
             return;
         }
         entry = back;
@@ -244,6 +264,26 @@ pub fn cast(
     only: Option<&[bool]>,
     votes: &mut Votes,
 ) {
+    cast_span(
+        delaunay, star, vertex, centre, sigma, weight, only, None, votes,
+    );
+}
+
+/// As `cast`, walking only `part` of the ray: (the tetrahedron holding the point at
+/// `part.from` from the point, the span). The "occupied" votes behind the point are cast
+/// only when the span starts at the point.
+#[allow(clippy::too_many_arguments)]
+pub fn cast_span(
+    delaunay: &Delaunay3,
+    star: &[u32],
+    vertex: u32,
+    centre: &[f64; 3],
+    sigma: f64,
+    weight: f64,
+    only: Option<&[bool]>,
+    part: Option<(u32, Span)>,
+    votes: &mut Votes,
+) {
     let (tets, points) = (delaunay.slots(), delaunay.points());
     let counts = |t: u32| only.is_none_or(|marked| marked[t as usize]);
     let p = points[vertex as usize];
@@ -253,8 +293,14 @@ pub fn cast(
         return;
     }
     let behind = [0, 1, 2].map(|k| p[k] - sigma * to_camera[k] / length);
-    if let Some(cone) = cone_containing(tets, points, star, vertex, &behind) {
-        walk_line(tets, points, &p, cone, &behind, 0.0, |met| {
+    let from_point = part.is_none_or(|(_, span)| span.from == 0.0);
+    let cone = if from_point {
+        cone_containing(tets, points, star, vertex, &behind)
+    } else {
+        None
+    };
+    if let Some(cone) = cone {
+        walk_line(tets, points, &p, cone, &behind, 0.0, Span::WHOLE, |met| {
             if let Met::Tet(t, _) = met {
                 if counts(t) {
                     votes.behind[t as usize] += weight;
@@ -262,28 +308,43 @@ pub fn cast(
             }
         });
     }
-    let Some(cone) = cone_containing(tets, points, star, vertex, centre) else {
-        return;
+    let (start, span) = match part {
+        Some((tet, span)) if span.from > 0.0 => (tet, span),
+        _ => {
+            let Some(cone) = cone_containing(tets, points, star, vertex, centre) else {
+                return;
+            };
+            (cone, part.map_or(Span::WHOLE, |(_, span)| span))
+        }
     };
     let near = FULL_VOTE_SIGMAS * sigma;
-    walk_line(tets, points, &p, cone, centre, near, |met| match met {
-        Met::Tet(t, at) => {
-            if counts(t) {
-                votes.crossed[t as usize] += weight * free_weight(at, sigma);
-            }
-        }
-        Met::Facet(t, face, other, at) => {
-            let crossing = weight * free_weight(at, sigma);
-            if counts(t) {
-                votes.facets[t as usize][face] += crossing;
-            }
-            if let Some((n, back)) = other {
-                if counts(n) {
-                    votes.facets[n as usize][back] += crossing;
+    walk_line(
+        tets,
+        points,
+        &p,
+        start,
+        centre,
+        near,
+        span,
+        |met| match met {
+            Met::Tet(t, at) => {
+                if counts(t) {
+                    votes.crossed[t as usize] += weight * free_weight(at, sigma);
                 }
             }
-        }
-    });
+            Met::Facet(t, face, other, at) => {
+                let crossing = weight * free_weight(at, sigma);
+                if counts(t) {
+                    votes.facets[t as usize][face] += crossing;
+                }
+                if let Some((n, back)) = other {
+                    if counts(n) {
+                        votes.facets[n as usize][back] += crossing;
+                    }
+                }
+            }
+        },
+    );
 }
 
 #[cfg(test)]
