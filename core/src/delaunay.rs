@@ -48,6 +48,12 @@ pub struct Delaunay3 {
     /// Per vertex, one tetrahedron that has it as a corner.
     vertex_tet: Vec<u32>,
     journal: Option<Journal>,
+    /// Scratch for `link_faces`, kept to spare an allocation per insertion.
+    open_faces: Vec<(u128, u32, u8)>,
+    open_edges: Vec<(u64, u32, u8)>,
+    cavity: Vec<u32>,
+    boundary: Vec<(u32, usize)>,
+    created: Vec<u32>,
 }
 
 /// The tetrahedra an insertion destroyed and made, in slot ids; a slot can be in both when
@@ -70,6 +76,67 @@ fn coord(p: &[f64; 3]) -> Coord3D<f64> {
 /// counterclockwise seen from above).
 pub fn orient(a: &[f64; 3], b: &[f64; 3], c: &[f64; 3], d: &[f64; 3]) -> f64 {
     orient3d(coord(a), coord(b), coord(c), coord(d))
+}
+
+/// Shewchuk's insphere in plain floating point when its magnitude clears his static error
+/// bound, exactly otherwise (positive when `e` is inside the sphere through a, b, c, d,
+/// those positively oriented).
+fn fast_insphere(
+    a: Coord3D<f64>,
+    b: Coord3D<f64>,
+    c: Coord3D<f64>,
+    d: Coord3D<f64>,
+    e: Coord3D<f64>,
+) -> f64 {
+    let (aex, aey, aez) = (a.x - e.x, a.y - e.y, a.z - e.z);
+    let (bex, bey, bez) = (b.x - e.x, b.y - e.y, b.z - e.z);
+    let (cex, cey, cez) = (c.x - e.x, c.y - e.y, c.z - e.z);
+    let (dex, dey, dez) = (d.x - e.x, d.y - e.y, d.z - e.z);
+    let (aexbey, bexaey) = (aex * bey, bex * aey);
+    let ab = aexbey - bexaey;
+    let (bexcey, cexbey) = (bex * cey, cex * bey);
+    let bc = bexcey - cexbey;
+    let (cexdey, dexcey) = (cex * dey, dex * cey);
+    let cd = cexdey - dexcey;
+    let (dexaey, aexdey) = (dex * aey, aex * dey);
+    let da = dexaey - aexdey;
+    let (aexcey, cexaey) = (aex * cey, cex * aey);
+    let ac = aexcey - cexaey;
+    let (bexdey, dexbey) = (bex * dey, dex * bey);
+    let bd = bexdey - dexbey;
+    let abc = aez * bc - bez * ac + cez * ab;
+    let bcd = bez * cd - cez * bd + dez * bc;
+    let cda = cez * da + dez * ac + aez * cd;
+    let dab = dez * ab + aez * bd + bez * da;
+    let alift = aex * aex + aey * aey + aez * aez;
+    let blift = bex * bex + bey * bey + bez * bez;
+    let clift = cex * cex + cey * cey + cez * cez;
+    let dlift = dex * dex + dey * dey + dez * dez;
+    let det = (dlift * abc - clift * dab) + (blift * cda - alift * bcd);
+    let (aezp, bezp, cezp, dezp) = (aez.abs(), bez.abs(), cez.abs(), dez.abs());
+    let permanent = ((cexdey.abs() + dexcey.abs()) * bezp
+        + (dexbey.abs() + bexdey.abs()) * cezp
+        + (bexcey.abs() + cexbey.abs()) * dezp)
+        * alift
+        + ((dexaey.abs() + aexdey.abs()) * cezp
+            + (aexcey.abs() + cexaey.abs()) * dezp
+            + (cexdey.abs() + dexcey.abs()) * aezp)
+            * blift
+        + ((aexbey.abs() + bexaey.abs()) * dezp
+            + (bexdey.abs() + dexbey.abs()) * aezp
+            + (dexaey.abs() + aexdey.abs()) * bezp)
+            * clift
+        + ((bexcey.abs() + cexbey.abs()) * aezp
+            + (cexaey.abs() + aexcey.abs()) * bezp
+            + (aexbey.abs() + bexaey.abs()) * cezp)
+            * dlift;
+    // Shewchuk's isperrboundA = (16 + 224ε)ε with ε = 2⁻⁵³.
+    const ERROR_BOUND: f64 = 1.7763568394002532e-15;
+    if det.abs() > ERROR_BOUND * permanent {
+        det
+    } else {
+        insphere(a, b, c, d, e)
+    }
 }
 
 /// Morton (Z-order) keys on a 21-bit grid over the bounding box: nearby points get nearby
@@ -99,7 +166,7 @@ fn morton_order(points: &[[f64; 3]]) -> Vec<usize> {
         spread(cell(0)) | (spread(cell(1)) << 1) | (spread(cell(2)) << 2)
     };
     let mut order: Vec<usize> = (0..points.len()).collect();
-    order.sort_by_key(|&i| (key(&points[i]), i));
+    order.sort_unstable_by_key(|&i| (key(&points[i]), i));
     order
 }
 
@@ -171,6 +238,11 @@ impl Delaunay3 {
             vertex_of_input: vec![NONE; points.len()],
             vertex_tet: vec![0; 4],
             journal: None,
+            open_faces: Vec::new(),
+            open_edges: Vec::new(),
+            cavity: Vec::new(),
+            boundary: Vec::new(),
+            created: Vec::new(),
         };
         triangulation.seed();
         let seeds = [order[0], order[ib], order[ic], order[id]];
@@ -226,7 +298,10 @@ impl Delaunay3 {
     /// Connects the faces the given tetrahedra share among themselves: open faces are
     /// keyed by their sorted vertices, sorted, and paired.
     fn link_faces(&mut self, tets: &[u32]) {
-        let mut open: Vec<([u32; 3], u32, usize)> = Vec::with_capacity(tets.len() * 3);
+        // Open faces keyed by their sorted vertices packed in one integer: equal keys are
+        // the two sides of one face.
+        let mut open = std::mem::take(&mut self.open_faces);
+        open.clear();
         for &t in tets {
             let tet = self.tets[t as usize];
             for face in 0..4 {
@@ -242,7 +317,9 @@ impl Delaunay3 {
                     }
                 }
                 key.sort_unstable();
-                open.push((key, t, face));
+                let packed =
+                    (u128::from(key[0]) << 64) | (u128::from(key[1]) << 32) | u128::from(key[2]);
+                open.push((packed, t, face as u8));
             }
         }
         open.sort_unstable_by_key(|(key, _, _)| *key);
@@ -250,13 +327,14 @@ impl Delaunay3 {
         while i + 1 < open.len() {
             let ((ka, ta, fa), (kb, tb, fb)) = (open[i], open[i + 1]);
             if ka == kb {
-                self.tets[ta as usize].neighbours[fa] = tb;
-                self.tets[tb as usize].neighbours[fb] = ta;
+                self.tets[ta as usize].neighbours[fa as usize] = tb;
+                self.tets[tb as usize].neighbours[fb as usize] = ta;
                 i += 2;
             } else {
                 i += 1;
             }
         }
+        self.open_faces = open;
     }
 
     fn point(&self, v: u32) -> Option<&[f64; 3]> {
@@ -280,7 +358,7 @@ impl Delaunay3 {
         match tet.vertices.iter().position(|&v| v == INFINITE) {
             None => {
                 let q = |k: usize| coord(&self.points[tet.vertices[k] as usize]);
-                insphere(q(0), q(1), q(2), q(3), coord(p)) > 0.0
+                fast_insphere(q(0), q(1), q(2), q(3), coord(p)) > 0.0
             }
             Some(slot) => {
                 let side = self.orient_with(tet, slot, p);
@@ -338,9 +416,12 @@ impl Delaunay3 {
         // The cavity: every tetrahedron whose circumsphere holds p, grown from where it is.
         self.stamp += 1;
         let stamp = self.stamp;
-        let mut cavity = vec![start];
+        let mut cavity = std::mem::take(&mut self.cavity);
+        cavity.clear();
+        cavity.push(start);
         self.mark[start as usize] = stamp;
-        let mut boundary: Vec<(u32, usize)> = Vec::new();
+        let mut boundary = std::mem::take(&mut self.boundary);
+        boundary.clear();
         let mut k = 0;
         while k < cavity.len() {
             let t = cavity[k];
@@ -362,6 +443,8 @@ impl Delaunay3 {
         for &t in &cavity {
             for &v in &self.tets[t as usize].vertices {
                 if self.point(v) == Some(&p) {
+                    self.cavity = cavity;
+                    self.boundary = boundary;
                     return v;
                 }
             }
@@ -369,7 +452,8 @@ impl Delaunay3 {
         let vertex = self.points.len() as u32;
         self.points.push(p);
         self.vertex_tet.push(start);
-        let mut created = Vec::with_capacity(boundary.len());
+        let mut created = std::mem::take(&mut self.created);
+        created.clear();
         for &(t, face) in &boundary {
             let old = self.tets[t as usize];
             let mut vertices = old.vertices;
@@ -396,13 +480,50 @@ impl Delaunay3 {
         if let Some(journal) = &mut self.journal {
             journal.destroyed.extend(&cavity);
         }
-        self.link_faces(&created);
+        self.link_around(vertex, &created);
         self.hint = created
             .iter()
             .copied()
             .find(|&t| !self.tets[t as usize].is_infinite())
             .unwrap_or(created[0]);
+        self.cavity = cavity;
+        self.boundary = boundary;
+        self.created = created;
         vertex
+    }
+
+    /// Links the faces between the tetrahedra made around a new `vertex`: each such face
+    /// holds the vertex and one edge of the cavity's boundary, by which they pair up.
+    fn link_around(&mut self, vertex: u32, created: &[u32]) {
+        let mut open = std::mem::take(&mut self.open_edges);
+        open.clear();
+        for &t in created {
+            let tet = self.tets[t as usize];
+            for face in 0..4 {
+                if tet.vertices[face] == vertex {
+                    continue;
+                }
+                let mut edge = [0u32; 2];
+                let mut n = 0;
+                for (k, &v) in tet.vertices.iter().enumerate() {
+                    if k != face && v != vertex {
+                        edge[n] = v;
+                        n += 1;
+                    }
+                }
+                let key = (u64::from(edge[0].min(edge[1])) << 32) | u64::from(edge[0].max(edge[1]));
+                open.push((key, t, face as u8));
+            }
+        }
+        open.sort_unstable_by_key(|(key, _, _)| *key);
+        for pair in open.chunks_exact(2) {
+            let ((ka, ta, fa), (kb, tb, fb)) = (pair[0], pair[1]);
+            if ka == kb {
+                self.tets[ta as usize].neighbours[fa as usize] = tb;
+                self.tets[tb as usize].neighbours[fb as usize] = ta;
+            }
+        }
+        self.open_edges = open;
     }
 
     fn allocate(&mut self, tet: Tet) -> u32 {
@@ -554,6 +675,30 @@ impl Delaunay3 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_filtered_insphere_agrees_with_the_exact_one() {
+        let mut rng = crate::rng::Pcg32::new(4, 4);
+        let c = |p: [f64; 3]| coord(&p);
+        for _ in 0..20_000 {
+            let mut q = [[0.0; 3]; 5];
+            for p in &mut q {
+                *p = [rng.uniform(), rng.uniform(), rng.uniform()];
+            }
+            // And a fifth point on the unit sphere with four others: co-spherical up to rounding.
+            let angle = |rng: &mut crate::rng::Pcg32| {
+                let (z, a) = (rng.range(-1.0, 1.0), rng.range(0.0, std::f64::consts::TAU));
+                let r = (1.0f64 - z * z).sqrt();
+                [r * a.cos(), r * a.sin(), z]
+            };
+            let sphere: Vec<[f64; 3]> = (0..5).map(|_| angle(&mut rng)).collect();
+            for p in [q.to_vec(), sphere] {
+                let exact = insphere(c(p[0]), c(p[1]), c(p[2]), c(p[3]), c(p[4]));
+                let fast = fast_insphere(c(p[0]), c(p[1]), c(p[2]), c(p[3]), c(p[4]));
+                assert_eq!(fast.signum(), exact.signum(), "{p:?}");
+            }
+        }
+    }
     use crate::rng::Pcg32;
 
     fn check(triangulation: &Delaunay3) {
