@@ -26,9 +26,9 @@ pub fn solve(delaunay: &Delaunay3, votes: &Votes, options: &Options) -> Labels {
         let source = if tet.is_infinite() {
             FORCED
         } else {
-            options.alpha_free * votes.crossed[t]
+            options.alpha_free * votes.tets[t].crossed
         };
-        graph.add_terminal(t, source, options.alpha_occ * votes.behind[t]);
+        graph.add_terminal(t, source, options.alpha_occ * votes.tets[t].behind);
     }
     for (t, tet) in delaunay.tets() {
         let t = t as usize;
@@ -39,8 +39,8 @@ pub fn solve(delaunay: &Delaunay3, votes: &Votes, options: &Options) -> Labels {
             }
             // Both sides count the same rays; after an update one side may be the newer.
             let back = tets[n].neighbours.iter().position(|&m| m as usize == t);
-            let crossings = back.map_or(votes.facets[t][face], |b| {
-                votes.facets[t][face].max(votes.facets[n][b])
+            let crossings = back.map_or(votes.tets[t].facets[face], |b| {
+                votes.tets[t].facets[face].max(votes.tets[n].facets[b])
             });
             let weight = options.beta_init + options.beta_vis * crossings;
             graph.add_edge(t, n, weight, weight);

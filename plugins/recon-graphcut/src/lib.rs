@@ -352,8 +352,8 @@ mod tests {
                 (
                     key,
                     (
-                        model.votes.crossed[t as usize],
-                        model.votes.behind[t as usize],
+                        model.votes.tets[t as usize].crossed,
+                        model.votes.tets[t as usize].behind,
                     ),
                 )
             })

@@ -1,49 +1,47 @@
 //! Walking camera-to-point rays through the tetrahedra and collecting their votes.
 use remar_core::delaunay::{orient, Delaunay3, Tet};
 
-/// Per tetrahedron slot, what the rays say about it.
+/// What the rays say about one tetrahedron; kept together so that a ray's visit touches
+/// one cache line.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct TetVotes {
+    /// Rays crossing the tetrahedron between a point and its camera.
+    pub crossed: f64,
+    /// Rays whose point lies just in front of the tetrahedron (it is on their extension).
+    pub behind: f64,
+    /// Rays crossing each face (indexed like the neighbours).
+    pub facets: [f64; 4],
+}
+
+/// Per tetrahedron slot, its votes.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Votes {
-    /// Rays crossing the tetrahedron between a point and its camera.
-    pub crossed: Vec<f64>,
-    /// Rays whose point lies just in front of the tetrahedron (it is on their extension).
-    pub behind: Vec<f64>,
-    /// Rays crossing each face (indexed like the neighbours).
-    pub facets: Vec<[f64; 4]>,
+    pub tets: Vec<TetVotes>,
 }
 
 impl Votes {
     pub fn new(slots: usize) -> Self {
-        let mut votes = Votes::default();
-        votes.resize(slots);
-        votes
+        Votes {
+            tets: vec![TetVotes::default(); slots],
+        }
     }
 
     pub fn resize(&mut self, slots: usize) {
-        self.crossed.resize(slots, 0.0);
-        self.behind.resize(slots, 0.0);
-        self.facets.resize(slots, [0.0; 4]);
+        self.tets.resize(slots, TetVotes::default());
     }
 
     pub fn add(&mut self, other: &Votes) {
-        for (a, b) in self.crossed.iter_mut().zip(&other.crossed) {
-            *a += b;
-        }
-        for (a, b) in self.behind.iter_mut().zip(&other.behind) {
-            *a += b;
-        }
-        for (a, b) in self.facets.iter_mut().zip(&other.facets) {
+        for (a, b) in self.tets.iter_mut().zip(&other.tets) {
+            a.crossed += b.crossed;
+            a.behind += b.behind;
             for k in 0..4 {
-                a[k] += b[k];
+                a.facets[k] += b.facets[k];
             }
         }
     }
 
     pub fn clear(&mut self, slot: u32) {
-        let s = slot as usize;
-        self.crossed[s] = 0.0;
-        self.behind[s] = 0.0;
-        self.facets[s] = [0.0; 4];
+        self.tets[slot as usize] = TetVotes::default();
     }
 }
 
@@ -303,7 +301,7 @@ pub fn cast_span(
         walk_line(tets, points, &p, cone, &behind, 0.0, Span::WHOLE, |met| {
             if let Met::Tet(t, _) = met {
                 if counts(t) {
-                    votes.behind[t as usize] += weight;
+                    votes.tets[t as usize].behind += weight;
                 }
             }
         });
@@ -329,17 +327,17 @@ pub fn cast_span(
         |met| match met {
             Met::Tet(t, at) => {
                 if counts(t) {
-                    votes.crossed[t as usize] += weight * free_weight(at, sigma);
+                    votes.tets[t as usize].crossed += weight * free_weight(at, sigma);
                 }
             }
             Met::Facet(t, face, other, at) => {
                 let crossing = weight * free_weight(at, sigma);
                 if counts(t) {
-                    votes.facets[t as usize][face] += crossing;
+                    votes.tets[t as usize].facets[face] += crossing;
                 }
                 if let Some((n, back)) = other {
                     if counts(n) {
-                        votes.facets[n as usize][back] += crossing;
+                        votes.tets[n as usize].facets[back] += crossing;
                     }
                 }
             }
@@ -399,7 +397,7 @@ mod tests {
                 &delaunay, &star, vertex, &centre, 1e-12, 1.0, None, &mut votes,
             );
             let crossed: Vec<usize> = (0..tets.len())
-                .filter(|&t| votes.crossed[t] > 0.0)
+                .filter(|&t| votes.tets[t].crossed > 0.0)
                 .collect();
             let mut along = Vec::new();
             for s in 1..4000 {
