@@ -65,6 +65,7 @@ struct RawPipeline {
     reconstruction: Option<Spanned<String>>,
     ibr: Option<Spanned<String>>,
     display: Option<Spanned<String>>,
+    measure_update: Option<bool>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -99,6 +100,9 @@ pub struct Config {
     /// The point filters run before reconstruction.
     pub filters: Vec<FilterSpec>,
     pub output_dir: PathBuf,
+    /// Also time the reconstruction's `update` from an earlier snapshot (the map without
+    /// its newest 5 % of points) against the full build (`pipeline.measure_update`).
+    pub measure_update: bool,
 }
 
 impl Config {
@@ -239,6 +243,7 @@ pub fn resolve(
     })?;
 
     let pipeline = raw.pipeline.unwrap_or_default();
+    let measure_update = pipeline.measure_update.unwrap_or(false);
     let tables = [
         (Role::Slam, pipeline.slam, raw.slam),
         (
@@ -314,6 +319,7 @@ pub fn resolve(
         instructions,
         filters,
         output_dir,
+        measure_update,
     })
 }
 

@@ -26,7 +26,7 @@ use crate::{
     loader::Registry,
     report::{
         peak_rss_bytes, BytesSection, DatasetSection, MeshSection, OverlaySection, PipelineSection,
-        Report, SlamSection, StageNote, StagesMs,
+        Report, SlamSection, StageNote, StagesMs, UpdateSection,
     },
 };
 
@@ -375,6 +375,15 @@ pub fn run(
         &mut errors,
         &mut skipped,
     )?;
+    let reconstruction_update = match (&mesh, config.measure_update) {
+        (Some(_), true) => measure_update(
+            &mut stages,
+            filtered.as_ref().or(snapshot.as_ref()),
+            stages_ms.reconstruction,
+            &mut errors,
+        ),
+        _ => None,
+    };
     run_ibr(
         &mut stages,
         snapshot.as_ref(),
@@ -495,6 +504,7 @@ pub fn run(
         },
         slam: slam_section,
         trajectory: trajectory_section,
+        reconstruction_update,
         mesh: mesh.as_ref().map(|m| {
             let keyframes = snapshot.as_ref().map_or(&[][..], |s| &s.keyframes[..]);
             mesh_section(
@@ -795,6 +805,54 @@ fn run_reconstruction(
                 message: e.to_string(),
             });
             Ok(None)
+        }
+    }
+}
+
+/// Builds the map without its newest 5 % of points (by creation time), then times the
+/// update to the whole map against the build's `rebuild_ms`. The run's mesh stays the build's.
+fn measure_update(
+    stages: &mut Stages,
+    map: Option<&SceneMap>,
+    rebuild_ms: Option<f64>,
+    errors: &mut Vec<StageNote>,
+) -> Option<UpdateSection> {
+    let (reconstruction, map, rebuild_ms) = (stages.reconstruction.as_mut()?, map?, rebuild_ms?);
+    let mut order: Vec<usize> = (0..map.points.len()).collect();
+    order.sort_by(|&a, &b| {
+        let (p, q) = (&map.points[a], &map.points[b]);
+        p.created_at.total_cmp(&q.created_at).then(p.id.cmp(&q.id))
+    });
+    let new_points = map.points.len() / 20;
+    let mut keep = vec![true; map.points.len()];
+    for &i in &order[map.points.len() - new_points..] {
+        keep[i] = false;
+    }
+    let mut earlier = map.clone();
+    earlier.points = map
+        .points
+        .iter()
+        .zip(&keep)
+        .filter(|(_, k)| **k)
+        .map(|(p, _)| p.clone())
+        .collect::<Vec<_>>()
+        .into();
+    let result = reconstruction.build(&earlier).and_then(|_| {
+        let start = Instant::now();
+        reconstruction.update(map).map(|_| elapsed_ms(start))
+    });
+    match result {
+        Ok(update_ms) => Some(UpdateSection {
+            new_points,
+            update_ms,
+            rebuild_ms,
+        }),
+        Err(e) => {
+            errors.push(StageNote {
+                stage: "reconstruction".into(),
+                message: format!("measuring the update: {e}"),
+            });
+            None
         }
     }
 }

@@ -19,6 +19,9 @@ pub struct Report {
     pub trajectory: Option<TrajectoryErrors>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mesh: Option<MeshSection>,
+    /// With `pipeline.measure_update`: an update against the full build.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reconstruction_update: Option<UpdateSection>,
     /// What each point filter removed, in chain order (empty when no reconstruction ran).
     pub filters: Vec<FilterStep>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -63,6 +66,15 @@ pub struct SlamSection {
     pub track_ms: Summary,
     /// Reprojection error of the map's points in their observing keyframes (pixels).
     pub reprojection_px: Option<Summary>,
+}
+
+/// The reconstruction's update from the map without its newest points, against the build.
+#[derive(Clone, Debug, Serialize)]
+pub struct UpdateSection {
+    /// Points the update added (the newest 5 % by creation time).
+    pub new_points: usize,
+    pub update_ms: f64,
+    pub rebuild_ms: f64,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -183,6 +195,15 @@ impl Report {
             ) {
                 md += &format!("\naccuracy median {median:.4} m, p90 {p90:.4} m; completeness {:.1} % at τ = {tau} m\n", 100.0 * completeness);
             }
+        }
+        if let Some(u) = &self.reconstruction_update {
+            md += &format!(
+                "\nupdate adding the newest {} points: {:.0} ms against {:.0} ms for the build ({:.0} %)\n",
+                u.new_points,
+                u.update_ms,
+                u.rebuild_ms,
+                100.0 * u.update_ms / u.rebuild_ms
+            );
         }
         if let Some(o) = &self.overlay {
             md += &format!("\n## Overlay\n\n{} elements", o.elements);

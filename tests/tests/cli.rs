@@ -124,6 +124,32 @@ fn the_built_in_default_is_the_synthetic_scene_through_the_oracle_and_graphcut()
 }
 
 #[test]
+fn measure_update_times_the_reconstruction_update_against_the_build() {
+    let out = tempfile::tempdir().unwrap();
+    let output = remar(&[
+        "run",
+        "--quiet",
+        "--out",
+        out.path().to_str().unwrap(),
+        "--set",
+        "dataset.synthetic.frames=60",
+        "--set",
+        "pipeline.measure_update=true",
+    ]);
+    assert!(output.status.success(), "{}", text(&output));
+    let json = report(out.path());
+    let update = &json["reconstruction_update"];
+    let points = json["slam"]["points"].as_u64().unwrap();
+    assert!(update["new_points"].as_u64().unwrap() > 0, "{update}");
+    assert!(
+        update["new_points"].as_u64().unwrap() <= points / 10,
+        "{update}"
+    );
+    assert!(update["update_ms"].as_f64().unwrap() > 0.0, "{update}");
+    assert_eq!(update["rebuild_ms"], json["stages_ms"]["reconstruction"]);
+}
+
+#[test]
 fn missing_dataset_path_is_named_and_nothing_is_written() {
     let parent = tempfile::tempdir().unwrap();
     let out = parent.path().join("run");
