@@ -47,7 +47,7 @@ impl Votes {
 
 /// Shewchuk's orient3d, det[a−d, b−d, c−d], in plain floating point when its magnitude is
 /// clear of the rounding error (the bound of his static filter), exactly otherwise.
-#[inline]
+#[inline(always)]
 fn fast_orient(a: &[f64; 3], b: &[f64; 3], c: &[f64; 3], d: &[f64; 3]) -> f64 {
     let (ax, ay, az) = (a[0] - d[0], a[1] - d[1], a[2] - d[2]);
     let (bx, by, bz) = (b[0] - d[0], b[1] - d[1], b[2] - d[2]);
@@ -69,6 +69,7 @@ fn fast_orient(a: &[f64; 3], b: &[f64; 3], c: &[f64; 3], d: &[f64; 3]) -> f64 {
 }
 
 /// orient3d of the tetrahedron with vertex `slot` replaced by `q`.
+#[inline(always)]
 fn orient_with(tet: &Tet, points: &[[f64; 3]], slot: usize, q: &[f64; 3]) -> f64 {
     let at = |k: usize| {
         if k == slot {
