@@ -48,8 +48,7 @@ pub struct Delaunay3 {
     /// Per vertex, one tetrahedron that has it as a corner.
     vertex_tet: Vec<u32>,
     journal: Option<Journal>,
-    /// Scratch for `link_faces`, kept to spare an allocation per insertion.
-    open_faces: Vec<(u128, u32, u8)>,
+    /// Scratch for `link_around` and the cavity, kept to spare allocations per insertion.
     open_edges: Vec<(u64, u32, u8)>,
     cavity: Vec<u32>,
     boundary: Vec<(u32, usize)>,
@@ -170,19 +169,25 @@ fn morton_order(points: &[[f64; 3]]) -> Vec<usize> {
     order
 }
 
+/// The first point with a NaN or infinite coordinate, as an error.
+fn check_finite(points: &[[f64; 3]]) -> Result<(), DelaunayError> {
+    match points
+        .iter()
+        .enumerate()
+        .find(|(_, p)| !p.iter().all(|v| v.is_finite()))
+    {
+        Some((index, point)) => Err(DelaunayError::NotFinite {
+            index,
+            point: *point,
+        }),
+        None => Ok(()),
+    }
+}
+
 impl Delaunay3 {
     /// Triangulates the points (at least 4, not all on a plane).
     pub fn new(points: &[[f64; 3]]) -> Result<Self, DelaunayError> {
-        if let Some((index, point)) = points
-            .iter()
-            .enumerate()
-            .find(|(_, p)| !p.iter().all(|v| v.is_finite()))
-        {
-            return Err(DelaunayError::NotFinite {
-                index,
-                point: *point,
-            });
-        }
+        check_finite(points)?;
         let order = morton_order(points);
         // The first tetrahedron: four points of the order spanning a volume.
         let first = order[..].first().copied().ok_or(DelaunayError::TooFew(0))?;
@@ -238,7 +243,6 @@ impl Delaunay3 {
             vertex_of_input: vec![NONE; points.len()],
             vertex_tet: vec![0; 4],
             journal: None,
-            open_faces: Vec::new(),
             open_edges: Vec::new(),
             cavity: Vec::new(),
             boundary: Vec::new(),
@@ -291,52 +295,13 @@ impl Delaunay3 {
             self.alive.push(true);
             self.mark.push(0);
         }
-        self.link_faces(&(1..5).collect::<Vec<u32>>());
+        // The four hull tetrahedra meet each other across faces through the infinite vertex.
+        self.link_around(INFINITE, &[1, 2, 3, 4]);
         self.vertex_tet = vec![0; 4];
     }
 
     /// Connects the faces the given tetrahedra share among themselves: open faces are
     /// keyed by their sorted vertices, sorted, and paired.
-    fn link_faces(&mut self, tets: &[u32]) {
-        // Open faces keyed by their sorted vertices packed in one integer: equal keys are
-        // the two sides of one face.
-        let mut open = std::mem::take(&mut self.open_faces);
-        open.clear();
-        for &t in tets {
-            let tet = self.tets[t as usize];
-            for face in 0..4 {
-                if tet.neighbours[face] != NONE {
-                    continue;
-                }
-                let mut key = [0u32; 3];
-                let mut n = 0;
-                for (k, &v) in tet.vertices.iter().enumerate() {
-                    if k != face {
-                        key[n] = v;
-                        n += 1;
-                    }
-                }
-                key.sort_unstable();
-                let packed =
-                    (u128::from(key[0]) << 64) | (u128::from(key[1]) << 32) | u128::from(key[2]);
-                open.push((packed, t, face as u8));
-            }
-        }
-        open.sort_unstable_by_key(|(key, _, _)| *key);
-        let mut i = 0;
-        while i + 1 < open.len() {
-            let ((ka, ta, fa), (kb, tb, fb)) = (open[i], open[i + 1]);
-            if ka == kb {
-                self.tets[ta as usize].neighbours[fa as usize] = tb;
-                self.tets[tb as usize].neighbours[fb as usize] = ta;
-                i += 2;
-            } else {
-                i += 1;
-            }
-        }
-        self.open_faces = open;
-    }
-
     fn point(&self, v: u32) -> Option<&[f64; 3]> {
         (v != INFINITE).then(|| &self.points[v as usize])
     }
@@ -492,8 +457,9 @@ impl Delaunay3 {
         vertex
     }
 
-    /// Links the faces between the tetrahedra made around a new `vertex`: each such face
-    /// holds the vertex and one edge of the cavity's boundary, by which they pair up.
+    /// Links the faces between the tetrahedra made around `vertex` (a new one, or the
+    /// infinite one at the seed): each such face holds the vertex and one edge of the
+    /// cavity's boundary, by which they pair up.
     fn link_around(&mut self, vertex: u32, created: &[u32]) {
         let mut open = std::mem::take(&mut self.open_edges);
         open.clear();
@@ -552,16 +518,7 @@ impl Delaunay3 {
 
     /// Adds points to the triangulation (incremental update); returns their vertices.
     pub fn insert(&mut self, points: &[[f64; 3]]) -> Result<Vec<u32>, DelaunayError> {
-        if let Some((index, point)) = points
-            .iter()
-            .enumerate()
-            .find(|(_, p)| !p.iter().all(|v| v.is_finite()))
-        {
-            return Err(DelaunayError::NotFinite {
-                index,
-                point: *point,
-            });
-        }
+        check_finite(points)?;
         let mut vertices = vec![NONE; points.len()];
         for i in morton_order(points) {
             vertices[i] = self.insert_point(points[i]);

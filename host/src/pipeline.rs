@@ -621,30 +621,14 @@ fn seen_by_keyframes(
     truth_from_estimate: &remar_core::nalgebra::Similarity3<f64>,
 ) -> impl Fn(&remar_core::nalgebra::Point3<f64>) -> bool {
     use remar_core::synthetic::raster;
-    let scene = raster::TexturedScene {
-        vertices: truth.positions.iter().map(|p| p.map(f64::from)).collect(),
-        triangles: truth
-            .triangles
-            .iter()
-            .map(|t| raster::SceneTriangle {
-                vertices: *t,
-                uvs: [[0.0; 2]; 3],
-                texture: 0,
-                shade: 1.0,
-            })
-            .collect(),
-        textures: vec![remar_core::RgbImage::filled(1, 1, [0, 0, 0])],
-    };
-    let scale = truth_from_estimate.scaling();
+    let scene = raster::TexturedScene::untextured(truth);
     let views: Vec<_> = keyframes
         .iter()
         .map(|k| {
             // The keyframe's camera in the truth frame (metres), at a quarter of its size.
-            let pose = k.world_from_camera.to_isometry();
-            let mut truth_from_camera = truth_from_estimate.isometry * pose;
-            truth_from_camera.translation.vector = truth_from_estimate.isometry.rotation
-                * (pose.translation.vector * scale)
-                + truth_from_estimate.isometry.translation.vector;
+            // (A similarity times an isometry scales the isometry's translation.)
+            let truth_from_camera =
+                (truth_from_estimate * k.world_from_camera.to_isometry()).isometry;
             let (fx, fy, cx, cy) = k.camera.intrinsics();
             let pinhole = raster::Pinhole {
                 width: (k.camera.width / 4).max(1),

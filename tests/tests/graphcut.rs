@@ -12,7 +12,7 @@ use remar_core::{
     nalgebra::{Point3, Similarity3, Vector3},
     rng::Pcg32,
     synthetic::{
-        raster::{render, Pinhole, SceneTriangle, TexturedScene},
+        raster::{render, Pinhole, TexturedScene},
         trajectory::look_at,
     },
     Camera, RgbImage, Se3,
@@ -86,20 +86,7 @@ fn bunny_with_noise_and_outliers_gives_an_accurate_complete_surface() {
     // 30 cameras on the sphere's upper half (Fibonacci; the bunny's up is +y), each seeing
     // what its depth buffer does not hide. Not from below: the scan is open at its base, and
     // cameras under the table would look into the shell through those holes.
-    let scene = TexturedScene {
-        vertices: truth.positions.iter().map(|p| p.map(f64::from)).collect(),
-        triangles: truth
-            .triangles
-            .iter()
-            .map(|t| SceneTriangle {
-                vertices: *t,
-                uvs: [[0.0; 2]; 3],
-                texture: 0,
-                shade: 1.0,
-            })
-            .collect(),
-        textures: vec![RgbImage::filled(1, 1, [128, 128, 128])],
-    };
+    let scene = TexturedScene::untextured(&truth);
     let pinhole = Pinhole {
         width: 320,
         height: 240,

@@ -23,6 +23,26 @@ pub struct TexturedScene {
     pub textures: Vec<RgbImage>,
 }
 
+impl TexturedScene {
+    /// A plain mesh in one grey: for its depth images (what it hides), not its looks.
+    pub fn untextured(mesh: &crate::mesh::Mesh) -> Self {
+        TexturedScene {
+            vertices: mesh.positions.iter().map(|p| p.map(f64::from)).collect(),
+            triangles: mesh
+                .triangles
+                .iter()
+                .map(|t| SceneTriangle {
+                    vertices: *t,
+                    uvs: [[0.0; 2]; 3],
+                    texture: 0,
+                    shade: 1.0,
+                })
+                .collect(),
+            textures: vec![RgbImage::filled(1, 1, [128, 128, 128])],
+        }
+    }
+}
+
 /// An ideal pinhole in pixels, pixel centres at integers.
 #[derive(Clone, Copy, Debug)]
 pub struct Pinhole {

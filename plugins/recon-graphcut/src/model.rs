@@ -136,27 +136,41 @@ impl Model {
         new
     }
 
-    /// Casts the rays of each (vertex, cameras) entry. Rays are cast camera by camera, the
-    /// points in insertion (Morton) order, so that consecutive rays cross nearly the same
-    /// tetrahedra and find them in cache. The work is cut into a fixed number of chunks cast
-    /// in parallel and summed in order, so the votes do not depend on the number of threads.
+    /// Casts the rays of each (vertex, cameras) entry, camera by camera with the points in
+    /// insertion (Morton) order, so that consecutive rays cross nearly the same tetrahedra
+    /// and find them in cache. The chunks are fixed, so the votes do not depend on the
+    /// number of threads.
     pub(crate) fn cast_batch(&mut self, work: &[(u32, Vec<u64>)], only: Option<&[bool]>) {
-        const CHUNKS: usize = 8;
-        let mut rays: Vec<(u64, u32, u32)> = Vec::new();
-        for (k, (vertex, cameras)) in work.iter().enumerate() {
-            for id in cameras {
-                if self.centres.contains_key(id) {
-                    rays.push((*id, *vertex, k as u32));
-                }
-            }
+        let mut rays: Vec<RayPart> = work
+            .iter()
+            .flat_map(|(vertex, cameras)| cameras.iter().map(|id| (*vertex, *id, None)))
+            .filter(|(_, id, _)| self.centres.contains_key(id))
+            .collect();
+        rays.sort_unstable_by_key(|&(vertex, id, _)| (id, vertex));
+        self.cast_rays(&rays, only);
+        if only.is_none() {
+            self.ray_count += rays.len();
         }
+    }
+
+    /// Casts rays or stretches of them (vertex, keyframe id, where to start and stop), in a
+    /// fixed number of chunks cast in parallel and summed in order.
+    fn cast_rays(&mut self, rays: &[RayPart], only: Option<&[bool]>) {
+        const CHUNKS: usize = 8;
         if rays.is_empty() {
             return;
         }
-        rays.sort_unstable();
-        let stars: Vec<Vec<u32>> = work
+        // The stars of the vertices whose rays start at their point, once each.
+        let mut from_point: Vec<u32> = rays
+            .iter()
+            .filter(|(_, _, part)| part.is_none_or(|(_, span)| span.from == 0.0))
+            .map(|(vertex, _, _)| *vertex)
+            .collect();
+        from_point.sort_unstable();
+        from_point.dedup();
+        let stars: Vec<Vec<u32>> = from_point
             .par_iter()
-            .map(|(vertex, _)| self.delaunay.star(*vertex))
+            .map(|&vertex| self.delaunay.star(vertex))
             .collect();
         let slots = self.delaunay.slots().len();
         let size = rays.len().div_ceil(CHUNKS);
@@ -165,69 +179,15 @@ impl Model {
             .par_chunks(size)
             .map(|chunk| {
                 let mut votes = visibility::Votes::new(slots);
-                for &(id, vertex, k) in chunk {
-                    if let Some(centre) = centres.get(&id) {
-                        visibility::cast(
-                            delaunay,
-                            &stars[k as usize],
-                            vertex,
-                            centre,
-                            sigma,
-                            1.0,
-                            only,
-                            &mut votes,
-                        );
-                    }
-                }
-                votes
-            })
-            .collect();
-        for votes in partial {
-            self.votes.add(&votes);
-        }
-        if only.is_none() {
-            self.ray_count += rays.len();
-        }
-    }
-
-    /// Casts stretches of rays (vertex, keyframe id, where to start and stop), voting only
-    /// for the `changed` slots; chunked like `cast_batch`.
-    fn cast_parts(&mut self, parts: &[RayPart], changed: &[bool]) {
-        const CHUNKS: usize = 8;
-        if parts.is_empty() {
-            return;
-        }
-        let slots = self.delaunay.slots().len();
-        let size = parts.len().div_ceil(CHUNKS);
-        let (delaunay, centres, sigma) = (&self.delaunay, &self.centres, self.sigma);
-        let partial: Vec<visibility::Votes> = parts
-            .par_chunks(size)
-            .map(|chunk| {
-                let mut votes = visibility::Votes::new(slots);
-                let mut star_of: Option<(u32, Vec<u32>)> = None;
                 for &(vertex, id, part) in chunk {
                     let Some(centre) = centres.get(&id) else {
                         continue;
                     };
-                    let from_point = part.is_none_or(|(_, span)| span.from == 0.0);
-                    let star: &[u32] = if from_point {
-                        if star_of.as_ref().is_none_or(|(v, _)| *v != vertex) {
-                            star_of = Some((vertex, delaunay.star(vertex)));
-                        }
-                        star_of.as_ref().map_or(&[], |(_, s)| s.as_slice())
-                    } else {
-                        &[]
-                    };
-                    visibility::cast_span(
-                        delaunay,
-                        star,
-                        vertex,
-                        centre,
-                        sigma,
-                        1.0,
-                        Some(changed),
-                        part,
-                        &mut votes,
+                    let star = from_point
+                        .binary_search(&vertex)
+                        .map_or(&[][..], |k| stars[k].as_slice());
+                    visibility::cast(
+                        delaunay, star, vertex, centre, sigma, 1.0, only, part, &mut votes,
                     );
                 }
                 votes
@@ -272,8 +232,6 @@ impl Model {
         }
         // Insert the new points, noting the tetrahedra that changed.
         let positions: Vec<[f64; 3]> = fresh.iter().map(|&i| map.points[i].position).collect();
-        let old_rays: Vec<(u32, Vec<u64>)> =
-            self.rays.iter().map(|(v, c)| (*v, c.clone())).collect();
         self.delaunay.start_journal();
         let inserted = self.delaunay.insert(&positions).map_err(unseen_point_error);
         let journal = self.delaunay.take_journal();
@@ -300,9 +258,11 @@ impl Model {
         // Each ray that may cross it is walked again over the stretch that may, from the
         // point itself where that stretch begins within reach of the point's own votes.
         let reach = (1.0 + FULL_VOTE_SIGMAS) * self.sigma;
+        // The rays cast so far (this update's are added below).
         let (delaunay, centres, sigma, region) =
             (&self.delaunay, &self.centres, self.sigma, &region);
-        let partial: Vec<RayPart> = old_rays
+        let partial: Vec<RayPart> = self
+            .rays
             .par_iter()
             .flat_map_iter(|(vertex, cameras)| {
                 let p = delaunay.points()[*vertex as usize];
@@ -335,7 +295,7 @@ impl Model {
             .iter()
             .filter(|(_, _, part)| part.is_some_and(|(_, span)| span.from > 0.0))
             .count();
-        self.cast_parts(&partial, &changed);
+        self.cast_rays(&partial, Some(&changed));
 
         // New rays: those of new points and new observations of old points.
         let mut new_rays = Vec::new();

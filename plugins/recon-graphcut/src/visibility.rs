@@ -251,28 +251,11 @@ fn walk_line(
 /// `centre`, adding `weight` to the votes of the tetrahedra and facets it meets: "free"
 /// along the ray, softened within `sigma` of the point, and "occupied" for the tetrahedra
 /// on the ray's extension up to `sigma` behind the point. With `only`, votes go only to
-/// slots it marks (the rest are already counted).
+/// slots it marks (the rest are already counted). With `part` = (the tetrahedron holding
+/// the point `span.from` from the point, span), only that stretch is walked, and the votes
+/// behind the point are cast only when it starts at the point.
 #[allow(clippy::too_many_arguments)]
 pub fn cast(
-    delaunay: &Delaunay3,
-    star: &[u32],
-    vertex: u32,
-    centre: &[f64; 3],
-    sigma: f64,
-    weight: f64,
-    only: Option<&[bool]>,
-    votes: &mut Votes,
-) {
-    cast_span(
-        delaunay, star, vertex, centre, sigma, weight, only, None, votes,
-    );
-}
-
-/// As `cast`, walking only `part` of the ray: (the tetrahedron holding the point at
-/// `part.from` from the point, the span). The "occupied" votes behind the point are cast
-/// only when the span starts at the point.
-#[allow(clippy::too_many_arguments)]
-pub fn cast_span(
     delaunay: &Delaunay3,
     star: &[u32],
     vertex: u32,
@@ -395,7 +378,7 @@ mod tests {
             let mut votes = Votes::new(tets.len());
             let star = delaunay.star(vertex);
             cast(
-                &delaunay, &star, vertex, &centre, 1e-12, 1.0, None, &mut votes,
+                &delaunay, &star, vertex, &centre, 1e-12, 1.0, None, None, &mut votes,
             );
             let crossed: Vec<usize> = (0..tets.len())
                 .filter(|&t| votes.tets[t].crossed > 0.0)
