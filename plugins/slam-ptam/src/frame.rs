@@ -1,0 +1,149 @@
+//! What tracking and mapping need of one image: the grey four-level pyramid, FAST corners
+//! per level indexed by row (for searches in a window), and the small blurred image that
+//! relocalisation compares.
+use remar_core::{
+    features::fast,
+    image::{GrayImage, Pyramid, RgbImage},
+};
+
+/// One pyramid level and its corners, sorted by (y, x), with the first corner of each row.
+pub struct Level {
+    pub image: GrayImage,
+    pub corners: Vec<(u32, u32)>,
+    row_start: Vec<usize>,
+}
+
+impl Level {
+    fn new(image: GrayImage, threshold: u8) -> Level {
+        let mut corners: Vec<(u32, u32)> = fast::detect(&image, threshold)
+            .into_iter()
+            .map(|c| (c.x, c.y))
+            .collect();
+        corners.sort_by_key(|&(x, y)| (y, x));
+        let mut row_start = vec![corners.len(); image.height() as usize + 1];
+        for (i, &(_, y)) in corners.iter().enumerate().rev() {
+            row_start[y as usize] = i;
+        }
+        for y in (0..image.height() as usize).rev() {
+            row_start[y] = row_start[y].min(row_start[y + 1]);
+        }
+        Level {
+            image,
+            corners,
+            row_start,
+        }
+    }
+
+    /// Corners within the square of half-side `radius` around (x, y).
+    pub fn corners_near(&self, x: f64, y: f64, radius: f64) -> impl Iterator<Item = (u32, u32)> + '_ {
+        let h = self.image.height() as i64;
+        let y0 = ((y - radius).floor() as i64).clamp(0, h) as usize;
+        let y1 = ((y + radius).ceil() as i64 + 1).clamp(0, h) as usize;
+        let (x0, x1) = (x - radius, x + radius);
+        self.corners[self.row_start[y0]..self.row_start[y1]]
+            .iter()
+            .copied()
+            .filter(move |&(cx, _)| f64::from(cx) >= x0 && f64::from(cx) <= x1)
+    }
+}
+
+/// Side of the small blurry image (PTAM's 40×30 at 640×480).
+pub const SBI_WIDTH: u32 = 40;
+
+pub struct TrackingFrame {
+    pub levels: Vec<Level>,
+    /// The small blurred image, zero mean, row-major, `sbi_size` pixels.
+    pub sbi: Vec<f32>,
+    pub sbi_size: (u32, u32),
+}
+
+impl TrackingFrame {
+    pub fn new(image: &RgbImage, fast_thresholds: &[u8; 4]) -> TrackingFrame {
+        let pyramid = Pyramid::new(image.to_gray(), 4);
+        let levels: Vec<Level> = pyramid
+            .levels()
+            .iter()
+            .enumerate()
+            .map(|(l, level)| Level::new(level.clone(), fast_thresholds[l.min(3)]))
+            .collect();
+        let (sbi, sbi_size) = small_blurry_image(&levels[0].image);
+        TrackingFrame {
+            levels,
+            sbi,
+            sbi_size,
+        }
+    }
+
+    pub fn level(&self, l: usize) -> &Level {
+        &self.levels[l.min(self.levels.len() - 1)]
+    }
+}
+
+/// Box-downsampled to about 40 pixels wide, blurred by a Gaussian of σ = 2.5 px, zero mean.
+fn small_blurry_image(image: &GrayImage) -> (Vec<f32>, (u32, u32)) {
+    let mut small = image.clone();
+    while small.width() >= 2 * SBI_WIDTH && small.height() >= 16 {
+        small = small.half_sample();
+    }
+    let (w, h) = (small.width() as usize, small.height() as usize);
+    let sigma = 2.5f32;
+    let radius = 6i64;
+    let kernel: Vec<f32> = (-radius..=radius)
+        .map(|d| (-(d * d) as f32 / (2.0 * sigma * sigma)).exp())
+        .collect();
+    let norm: f32 = kernel.iter().sum();
+    let source: Vec<f32> = small.data().iter().map(|&v| f32::from(v)).collect();
+    let blur = |input: &[f32], horizontal: bool| -> Vec<f32> {
+        let mut out = vec![0.0; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let mut sum = 0.0;
+                for (k, weight) in kernel.iter().enumerate() {
+                    let d = k as i64 - radius;
+                    let (sx, sy) = if horizontal {
+                        ((x as i64 + d).clamp(0, w as i64 - 1) as usize, y)
+                    } else {
+                        (x, (y as i64 + d).clamp(0, h as i64 - 1) as usize)
+                    };
+                    sum += weight * input[sy * w + sx];
+                }
+                out[y * w + x] = sum / norm;
+            }
+        }
+        out
+    };
+    let mut blurred = blur(&blur(&source, true), false);
+    let mean = blurred.iter().sum::<f32>() / blurred.len().max(1) as f32;
+    for v in &mut blurred {
+        *v -= mean;
+    }
+    (blurred, (w as u32, h as u32))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn corners_near_finds_exactly_those_in_the_window() {
+        let mut image = GrayImage::filled(64, 48, 30);
+        for (x0, y0) in [(10u32, 10u32), (40, 12), (20, 30)] {
+            for y in y0..y0 + 6 {
+                for x in x0..x0 + 6 {
+                    image.set(x, y, 220);
+                }
+            }
+        }
+        let level = Level::new(image, 20);
+        assert!(!level.corners.is_empty());
+        let near: Vec<_> = level.corners_near(12.0, 12.0, 5.0).collect();
+        let brute: Vec<_> = level
+            .corners
+            .iter()
+            .copied()
+            .filter(|&(x, y)| (f64::from(x) - 12.0).abs() <= 5.0 && (f64::from(y) - 12.0).abs() <= 5.0)
+            .collect();
+        assert_eq!(near, brute);
+        assert!(!near.is_empty());
+    }
+}
