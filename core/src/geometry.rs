@@ -91,6 +91,25 @@ pub fn transform_pose(
     Isometry3::from_parts(Translation3::from(centre.coords), rotation)
 }
 
+/// The rotation closest to `m` in the Frobenius norm (by SVD, the determinant forced to
+/// +1). Unlike nalgebra's iterative `from_matrix`, it always ends, whatever `m` is.
+pub fn nearest_rotation(m: &nalgebra::Matrix3<f64>) -> UnitQuaternion<f64> {
+    let svd = m.svd(true, true);
+    let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
+        return UnitQuaternion::identity();
+    };
+    let mut correction = nalgebra::Matrix3::identity();
+    if (u * v_t).determinant() < 0.0 {
+        correction[(2, 2)] = -1.0;
+    }
+    let rotation = u * correction * v_t;
+    if rotation.iter().all(|v| v.is_finite()) {
+        UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(rotation))
+    } else {
+        UnitQuaternion::identity()
+    }
+}
+
 /// The rotation taking unit vector `from` to unit vector `to` (the shortest arc); for
 /// opposite vectors a half turn about any perpendicular axis.
 pub fn rotation_between(from: &Vector3<f64>, to: &Vector3<f64>) -> UnitQuaternion<f64> {
@@ -109,6 +128,19 @@ pub fn rotation_between(from: &Vector3<f64>, to: &Vector3<f64>) -> UnitQuaternio
 mod tests {
     use super::*;
     use nalgebra::Vector3;
+
+    #[test]
+    fn nearest_rotation_recovers_a_scaled_noisy_rotation_and_ends_on_a_degenerate_one() {
+        let truth = UnitQuaternion::from_euler_angles(0.3, -0.2, 1.1);
+        let mut m = truth.to_rotation_matrix().into_inner() * 2.5;
+        m[(0, 1)] += 1e-3;
+        assert!(nearest_rotation(&m).angle_to(&truth) < 1e-3);
+        // A reflection and a rank-one matrix still give a rotation.
+        let reflected = nearest_rotation(&-nalgebra::Matrix3::identity());
+        assert!((reflected.to_rotation_matrix().matrix().determinant() - 1.0).abs() < 1e-9);
+        let rank_one = nalgebra::Matrix3::from_element(1.0);
+        assert!(nearest_rotation(&rank_one).quaternion().norm() > 0.99);
+    }
 
     #[test]
     fn se3_round_trips_through_isometry() {

@@ -3,7 +3,7 @@
 //! poses, moved to the camera by T_BS), or a camera trajectory file.
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Isometry3, Matrix4, Quaternion, Rotation3, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Matrix4, Quaternion, Translation3, UnitQuaternion};
 
 use super::{associate_ground_truth, read_text, DatasetError, DatasetKind, FileEntry, FileListing};
 use crate::{
@@ -106,14 +106,11 @@ fn read_sensor(file: &Path) -> Result<Sensor, DatasetError> {
         )));
     }
     let m = Matrix4::from_row_slice(&t_bs);
-    let rotation = Rotation3::from_matrix(&m.fixed_view::<3, 3>(0, 0).into_owned());
+    let rotation = crate::geometry::nearest_rotation(&m.fixed_view::<3, 3>(0, 0).into_owned());
     let translation = Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]);
     Ok(Sensor {
         camera,
-        body_from_camera: Isometry3::from_parts(
-            translation,
-            UnitQuaternion::from_rotation_matrix(&rotation),
-        ),
+        body_from_camera: Isometry3::from_parts(translation, rotation),
     })
 }
 

@@ -3,7 +3,7 @@
 //! `../../poses/<sequence>.txt` in the official tree.
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Matrix3, Translation3};
 
 use super::{image_size, read_text, DatasetError, DatasetKind, FileEntry, FileListing};
 use crate::camera::{Camera, Pinhole};
@@ -39,10 +39,9 @@ fn read_poses(file: &Path) -> Result<Vec<Isometry3<f64>>, DatasetError> {
             });
         }
         let rotation = Matrix3::new(m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10]);
-        let rotation = Rotation3::from_matrix(&rotation);
         poses.push(Isometry3::from_parts(
             Translation3::new(m[3], m[7], m[11]),
-            UnitQuaternion::from_rotation_matrix(&rotation),
+            crate::geometry::nearest_rotation(&rotation),
         ));
     }
     Ok(poses)

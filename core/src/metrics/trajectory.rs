@@ -128,7 +128,7 @@ fn best_world_rotation(
     for (e, t) in estimated.iter().zip(truth) {
         sum += t.to_rotation_matrix().matrix() * e.to_rotation_matrix().matrix().transpose();
     }
-    UnitQuaternion::from_matrix(&sum)
+    crate::geometry::nearest_rotation(&sum)
 }
 
 /// Errors of an estimated trajectory against ground truth, the pairs already associated

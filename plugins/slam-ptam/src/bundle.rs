@@ -102,7 +102,11 @@ impl Problem<'_> {
             let mut g_p = vec![Vector3::<f64>::zeros(); self.points.len()];
             let mut w = vec![Matrix6x3::<f64>::zeros(); self.measurements.len()];
             for (k, m) in self.measurements.iter().enumerate() {
-                let Some(p) = lie::project(self.camera, &self.camera_from_world[m.keyframe], &self.points[m.point]) else {
+                let Some(p) = lie::project(
+                    self.camera,
+                    &self.camera_from_world[m.keyframe],
+                    &self.points[m.point],
+                ) else {
                     continue;
                 };
                 let residual = m.pixel - p.pixel;
@@ -142,11 +146,15 @@ impl Problem<'_> {
             for (point, list) in by_point.iter().enumerate() {
                 let vi = v_inverse[point];
                 for &k1 in list {
-                    let Some(c1) = free[self.measurements[k1].keyframe] else { continue };
+                    let Some(c1) = free[self.measurements[k1].keyframe] else {
+                        continue;
+                    };
                     let w1_vi = w[k1] * vi;
                     b.rows_mut(6 * c1, 6).add_assign(&(-(w1_vi * g_p[point])));
                     for &k2 in list {
-                        let Some(c2) = free[self.measurements[k2].keyframe] else { continue };
+                        let Some(c2) = free[self.measurements[k2].keyframe] else {
+                            continue;
+                        };
                         s.view_mut((6 * c1, 6 * c2), (6, 6))
                             .add_assign(&(-(w1_vi * w[k2].transpose())));
                     }
@@ -209,8 +217,12 @@ impl Problem<'_> {
             .iter()
             .enumerate()
             .filter(|(_, m)| {
-                lie::project(self.camera, &self.camera_from_world[m.keyframe], &self.points[m.point])
-                    .is_none_or(|p| (m.pixel - p.pixel).norm() / m.sigma > max_sigmas)
+                lie::project(
+                    self.camera,
+                    &self.camera_from_world[m.keyframe],
+                    &self.points[m.point],
+                )
+                .is_none_or(|p| (m.pixel - p.pixel).norm() / m.sigma > max_sigmas)
             })
             .map(|(k, _)| k)
             .collect()
@@ -248,16 +260,34 @@ mod tests {
         let camera = Camera::pinhole(640, 480, Pinhole::ideal(500.0, 500.0, 319.5, 239.5));
         let mut rng = Pcg32::new(7, 0);
         let truth_points: Vec<Vector3<f64>> = (0..150)
-            .map(|_| Vector3::new(rng.range(-1.0, 1.0), rng.range(-0.7, 0.7), rng.range(3.0, 5.0)))
+            .map(|_| {
+                Vector3::new(
+                    rng.range(-1.0, 1.0),
+                    rng.range(-0.7, 0.7),
+                    rng.range(3.0, 5.0),
+                )
+            })
             .collect();
         let truth_poses: Vec<Isometry3<f64>> = (0..5)
-            .map(|k| Isometry3::new(Vector3::new(-0.1 * k as f64, 0.02 * k as f64, 0.0), Vector3::new(0.0, 0.02 * k as f64, 0.0)))
+            .map(|k| {
+                Isometry3::new(
+                    Vector3::new(-0.1 * k as f64, 0.02 * k as f64, 0.0),
+                    Vector3::new(0.0, 0.02 * k as f64, 0.0),
+                )
+            })
             .collect();
         let mut measurements = Vec::new();
         for (c, pose) in truth_poses.iter().enumerate() {
             for (p, point) in truth_points.iter().enumerate() {
-                let pixel = camera.project(&(pose * remar_core::nalgebra::Point3::from(*point)).coords).unwrap();
-                measurements.push(Measurement { keyframe: c, point: p, pixel, sigma: 1.0 });
+                let pixel = camera
+                    .project(&(pose * remar_core::nalgebra::Point3::from(*point)).coords)
+                    .unwrap();
+                measurements.push(Measurement {
+                    keyframe: c,
+                    point: p,
+                    pixel,
+                    sigma: 1.0,
+                });
             }
         }
         // One gross outlier the kernel must absorb.
@@ -267,14 +297,32 @@ mod tests {
             camera_from_world: truth_poses
                 .iter()
                 .enumerate()
-                .map(|(k, p)| if k < 2 { *p } else { lie::exp(&Vector6::new(0.01, -0.01, 0.02, 0.005, 0.003, -0.004)) * p })
+                .map(|(k, p)| {
+                    if k < 2 {
+                        *p
+                    } else {
+                        lie::exp(&Vector6::new(0.01, -0.01, 0.02, 0.005, 0.003, -0.004)) * p
+                    }
+                })
                 .collect(),
             fixed: vec![true, true, false, false, false],
-            points: truth_points.iter().map(|p| p + Vector3::new(rng.range(-0.02, 0.02), rng.range(-0.02, 0.02), rng.range(-0.05, 0.05))).collect(),
+            points: truth_points
+                .iter()
+                .map(|p| {
+                    p + Vector3::new(
+                        rng.range(-0.02, 0.02),
+                        rng.range(-0.02, 0.02),
+                        rng.range(-0.05, 0.05),
+                    )
+                })
+                .collect(),
             measurements,
         };
         let summary = problem.solve(30);
-        assert!(summary.final_cost < summary.initial_cost * 0.05, "{summary:?}");
+        assert!(
+            summary.final_cost < summary.initial_cost * 0.05,
+            "{summary:?}"
+        );
         // As the mapper does: the outlier found, dropped, and the problem solved again.
         let outliers = problem.outliers(3.0);
         assert_eq!(outliers, vec![10]);

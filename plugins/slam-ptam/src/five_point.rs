@@ -98,7 +98,10 @@ pub fn essential_matrices(q1: &[Vector2<f64>; 5], q2: &[Vector2<f64>; 5]) -> Vec
     };
     let e: [[Poly; 3]; 3] = std::array::from_fn(|r| std::array::from_fn(|c| entry(r, c)));
     let minor = |r1: usize, c1: usize, r2: usize, c2: usize| {
-        add(&mul(&e[r1][c1], &e[r2][c2]), &scale(&mul(&e[r1][c2], &e[r2][c1]), -1.0))
+        add(
+            &mul(&e[r1][c1], &e[r2][c2]),
+            &scale(&mul(&e[r1][c2], &e[r2][c1]), -1.0),
+        )
     };
     let determinant = add(
         &add(
@@ -161,7 +164,8 @@ pub fn essential_matrices(q1: &[Vector2<f64>; 5], q2: &[Vector2<f64>; 5]) -> Vec
         for r in 0..3 {
             for c in 0..3 {
                 let k = 3 * r + c;
-                essential[(r, c)] = x * basis[0][k] + y * basis[1][k] + z * basis[2][k] + basis[3][k];
+                essential[(r, c)] =
+                    x * basis[0][k] + y * basis[1][k] + z * basis[2][k] + basis[3][k];
             }
         }
         let norm = essential.norm();
@@ -176,7 +180,9 @@ pub fn essential_matrices(q1: &[Vector2<f64>; 5], q2: &[Vector2<f64>; 5]) -> Vec
 fn gauss_jordan(m: &mut DMatrix<f64>) -> bool {
     let rows = m.nrows();
     for col in 0..rows {
-        let Some(pivot) = (col..rows).max_by(|&a, &b| m[(a, col)].abs().total_cmp(&m[(b, col)].abs())) else {
+        let Some(pivot) =
+            (col..rows).max_by(|&a, &b| m[(a, col)].abs().total_cmp(&m[(b, col)].abs()))
+        else {
             return false;
         };
         if m[(pivot, col)].abs() < 1e-12 {
@@ -229,7 +235,11 @@ mod tests {
             .iter()
             .map(|e| (e - truth).norm().min((e + truth).norm()))
             .fold(f64::INFINITY, f64::min);
-        assert!(best < 1e-6, "closest of {} solutions is {best} away", found.len());
+        assert!(
+            best < 1e-6,
+            "closest of {} solutions is {best} away",
+            found.len()
+        );
     }
 
     #[test]

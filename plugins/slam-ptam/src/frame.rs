@@ -35,7 +35,12 @@ impl Level {
     }
 
     /// Corners within the square of half-side `radius` around (x, y).
-    pub fn corners_near(&self, x: f64, y: f64, radius: f64) -> impl Iterator<Item = (u32, u32)> + '_ {
+    pub fn corners_near(
+        &self,
+        x: f64,
+        y: f64,
+        radius: f64,
+    ) -> impl Iterator<Item = (u32, u32)> + '_ {
         let h = self.image.height() as i64;
         let y0 = ((y - radius).floor() as i64).clamp(0, h) as usize;
         let y1 = ((y + radius).ceil() as i64 + 1).clamp(0, h) as usize;
@@ -141,7 +146,9 @@ mod tests {
             .corners
             .iter()
             .copied()
-            .filter(|&(x, y)| (f64::from(x) - 12.0).abs() <= 5.0 && (f64::from(y) - 12.0).abs() <= 5.0)
+            .filter(|&(x, y)| {
+                (f64::from(x) - 12.0).abs() <= 5.0 && (f64::from(y) - 12.0).abs() <= 5.0
+            })
             .collect();
         assert_eq!(near, brute);
         assert!(!near.is_empty());

@@ -2,8 +2,8 @@
 //! `[translation; rotation]`, and the Jacobian of a projected point with respect to one.
 use remar_core::{
     nalgebra::{
-        Isometry3, Matrix2x3, Matrix2x6, Matrix3, Matrix3x6, Point2, Translation3, UnitQuaternion, Vector3,
-        Vector6,
+        Isometry3, Matrix2x3, Matrix2x6, Matrix3, Matrix3x6, Point2, Translation3, UnitQuaternion,
+        Vector3, Vector6,
     },
     Camera,
 };
@@ -63,7 +63,8 @@ pub fn project(
     camera_from_world: &Isometry3<f64>,
     point_in_world: &Vector3<f64>,
 ) -> Option<Projection> {
-    let in_camera = camera_from_world.rotation * point_in_world + camera_from_world.translation.vector;
+    let in_camera =
+        camera_from_world.rotation * point_in_world + camera_from_world.translation.vector;
     let (pixel, d_pixel_d_camera) = camera.project_with_jacobian(&in_camera)?;
     let mut d_camera_d_pose = Matrix3x6::zeros();
     d_camera_d_pose
@@ -76,7 +77,8 @@ pub fn project(
         pixel,
         depth: in_camera.z,
         d_pixel_d_pose: d_pixel_d_camera * d_camera_d_pose,
-        d_pixel_d_point: d_pixel_d_camera * camera_from_world.rotation.to_rotation_matrix().matrix(),
+        d_pixel_d_point: d_pixel_d_camera
+            * camera_from_world.rotation.to_rotation_matrix().matrix(),
     })
 }
 

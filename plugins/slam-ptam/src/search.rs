@@ -89,8 +89,10 @@ impl Template {
         for j in 0..PATCH {
             for i in 0..PATCH {
                 let offset = map * Vector2::new(i as f64 - HALF, j as f64 - HALF);
-                values[j * PATCH + i] =
-                    source.image.bilinear(centre.x + offset.x, centre.y + offset.y)? as f32;
+                values[j * PATCH + i] = source
+                    .image
+                    .bilinear(centre.x + offset.x, centre.y + offset.y)?
+                    as f32;
             }
         }
         let mean = values.iter().sum::<f32>() / SAMPLES as f32;
@@ -105,7 +107,9 @@ impl Template {
 
     /// Zero-mean SSD against the image patch whose top-left sample is (x0, y0).
     fn zmssd_at(&self, image: &GrayImage, x0: u32, y0: u32) -> Option<f32> {
-        if x0 as usize + PATCH > image.width() as usize || y0 as usize + PATCH > image.height() as usize {
+        if x0 as usize + PATCH > image.width() as usize
+            || y0 as usize + PATCH > image.height() as usize
+        {
             return None;
         }
         let mut patch = [0f32; SAMPLES];
@@ -137,7 +141,10 @@ impl Template {
         let mut best: Option<((u32, u32), f32)> = None;
         for (x, y) in level.corners_near(predicted.x, predicted.y, radius) {
             // The patch centred between pixels: samples x − 4 … x + 3 centre at x − 0.5.
-            let (Some(x0), Some(y0)) = (x.checked_sub(PATCH as u32 / 2), y.checked_sub(PATCH as u32 / 2)) else {
+            let (Some(x0), Some(y0)) = (
+                x.checked_sub(PATCH as u32 / 2),
+                y.checked_sub(PATCH as u32 / 2),
+            ) else {
                 continue;
             };
             let Some(score) = self.zmssd_at(&level.image, x0, y0) else {
@@ -153,7 +160,12 @@ impl Template {
     }
 
     /// Gauss–Newton on the translation (forward additive, brightness offset removed).
-    pub fn refine(&self, image: &GrayImage, start: Point2<f64>, max_zmssd: f32) -> Option<(Point2<f64>, f32)> {
+    pub fn refine(
+        &self,
+        image: &GrayImage,
+        start: Point2<f64>,
+        max_zmssd: f32,
+    ) -> Option<(Point2<f64>, f32)> {
         let mut p = start;
         let mut score = f32::INFINITY;
         for _ in 0..8 {
@@ -210,14 +222,24 @@ mod tests {
 
     #[test]
     fn a_patch_is_found_at_sub_pixel_accuracy_in_a_shifted_image() {
-        let texture = make_texture(160, Material { dark: [20.0; 3], light: [230.0; 3], mark_density: 20.0 }, 4);
+        let texture = make_texture(
+            160,
+            Material {
+                dark: [20.0; 3],
+                light: [230.0; 3],
+                mark_density: 20.0,
+            },
+            4,
+        );
         // The second view: the texture shifted by (3.4, −2.2) px, by bilinear resampling.
         let gray = texture.to_gray();
         let (sx, sy) = (3.4, -2.2);
         let mut shifted = remar_core::image::GrayImage::filled(160, 160, 0);
         for y in 0..160u32 {
             for x in 0..160u32 {
-                let v = gray.bilinear(f64::from(x) - sx, f64::from(y) - sy).unwrap_or(0.0);
+                let v = gray
+                    .bilinear(f64::from(x) - sx, f64::from(y) - sy)
+                    .unwrap_or(0.0);
                 shifted.set(x, y, v.round() as u8);
             }
         }
@@ -225,13 +247,26 @@ mod tests {
         let camera = Camera::pinhole(160, 160, Pinhole::ideal(150.0, 150.0, 79.5, 79.5));
         let identity = Isometry3::identity();
         let mut errors = Vec::new();
-        for &(x, y) in frame.level(0).corners.iter().filter(|(x, y)| (30..130).contains(x) && (30..130).contains(y)).take(40) {
+        for &(x, y) in frame
+            .level(0)
+            .corners
+            .iter()
+            .filter(|(x, y)| (30..130).contains(x) && (30..130).contains(y))
+            .take(40)
+        {
             let pixel = Point2::new(f64::from(x) - sx, f64::from(y) - sy);
-            let source = Source { image: &gray, level: 0, pixel, camera_from_world: &identity };
+            let source = Source {
+                image: &gray,
+                level: 0,
+                pixel,
+                camera_from_world: &identity,
+            };
             let ray = camera.unproject(&pixel).unwrap();
             let w = warp(&camera, &source, &(ray * 2.0), &identity).unwrap();
             assert_eq!(w.search_level, 0);
-            let Some(template) = Template::new(&source, &w) else { continue };
+            let Some(template) = Template::new(&source, &w) else {
+                continue;
+            };
             if let Some((p, _)) = template.find(frame.level(0), pixel, 6.0, 64.0 * 400.0) {
                 let error = (p - Point2::new(pixel.x + sx, pixel.y + sy)).norm();
                 errors.push(error);

@@ -3,10 +3,7 @@
 //! by RANSAC; the model that explains the matches better gives the pose, and the pose with
 //! the most points triangulated in front of both cameras at a small reprojection error wins.
 use remar_core::{
-    nalgebra::{
-        DMatrix, Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector2,
-        Vector3,
-    },
+    nalgebra::{DMatrix, Isometry3, Matrix3, Point3, Translation3, Vector2, Vector3},
     rng::Pcg32,
 };
 
@@ -39,7 +36,6 @@ pub struct TwoViewOptions {
     pub iterations: usize,
     pub seed: u64,
 }
-
 
 fn homogeneous(q: &Vector2<f64>) -> Vector3<f64> {
     Vector3::new(q.x, q.y, 1.0)
@@ -119,8 +115,7 @@ pub fn decompose_homography(h: &Matrix3<f64>) -> Vec<(Matrix3<f64>, Vector3<f64>
     let x3 = [aux3, -aux3, aux3, -aux3];
     let mut motions = Vec::new();
     // d' = +d2.
-    let sin_theta =
-        ((d1 * d1 - d2 * d2) * (d2 * d2 - d3 * d3)).sqrt() / ((d1 + d3) * d2);
+    let sin_theta = ((d1 * d1 - d2 * d2) * (d2 * d2 - d3 * d3)).sqrt() / ((d1 + d3) * d2);
     let cos_theta = (d2 * d2 + d1 * d3) / ((d1 + d3) * d2);
     let signs = [1.0, -1.0, -1.0, 1.0];
     for i in 0..4 {
@@ -224,6 +219,9 @@ fn score_motion(
     (good, parallax)
 }
 
+/// A motion, the points it triangulates in front of both cameras, and their parallax.
+type ScoredMotion = (Matrix3<f64>, Vector3<f64>, Vec<(usize, Point3<f64>)>, Vec<f64>);
+
 fn sample_distinct(rng: &mut Pcg32, n: usize, k: usize) -> Vec<usize> {
     let mut chosen: Vec<usize> = Vec::with_capacity(k);
     while chosen.len() < k {
@@ -253,7 +251,11 @@ pub fn estimate(
     let (chi2_one, chi2_two) = (3.841, 5.991);
     let e_score = |e: &Matrix3<f64>, i: usize| {
         let d = sampson(e, &q1[i], &q2[i]) / sigma2;
-        if d < chi2_one { 2.0 * (chi2_two - d) } else { 0.0 }
+        if d < chi2_one {
+            2.0 * (chi2_two - d)
+        } else {
+            0.0
+        }
     };
     let h_score = |h: &Matrix3<f64>, h_inverse: &Matrix3<f64>, i: usize| {
         let forward = transfer_one(h, &q1[i], &q2[i]) / sigma2;
@@ -295,7 +297,10 @@ pub fn estimate(
         .and_then(|(_, h)| h.try_inverse().map(|hi| (h, hi)))
         .map(|(h, hi)| (0..n).filter(|&i| h_score(h, &hi, i) > 0.0).collect())
         .unwrap_or_default();
-    let (s_h, s_e) = (best_h.as_ref().map_or(0.0, |b| b.0), best_e.as_ref().map_or(0.0, |b| b.0));
+    let (s_h, s_e) = (
+        best_h.as_ref().map_or(0.0, |b| b.0),
+        best_e.as_ref().map_or(0.0, |b| b.0),
+    );
     let prefer_h = s_h + s_e > 0.0 && s_h / (s_h + s_e) > 0.40;
     let (model, motions, inliers) = if prefer_h {
         let h = best_h.as_ref()?.1;
@@ -304,11 +309,19 @@ pub fn estimate(
             &h_inliers.iter().map(|&i| q2[i]).collect::<Vec<_>>(),
         )
         .unwrap_or(h);
-        (Model::Homography, decompose_homography(&refined), &h_inliers)
+        (
+            Model::Homography,
+            decompose_homography(&refined),
+            &h_inliers,
+        )
     } else {
-        (Model::Essential, decompose_essential(&best_e.as_ref()?.1), &e_inliers)
+        (
+            Model::Essential,
+            decompose_essential(&best_e.as_ref()?.1),
+            &e_inliers,
+        )
     };
-    let mut scored: Vec<(Matrix3<f64>, Vector3<f64>, Vec<(usize, Point3<f64>)>, Vec<f64>)> = motions
+    let mut scored: Vec<ScoredMotion> = motions
         .into_iter()
         .filter(|(r, t)| r.iter().all(|v| v.is_finite()) && t.norm() > 1e-9)
         .map(|(r, t)| {
@@ -317,16 +330,18 @@ pub fn estimate(
             (r, t, good, parallax)
         })
         .collect();
-    scored.sort_by(|a, b| b.2.len().cmp(&a.2.len()));
+    scored.sort_by_key(|s| std::cmp::Reverse(s.2.len()));
     let best = scored.first()?;
     let second = scored.get(1).map_or(0, |s| s.2.len());
     // Unambiguous: most inliers triangulate, and clearly more than under any other motion.
-    if (best.2.len() as f64) < 0.75 * inliers.len() as f64 || second as f64 > 0.75 * best.2.len() as f64 {
+    if (best.2.len() as f64) < 0.75 * inliers.len() as f64
+        || second as f64 > 0.75 * best.2.len() as f64
+    {
         return None;
     }
     let mut parallax = best.3.clone();
     parallax.sort_by(f64::total_cmp);
-    let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&best.0));
+    let rotation = remar_core::geometry::nearest_rotation(&best.0);
     Some(TwoViewPose {
         model,
         camera2_from_camera1: Isometry3::from_parts(Translation3::from(best.1), rotation),
@@ -341,29 +356,62 @@ pub fn estimate(
 mod tests {
     use super::*;
 
-    fn views(points: &[Point3<f64>], motion: &Isometry3<f64>, noise: f64) -> (Vec<Vector2<f64>>, Vec<Vector2<f64>>) {
+    fn views(
+        points: &[Point3<f64>],
+        motion: &Isometry3<f64>,
+        noise: f64,
+    ) -> (Vec<Vector2<f64>>, Vec<Vector2<f64>>) {
         let mut rng = Pcg32::new(3, 0);
         let project = |p: &Point3<f64>, rng: &mut Pcg32| {
-            Vector2::new(p.x / p.z + noise * rng.gaussian(), p.y / p.z + noise * rng.gaussian())
+            Vector2::new(
+                p.x / p.z + noise * rng.gaussian(),
+                p.y / p.z + noise * rng.gaussian(),
+            )
         };
         let q1 = points.iter().map(|p| project(p, &mut rng)).collect();
-        let q2 = points.iter().map(|p| project(&(motion * p), &mut rng)).collect();
+        let q2 = points
+            .iter()
+            .map(|p| project(&(motion * p), &mut rng))
+            .collect();
         (q1, q2)
     }
 
     fn motion() -> Isometry3<f64> {
-        Isometry3::new(Vector3::new(-0.1, 0.02, 0.01), Vector3::new(0.01, 0.05, -0.02))
+        Isometry3::new(
+            Vector3::new(-0.1, 0.02, 0.01),
+            Vector3::new(0.01, 0.05, -0.02),
+        )
     }
 
     fn check(points: Vec<Point3<f64>>, expected: Model) {
         let truth = motion();
         let (q1, q2) = views(&points, &truth, 0.5 / 500.0);
-        let pose = estimate(&q1, &q2, &TwoViewOptions { threshold: 2.0 / 500.0, iterations: 200, seed: 1 })
-            .expect("a pose");
+        let pose = estimate(
+            &q1,
+            &q2,
+            &TwoViewOptions {
+                threshold: 2.0 / 500.0,
+                iterations: 200,
+                seed: 1,
+            },
+        )
+        .expect("a pose");
         assert_eq!(pose.model, expected);
-        let angle = pose.camera2_from_camera1.rotation.angle_to(&truth.rotation).to_degrees();
-        let direction = pose.camera2_from_camera1.translation.vector.angle(&truth.translation.vector.normalize()).to_degrees();
-        assert!(angle < 0.5 && direction < 5.0, "rotation {angle}°, translation direction {direction}°");
+        let angle = pose
+            .camera2_from_camera1
+            .rotation
+            .angle_to(&truth.rotation)
+            .to_degrees();
+        let direction = pose
+            .camera2_from_camera1
+            .translation
+            .vector
+            .angle(&truth.translation.vector.normalize())
+            .to_degrees();
+        assert!(
+            angle < 0.5 && direction < 5.0,
+            "rotation {angle}°, translation direction {direction}°"
+        );
         assert!(pose.points.len() > points.len() * 8 / 10);
     }
 
@@ -371,7 +419,13 @@ mod tests {
     fn a_general_scene_selects_the_essential_matrix() {
         let mut rng = Pcg32::new(5, 1);
         let points = (0..200)
-            .map(|_| Point3::new(rng.range(-1.0, 1.0), rng.range(-0.8, 0.8), rng.range(1.5, 4.0)))
+            .map(|_| {
+                Point3::new(
+                    rng.range(-1.0, 1.0),
+                    rng.range(-0.8, 0.8),
+                    rng.range(1.5, 4.0),
+                )
+            })
             .collect();
         check(points, Model::Essential);
     }
@@ -398,8 +452,10 @@ mod tests {
         let h = r + t * n.transpose() / d;
         let found = decompose_homography(&(h * 3.7));
         assert!(
-            found.iter().any(|(rr, tt)| (rr - r).norm() < 1e-6
-                && tt.normalize().angle(&t.normalize()) < 1e-6),
+            found
+                .iter()
+                .any(|(rr, tt)| (rr - r).norm() < 1e-6
+                    && tt.normalize().angle(&t.normalize()) < 1e-6),
             "{found:?}"
         );
     }

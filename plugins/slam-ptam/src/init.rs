@@ -1,0 +1,212 @@
+//! Map initialisation from two views: FAST corners of a first frame followed as trails
+//! frame to frame, and once they show enough parallax (or on the user's command) the
+//! relative pose from a homography or essential matrix, the trails triangulated and the
+//! scale fixed by the baseline.
+use remar_core::{
+    features::fast,
+    image::RgbImage,
+    nalgebra::{Isometry3, Matrix2, Point2, Vector2},
+    Camera,
+};
+
+use crate::{
+    frame::TrackingFrame,
+    options::Options,
+    search::{Source, Template, Warp},
+    two_view::{self, TwoViewOptions, TwoViewPose},
+};
+
+pub struct Trail {
+    pub start: Point2<f64>,
+    pub current: Point2<f64>,
+}
+
+pub struct FirstView {
+    pub index: u64,
+    pub timestamp: f64,
+    pub frame: TrackingFrame,
+    pub image: RgbImage,
+    pub trails: Vec<Trail>,
+}
+
+/// Whether a frame may complete the pair.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Attempt {
+    /// Manual mode before the second command: follow the trails only.
+    FollowOnly,
+    /// Auto mode: once the median trail is long enough.
+    WhenDisparity,
+    /// The user's second command: this frame.
+    Now,
+}
+
+/// What a tracked frame gave the initialiser.
+pub enum Step {
+    Waiting,
+    Ready(Box<(FirstView, TwoViewPose)>),
+}
+
+#[derive(Default)]
+pub struct Initialiser {
+    pub first: Option<FirstView>,
+    /// The last attempt's outcome, for the report.
+    pub last_attempt: Option<String>,
+}
+
+impl Initialiser {
+    pub fn start(
+        &mut self,
+        index: u64,
+        timestamp: f64,
+        frame: TrackingFrame,
+        image: &RgbImage,
+    ) -> bool {
+        let level = frame.level(0);
+        let corners: Vec<fast::Corner> = level
+            .corners
+            .iter()
+            .map(|&(x, y)| fast::Corner { x, y, score: 1 })
+            .collect();
+        let spread = fast::spread(&corners, level.image.width(), level.image.height(), 10, 1);
+        let trails: Vec<Trail> = spread
+            .iter()
+            .map(|c| {
+                let p = Point2::new(f64::from(c.x), f64::from(c.y));
+                Trail {
+                    start: p,
+                    current: p,
+                }
+            })
+            .collect();
+        if trails.len() < 50 {
+            self.first = None;
+            return false;
+        }
+        self.first = Some(FirstView {
+            index,
+            timestamp,
+            frame,
+            image: image.clone(),
+            trails,
+        });
+        true
+    }
+
+    /// Follows the trails into `frame`, then tries the pair as `attempt` says.
+    pub fn track(
+        &mut self,
+        camera: &Camera,
+        frame: &TrackingFrame,
+        options: &Options,
+        attempt: Attempt,
+    ) -> Step {
+        let Some(first) = &mut self.first else {
+            return Step::Waiting;
+        };
+        let identity = Isometry3::identity();
+        let warp = Warp {
+            source_from_current: Matrix2::identity(),
+            search_level: 0,
+        };
+        let max = (options.max_zmssd_per_sample * 64.0) as f32;
+        // Each trail keeps the first frame's patch: matching it (not the previous frame's)
+        // lets no drift build up along the trail.
+        let first_image = &first.frame.level(0).image;
+        first.trails.retain_mut(|trail| {
+            let source = Source {
+                image: first_image,
+                level: 0,
+                pixel: trail.start,
+                camera_from_world: &identity,
+            };
+            let Some(template) = Template::new(&source, &warp) else {
+                return false;
+            };
+            match template.find(
+                frame.level(0),
+                trail.current,
+                options.init_trail_radius_px,
+                max,
+            ) {
+                Some((p, _)) => {
+                    trail.current = p;
+                    true
+                }
+                None => false,
+            }
+        });
+        if first.trails.len() < options.init_min_trails {
+            self.last_attempt = Some(format!(
+                "only {} corner trails survived",
+                first.trails.len()
+            ));
+            self.first = None;
+            return Step::Waiting;
+        }
+        let mut disparities: Vec<f64> = first
+            .trails
+            .iter()
+            .map(|t| (t.current - t.start).norm())
+            .collect();
+        disparities.sort_by(f64::total_cmp);
+        let median = disparities[disparities.len() / 2];
+        if attempt == Attempt::FollowOnly
+            || (attempt == Attempt::WhenDisparity && median < options.init_min_disparity_px)
+        {
+            return Step::Waiting;
+        }
+        let mut q1 = Vec::new();
+        let mut q2 = Vec::new();
+        let mut kept = Vec::new();
+        for (i, t) in first.trails.iter().enumerate() {
+            if let (Some(a), Some(b)) = (
+                camera.pixel_to_normalised(&t.start),
+                camera.pixel_to_normalised(&t.current),
+            ) {
+                q1.push(Vector2::new(a.x, a.y));
+                q2.push(Vector2::new(b.x, b.y));
+                kept.push(i);
+            }
+        }
+        let (fx, _, _, _) = camera.intrinsics();
+        let estimate = two_view::estimate(
+            &q1,
+            &q2,
+            &TwoViewOptions {
+                threshold: 2.0 / fx,
+                iterations: 300,
+                seed: options.seed,
+            },
+        );
+        match estimate {
+            Some(mut pose) if pose.median_parallax_deg >= options.init_min_parallax_deg => {
+                // Back from the kept list to trail indices.
+                for (i, _) in pose.points.iter_mut() {
+                    *i = kept[*i];
+                }
+                let Some(first) = self.first.take() else {
+                    return Step::Waiting;
+                };
+                self.last_attempt = Some(format!(
+                    "initialised by the {:?} model ({} homography, {} essential inliers of {} trails), median parallax {:.2}°",
+                    pose.model, pose.homography_inliers, pose.essential_inliers, q1.len(), pose.median_parallax_deg
+                ));
+                Step::Ready(Box::new((first, pose)))
+            }
+            Some(pose) => {
+                self.last_attempt = Some(format!(
+                    "median parallax {:.2}° of the {:?} model is under init_min_parallax_deg = {}",
+                    pose.median_parallax_deg, pose.model, options.init_min_parallax_deg
+                ));
+                Step::Waiting
+            }
+            None => {
+                self.last_attempt = Some(format!(
+                    "no unambiguous two-view pose from {} trails (median disparity {median:.1} px)",
+                    q1.len()
+                ));
+                Step::Waiting
+            }
+        }
+    }
+}

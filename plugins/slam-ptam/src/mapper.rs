@@ -1,0 +1,367 @@
+//! Map making: a keyframe joins with what the tracker found in it; new points come from
+//! FAST corners matched along the epipolar curve in the nearest keyframe; points are
+//! re-found in further keyframes; bundle adjustment, local after each keyframe and global
+//! at the end, moves keyframes and points; points the tracker keeps missing retire.
+use std::collections::{BTreeSet, HashSet};
+
+use remar_core::{
+    features::{
+        epipolar::{self, EpipolarOptions},
+        fast::{self, Corner},
+        triangulate,
+    },
+    image::GrayImage,
+    nalgebra::{Isometry3, Point2, Point3, Vector3},
+    Camera,
+};
+
+use crate::{
+    bundle::{self, Problem},
+    map::{Map, Measurement, PointData},
+    options::Options,
+    search::{self, from_level, to_level, Source, Template},
+};
+
+/// Smaller eigenvalue of the structure tensor over the 8×8 window at (x, y), per pixel.
+fn shi_tomasi(image: &GrayImage, x: u32, y: u32) -> f64 {
+    let (w, h) = (image.width(), image.height());
+    if x < 5 || y < 5 || x + 5 >= w || y + 5 >= h {
+        return 0.0;
+    }
+    let at = |x: u32, y: u32| f64::from(image.data()[(y * w + x) as usize]);
+    let (mut xx, mut xy, mut yy) = (0.0, 0.0, 0.0);
+    for v in y - 4..y + 4 {
+        for u in x - 4..x + 4 {
+            let gx = 0.5 * (at(u + 1, v) - at(u - 1, v));
+            let gy = 0.5 * (at(u, v + 1) - at(u, v - 1));
+            xx += gx * gx;
+            xy += gx * gy;
+            yy += gy * gy;
+        }
+    }
+    let (xx, xy, yy) = (xx / 64.0, xy / 64.0, yy / 64.0);
+    let trace = xx + yy;
+    let det = xx * yy - xy * xy;
+    0.5 * (trace - (trace * trace - 4.0 * det).max(0.0).sqrt())
+}
+
+/// Finds a point in a keyframe near its projection; the measurement when found.
+pub fn find_in_keyframe(
+    map: &Map,
+    camera: &Camera,
+    point: usize,
+    keyframe: usize,
+    radius_px: f64,
+    options: &Options,
+) -> Option<Measurement> {
+    let p = &map.points[point];
+    let kf = &map.keyframes[keyframe];
+    let pixel = camera.project(&(kf.camera_from_world * Point3::from(p.position)).coords)?;
+    let source_kf = &map.keyframes[p.source];
+    let source = Source {
+        image: &source_kf.frame.level(p.source_level).image,
+        level: p.source_level,
+        pixel: p.source_pixel,
+        camera_from_world: &source_kf.camera_from_world,
+    };
+    let warp = search::warp(camera, &source, &p.position, &kf.camera_from_world)?;
+    let template = Template::new(&source, &warp)?;
+    let level = warp.search_level;
+    let radius = (radius_px / f64::from(1u32 << level)).max(2.0);
+    let max = (options.max_zmssd_per_sample * (search::PATCH * search::PATCH) as f64) as f32;
+    let (found, _) = template.find(kf.frame.level(level), to_level(pixel, level), radius, max)?;
+    Some(Measurement {
+        pixel: from_level(found, level),
+        level,
+    })
+}
+
+/// New points from the corners of keyframe `keyframe`, matched in its nearest keyframe.
+pub fn add_new_points(map: &mut Map, camera: &Camera, keyframe: usize, options: &Options) -> usize {
+    let centre = map.keyframes[keyframe].centre();
+    let Some(&partner) = map
+        .nearest_keyframes(&centre)
+        .iter()
+        .find(|&&k| k != keyframe)
+    else {
+        return 0;
+    };
+    let depth = map
+        .median_depth(keyframe)
+        .or_else(|| map.median_depth(partner))
+        .unwrap_or(1.0);
+    let kf = &map.keyframes[keyframe];
+    let other = &map.keyframes[partner];
+    let occupied: HashSet<(i64, i64)> = kf
+        .measurements
+        .values()
+        .map(|m| ((m.pixel.x / 8.0) as i64, (m.pixel.y / 8.0) as i64))
+        .collect();
+    let other_from_this = other.camera_from_world * kf.camera_from_world.inverse();
+    let world_from_this = kf.camera_from_world.inverse();
+    let world_from_other = other.camera_from_world.inverse();
+    let mut made = Vec::new();
+    for level in 0..kf.frame.levels.len().min(4) {
+        let scale = f64::from(1u32 << level);
+        let level_camera = camera.scaled(1.0 / scale);
+        let image = &kf.frame.level(level).image;
+        let corners: Vec<Corner> = kf
+            .frame
+            .level(level)
+            .corners
+            .iter()
+            .map(|&(x, y)| Corner { x, y, score: 0 })
+            .filter(|c| {
+                let p = from_level(Point2::new(f64::from(c.x), f64::from(c.y)), level);
+                !occupied.contains(&((p.x / 8.0) as i64, (p.y / 8.0) as i64))
+            })
+            .map(|c| Corner {
+                score: (shi_tomasi(image, c.x, c.y).min(65535.0)) as u16,
+                ..c
+            })
+            .filter(|c| f64::from(c.score) >= options.min_shi_tomasi)
+            .collect();
+        let corners = fast::spread(
+            &corners,
+            image.width(),
+            image.height(),
+            options.new_point_cell_px,
+            1,
+        );
+        let search_options = EpipolarOptions {
+            min_depth: depth * 0.3,
+            max_depth: depth * 3.0,
+            patch_size: search::PATCH,
+            max_score_per_sample: options.max_zmssd_per_sample.min(100.0),
+            uniqueness: 1.4,
+        };
+        for corner in corners {
+            let pixel_level = Point2::new(f64::from(corner.x), f64::from(corner.y));
+            let Some(found) = epipolar::search(
+                image,
+                &level_camera,
+                pixel_level,
+                &other.frame.level(level).image,
+                &level_camera,
+                &other_from_this,
+                &search_options,
+            ) else {
+                continue;
+            };
+            let (pixel, other_pixel) = (
+                from_level(pixel_level, level),
+                from_level(found.pixel, level),
+            );
+            let (Some(ray), Some(other_ray)) =
+                (camera.unproject(&pixel), camera.unproject(&other_pixel))
+            else {
+                continue;
+            };
+            let Some(t) = triangulate::midpoint(
+                &Point3::from(world_from_this.translation.vector),
+                &(world_from_this.rotation * ray),
+                &Point3::from(world_from_other.translation.vector),
+                &(world_from_other.rotation * other_ray),
+            ) else {
+                continue;
+            };
+            if t.parallax_deg < 0.5 {
+                continue;
+            }
+            let reprojects = |pose: &Isometry3<f64>, measured: &Point2<f64>| {
+                camera
+                    .project(&(pose * t.point).coords)
+                    .is_some_and(|p| (p - measured).norm() < 2.0 * scale)
+            };
+            if !reprojects(&kf.camera_from_world, &pixel)
+                || !reprojects(&other.camera_from_world, &other_pixel)
+            {
+                continue;
+            }
+            let colour = *kf
+                .image
+                .get(pixel.x.round() as u32, pixel.y.round() as u32)
+                .unwrap_or(&[0, 0, 0]);
+            made.push((t.point.coords, level, pixel, other_pixel, colour));
+        }
+    }
+    let count = made.len();
+    let revision = map.bump();
+    let timestamp = map.keyframes[keyframe].timestamp;
+    for (position, level, pixel, other_pixel, colour) in made {
+        let index = map.points.len();
+        map.points.push(PointData {
+            id: index as u64,
+            position,
+            source: keyframe,
+            source_level: level,
+            source_pixel: pixel,
+            colour,
+            inliers: 0,
+            outliers: 0,
+            created_at: timestamp,
+            revision,
+            bad: false,
+        });
+        map.keyframes[keyframe]
+            .measurements
+            .insert(index, Measurement { pixel, level });
+        map.keyframes[partner].measurements.insert(
+            index,
+            Measurement {
+                pixel: other_pixel,
+                level,
+            },
+        );
+    }
+    count
+}
+
+/// Data association refinement: points not yet measured in the given keyframes are
+/// searched for there near their projection.
+pub fn refind(
+    map: &mut Map,
+    camera: &Camera,
+    points: &[usize],
+    keyframes: &[usize],
+    options: &Options,
+) -> usize {
+    let mut found = Vec::new();
+    for &k in keyframes {
+        for &p in points {
+            if map.points[p].bad || map.keyframes[k].measurements.contains_key(&p) {
+                continue;
+            }
+            if let Some(m) = find_in_keyframe(map, camera, p, k, 4.0, options) {
+                found.push((k, p, m));
+            }
+        }
+    }
+    let count = found.len();
+    if count > 0 {
+        let revision = map.bump();
+        for (k, p, m) in found {
+            map.keyframes[k].measurements.insert(p, m);
+            map.points[p].revision = revision;
+        }
+    }
+    count
+}
+
+/// Bundle adjustment of the keyframes `moving` (all when `None`) and the points they see;
+/// the first keyframe stays fixed. Measurements that end as outliers are dropped, and
+/// points left with fewer than two retire.
+pub fn bundle_adjust(
+    map: &mut Map,
+    camera: &Camera,
+    moving: Option<&[usize]>,
+    iterations: usize,
+) -> bundle::Summary {
+    let moving: BTreeSet<usize> = match moving {
+        Some(list) => list.iter().copied().filter(|&k| k != 0).collect(),
+        None => (1..map.keyframes.len()).collect(),
+    };
+    let points: BTreeSet<usize> = moving
+        .iter()
+        .flat_map(|&k| map.keyframes[k].measurements.keys().copied())
+        .filter(|&p| !map.points[p].bad)
+        .collect();
+    if points.is_empty() {
+        return bundle::Summary::default();
+    }
+    let point_slot: std::collections::BTreeMap<usize, usize> = points
+        .iter()
+        .enumerate()
+        .map(|(slot, &p)| (p, slot))
+        .collect();
+    let mut measurements = Vec::new();
+    let mut owners = Vec::new();
+    for (k, kf) in map.keyframes.iter().enumerate() {
+        for (&p, m) in &kf.measurements {
+            if let Some(&slot) = point_slot.get(&p) {
+                measurements.push(bundle::Measurement {
+                    keyframe: k,
+                    point: slot,
+                    pixel: m.pixel,
+                    sigma: f64::from(1u32 << m.level),
+                });
+                owners.push((k, p));
+            }
+        }
+    }
+    let mut problem = Problem {
+        camera,
+        camera_from_world: map
+            .keyframes
+            .iter()
+            .map(|kf| kf.camera_from_world)
+            .collect(),
+        fixed: (0..map.keyframes.len())
+            .map(|k| !moving.contains(&k))
+            .collect(),
+        points: points.iter().map(|&p| map.points[p].position).collect(),
+        measurements,
+    };
+    let summary = problem.solve(iterations);
+    let revision = map.bump();
+    for &k in &moving {
+        map.keyframes[k].camera_from_world = problem.camera_from_world[k];
+        map.keyframes[k].revision = revision;
+    }
+    for (&p, &slot) in &point_slot {
+        map.points[p].position = problem.points[slot];
+        map.points[p].revision = revision;
+    }
+    // √χ²₂(95 %) ≈ 2.45 σ.
+    for k in problem.outliers(2.45) {
+        let (keyframe, point) = owners[k];
+        map.keyframes[keyframe].measurements.remove(&point);
+    }
+    let mut counts = vec![0usize; map.points.len()];
+    for kf in &map.keyframes {
+        for &p in kf.measurements.keys() {
+            counts[p] += 1;
+        }
+    }
+    for &p in &points {
+        if counts[p] < 2 {
+            map.retire(p);
+        }
+    }
+    summary
+}
+
+/// PTAM's retirement rule on the tracker's counts.
+pub fn retire_missed_points(map: &mut Map, options: &Options) -> usize {
+    let doomed: Vec<usize> = map
+        .points
+        .iter()
+        .enumerate()
+        .filter(|(_, p)| {
+            !p.bad && p.outliers > options.retire_min_outliers && p.outliers > p.inliers
+        })
+        .map(|(i, _)| i)
+        .collect();
+    for &p in &doomed {
+        map.retire(p);
+    }
+    doomed.len()
+}
+
+/// The keyframes a local bundle adjustment moves: the new one and its nearest.
+pub fn local_window(map: &Map, keyframe: usize, neighbours: usize) -> Vec<usize> {
+    let centre = map.keyframes[keyframe].centre();
+    let mut window: Vec<usize> = map
+        .nearest_keyframes(&centre)
+        .into_iter()
+        .take(neighbours + 1)
+        .collect();
+    if !window.contains(&keyframe) {
+        window.push(keyframe);
+    }
+    window
+}
+
+pub fn centre_distance(a: &Isometry3<f64>, b: &Vector3<f64>) -> f64 {
+    (a.inverse().translation.vector - b).norm()
+}

@@ -1,0 +1,155 @@
+//! The `[slam.ptam]` table: PTAM's thresholds, with its defaults where it has them.
+use remar_core::PluginError;
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Initialisation {
+    /// The second frame is chosen once the tracked corners show enough parallax.
+    Auto,
+    /// The frames after the `initialise-first` and `initialise-second` commands.
+    Manual,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Options {
+    /// FAST thresholds (grey levels) of pyramid levels 0–3.
+    pub fast_thresholds: [u8; 4],
+    pub initialisation: Initialisation,
+    /// Auto initialisation tries a pair once the median corner trail is this long (pixels).
+    pub init_min_disparity_px: f64,
+    /// …and accepts it when the median angle between the two rays of a point reaches this.
+    pub init_min_parallax_deg: f64,
+    /// Length (map units) given to the baseline of the first two keyframes; PTAM's 0.1.
+    pub init_baseline: f64,
+    /// Trails are searched this far (pixels) from where they were in the previous frame.
+    pub init_trail_radius_px: f64,
+    /// Fewer live trails than this restart initialisation from the current frame.
+    pub init_min_trails: usize,
+    /// Coarse stage: points searched, from pyramid levels 2–3, and the search radius
+    /// (level-0 pixels).
+    pub coarse_points: usize,
+    pub coarse_radius_px: f64,
+    /// Fine stage: points searched, and the radius (level-0 pixels).
+    pub fine_points: usize,
+    pub fine_radius_px: f64,
+    /// Largest zero-mean SSD per sample of an accepted patch match (grey levels²).
+    pub max_zmssd_per_sample: f64,
+    /// Tracking quality: the share of searched points found; good above, lost below.
+    pub quality_good: f64,
+    pub quality_lost: f64,
+    /// Motion model: the velocity is multiplied by this every frame.
+    pub velocity_decay: f64,
+    /// A keyframe needs this many frames since the last one…
+    pub keyframe_min_frames: u64,
+    /// …and the camera this far from every keyframe, relative to the mean scene depth.
+    pub keyframe_distance_ratio: f64,
+    /// New points: FAST corners at most one per this many pixels of each level, with at
+    /// least this Shi–Tomasi score (smaller eigenvalue of the 8×8 structure tensor / 64).
+    pub new_point_cell_px: u32,
+    pub min_shi_tomasi: f64,
+    /// Local bundle adjustment: the new keyframe and this many nearest ones move.
+    pub local_ba_neighbours: usize,
+    pub ba_iterations: usize,
+    /// After each keyframe's local adjustment, adjust the whole map, as PTAM's mapper does
+    /// whenever it is idle.
+    pub global_ba_when_idle: bool,
+    /// Points are retired once searched and missed more than this many times, and more
+    /// often than found (PTAM's rule).
+    pub retire_min_outliers: u32,
+    /// Relocalisation: frames are compared to keyframes by this mean squared difference of
+    /// their small blurry images (grey levels²) at most.
+    pub relocalise_max_sbi_difference: f64,
+    /// Run mapping in step with tracking, so runs repeat exactly.
+    pub deterministic: bool,
+    /// RANSAC seed of the initialisation.
+    pub seed: u64,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            fast_thresholds: [10, 15, 15, 10],
+            initialisation: Initialisation::Auto,
+            init_min_disparity_px: 10.0,
+            init_min_parallax_deg: 1.5,
+            init_baseline: 0.1,
+            init_trail_radius_px: 20.0,
+            init_min_trails: 40,
+            coarse_points: 50,
+            coarse_radius_px: 40.0,
+            fine_points: 1000,
+            fine_radius_px: 8.0,
+            max_zmssd_per_sample: 400.0,
+            quality_good: 0.3,
+            quality_lost: 0.13,
+            velocity_decay: 0.9,
+            keyframe_min_frames: 20,
+            keyframe_distance_ratio: 0.1,
+            new_point_cell_px: 10,
+            min_shi_tomasi: 30.0,
+            local_ba_neighbours: 4,
+            ba_iterations: 10,
+            global_ba_when_idle: true,
+            retire_min_outliers: 20,
+            relocalise_max_sbi_difference: 400.0,
+            deterministic: true,
+            seed: 1,
+        }
+    }
+}
+
+impl Options {
+    pub fn validate(&self) -> Result<(), PluginError> {
+        let positive = [
+            ("init_min_disparity_px", self.init_min_disparity_px),
+            ("init_min_parallax_deg", self.init_min_parallax_deg),
+            ("init_baseline", self.init_baseline),
+            ("init_trail_radius_px", self.init_trail_radius_px),
+            ("coarse_radius_px", self.coarse_radius_px),
+            ("fine_radius_px", self.fine_radius_px),
+            ("max_zmssd_per_sample", self.max_zmssd_per_sample),
+            ("keyframe_distance_ratio", self.keyframe_distance_ratio),
+            (
+                "relocalise_max_sbi_difference",
+                self.relocalise_max_sbi_difference,
+            ),
+        ];
+        for (name, value) in positive {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(PluginError::config(format!(
+                    "{name} = {value} must be a positive number"
+                )));
+            }
+        }
+        for (name, value) in [
+            ("quality_good", self.quality_good),
+            ("quality_lost", self.quality_lost),
+            ("velocity_decay", self.velocity_decay),
+        ] {
+            if !(0.0..=1.0).contains(&value) {
+                return Err(PluginError::config(format!(
+                    "{name} = {value} must lie in [0, 1]"
+                )));
+            }
+        }
+        if self.quality_lost > self.quality_good {
+            return Err(PluginError::config(format!(
+                "quality_lost = {} must not exceed quality_good = {}",
+                self.quality_lost, self.quality_good
+            )));
+        }
+        if self.fine_points == 0 || self.new_point_cell_px == 0 || self.init_min_trails < 8 {
+            return Err(PluginError::config(
+                "fine_points and new_point_cell_px must be at least 1, init_min_trails at least 8",
+            ));
+        }
+        if !self.deterministic {
+            return Err(PluginError::config(
+                "deterministic = false (mapping on its own thread) is not built yet; mapping runs in step with tracking",
+            ));
+        }
+        Ok(())
+    }
+}

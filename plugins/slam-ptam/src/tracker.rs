@@ -1,0 +1,317 @@
+//! The tracker: a motion-model prior, map points projected and found by patch search in
+//! a coarse stage (few points, coarse levels, wide radius) then a fine stage (many points,
+//! small radius), the pose by robust Gauss–Newton after each; tracking quality from the
+//! share of points found; relocalisation by small blurry images when lost.
+use remar_core::{
+    nalgebra::{Isometry3, Point2, Point3, UnitQuaternion, Vector3, Vector6},
+    Camera,
+};
+
+use crate::{
+    frame::TrackingFrame,
+    lie,
+    map::{Map, Measurement},
+    options::Options,
+    pose::{self, Match},
+    search::{self, from_level, to_level, Source, Template},
+};
+
+/// What one tracking attempt found.
+pub struct Tracked {
+    pub camera_from_world: Isometry3<f64>,
+    /// Share of the fine stage's searched points found and kept as inliers.
+    pub quality: f64,
+    /// Points found (inliers), with where.
+    pub found: Vec<(usize, Measurement)>,
+    /// Points searched for and missed or rejected.
+    pub missed: Vec<usize>,
+    pub timings_ms: [f64; 3],
+}
+
+struct Candidate {
+    point: usize,
+    predicted: Point2<f64>,
+    level: usize,
+    template: Template,
+}
+
+fn candidates(
+    map: &Map,
+    camera: &Camera,
+    frame: &TrackingFrame,
+    camera_from_world: &Isometry3<f64>,
+    only: Option<&[usize]>,
+) -> Vec<Candidate> {
+    let margin = search::PATCH as f64;
+    let all: Vec<usize>;
+    let list: &[usize] = match only {
+        Some(list) => list,
+        None => {
+            all = (0..map.points.len()).collect();
+            &all
+        }
+    };
+    list.iter()
+        .filter_map(|&i| {
+            let p = &map.points[i];
+            if p.bad {
+                return None;
+            }
+            let in_camera = camera_from_world * Point3::from(p.position);
+            let predicted = camera.project(&in_camera.coords)?;
+            let inside = predicted.x >= margin
+                && predicted.y >= margin
+                && predicted.x < f64::from(camera.width) - margin
+                && predicted.y < f64::from(camera.height) - margin;
+            if !inside {
+                return None;
+            }
+            let kf = &map.keyframes[p.source];
+            let source = Source {
+                image: &kf.frame.level(p.source_level).image,
+                level: p.source_level,
+                pixel: p.source_pixel,
+                camera_from_world: &kf.camera_from_world,
+            };
+            let warp = search::warp(camera, &source, &p.position, camera_from_world)?;
+            let level = warp.search_level.min(frame.levels.len() - 1);
+            let template = Template::new(&source, &warp)?;
+            Some(Candidate {
+                point: i,
+                predicted,
+                level,
+                template,
+            })
+        })
+        .collect()
+}
+
+/// An even choice of at most `n` of `items`, keeping their order.
+fn choose<T>(items: Vec<T>, n: usize) -> Vec<T> {
+    if items.len() <= n {
+        return items;
+    }
+    let step = items.len() as f64 / n as f64;
+    let wanted: std::collections::BTreeSet<usize> =
+        (0..n).map(|k| (k as f64 * step) as usize).collect();
+    items
+        .into_iter()
+        .enumerate()
+        .filter(|(i, _)| wanted.contains(i))
+        .map(|(_, c)| c)
+        .collect()
+}
+
+fn search_all(
+    candidates: &[Candidate],
+    frame: &TrackingFrame,
+    radius_px: f64,
+    options: &Options,
+) -> Vec<(usize, Measurement)> {
+    let max = (options.max_zmssd_per_sample * (search::PATCH * search::PATCH) as f64) as f32;
+    candidates
+        .iter()
+        .filter_map(|c| {
+            let radius = (radius_px / f64::from(1u32 << c.level)).max(2.0);
+            let (found, _) = c.template.find(
+                frame.level(c.level),
+                to_level(c.predicted, c.level),
+                radius,
+                max,
+            )?;
+            Some((
+                c.point,
+                Measurement {
+                    pixel: from_level(found, c.level),
+                    level: c.level,
+                },
+            ))
+        })
+        .collect()
+}
+
+fn matches(map: &Map, found: &[(usize, Measurement)]) -> Vec<Match> {
+    found
+        .iter()
+        .map(|(p, m)| Match {
+            point: map.points[*p].position,
+            pixel: m.pixel,
+            sigma: f64::from(1u32 << m.level),
+        })
+        .collect()
+}
+
+/// Tracks `frame` against the map from the prior pose; `radius_scale` widens the searches
+/// (relocalisation).
+pub fn track(
+    map: &Map,
+    camera: &Camera,
+    frame: &TrackingFrame,
+    prior: Isometry3<f64>,
+    radius_scale: f64,
+    options: &Options,
+) -> Option<Tracked> {
+    let mut timings = [0.0; 3];
+    let clock = std::time::Instant::now();
+    let mut pose_estimate = prior;
+    // Coarse stage.
+    let coarse: Vec<Candidate> = candidates(map, camera, frame, &pose_estimate, None)
+        .into_iter()
+        .filter(|c| c.level >= 2)
+        .collect();
+    let coarse = choose(coarse, options.coarse_points);
+    let coarse_found = search_all(
+        &coarse,
+        frame,
+        options.coarse_radius_px * radius_scale,
+        options,
+    );
+    if coarse_found.len() >= 10 {
+        let (refined, _) = pose::refine(camera, pose_estimate, &matches(map, &coarse_found), 10);
+        pose_estimate = refined;
+    }
+    timings[0] = clock.elapsed().as_secs_f64() * 1e3;
+    // Fine stage.
+    let clock = std::time::Instant::now();
+    let fine = choose(
+        candidates(map, camera, frame, &pose_estimate, None),
+        options.fine_points,
+    );
+    let attempted: Vec<usize> = fine.iter().map(|c| c.point).collect();
+    let found = search_all(&fine, frame, options.fine_radius_px * radius_scale, options);
+    timings[1] = clock.elapsed().as_secs_f64() * 1e3;
+    let clock = std::time::Instant::now();
+    if found.len() < 10 {
+        return None;
+    }
+    let (refined, inliers) = pose::refine(camera, pose_estimate, &matches(map, &found), 10);
+    timings[2] = clock.elapsed().as_secs_f64() * 1e3;
+    let kept: Vec<(usize, Measurement)> = found
+        .iter()
+        .zip(&inliers)
+        .filter(|(_, &ok)| ok)
+        .map(|(f, _)| *f)
+        .collect();
+    let kept_set: std::collections::HashSet<usize> = kept.iter().map(|(p, _)| *p).collect();
+    let missed = attempted
+        .iter()
+        .copied()
+        .filter(|p| !kept_set.contains(p))
+        .collect();
+    Some(Tracked {
+        camera_from_world: refined,
+        quality: kept.len() as f64 / attempted.len().max(1) as f64,
+        found: kept,
+        missed,
+        timings_ms: timings,
+    })
+}
+
+/// Relocalisation prior (PTAM): the keyframe whose small blurry image is closest, and the
+/// rotation that explains the image motion between the two small images.
+pub fn relocalisation_prior(
+    map: &Map,
+    camera: &Camera,
+    frame: &TrackingFrame,
+    options: &Options,
+) -> Option<Isometry3<f64>> {
+    let (best, difference) = map
+        .keyframes
+        .iter()
+        .enumerate()
+        .filter(|(_, kf)| kf.frame.sbi.len() == frame.sbi.len())
+        .map(|(k, kf)| {
+            let ssd: f32 = kf
+                .frame
+                .sbi
+                .iter()
+                .zip(&frame.sbi)
+                .map(|(a, b)| (a - b).powi(2))
+                .sum();
+            (k, f64::from(ssd) / frame.sbi.len().max(1) as f64)
+        })
+        .min_by(|a, b| a.1.total_cmp(&b.1))?;
+    if difference > options.relocalise_max_sbi_difference {
+        return None;
+    }
+    let kf = &map.keyframes[best];
+    let (dx, dy, angle) = align_sbi(&kf.frame.sbi, &frame.sbi, frame.sbi_size);
+    // From small-image pixels to radians of camera rotation.
+    let (fx, fy, _, _) = camera.intrinsics();
+    let scale = f64::from(camera.width) / f64::from(frame.sbi_size.0.max(1));
+    let rotation = UnitQuaternion::from_scaled_axis(Vector3::new(
+        -(dy * scale / fy).atan(),
+        (dx * scale / fx).atan(),
+        angle,
+    ));
+    Some(Isometry3::from_parts(Default::default(), rotation) * kf.camera_from_world)
+}
+
+/// 2D rigid alignment (x, y shift and rotation about the centre) of `moving` onto
+/// `reference` by Gauss–Newton on the intensity difference: `moving(R p + t) ≈ reference(p)`.
+fn align_sbi(reference: &[f32], moving: &[f32], size: (u32, u32)) -> (f64, f64, f64) {
+    let (w, h) = (size.0 as usize, size.1 as usize);
+    let at = |img: &[f32], x: f64, y: f64| -> Option<f64> {
+        if x < 0.0 || y < 0.0 || x > (w - 1) as f64 || y > (h - 1) as f64 {
+            return None;
+        }
+        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+        let v = |xx: usize, yy: usize| f64::from(img[yy * w + xx]);
+        Some(
+            (v(x0, y0) * (1.0 - fx) + v(x1, y0) * fx) * (1.0 - fy)
+                + (v(x0, y1) * (1.0 - fx) + v(x1, y1) * fx) * fy,
+        )
+    };
+    let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+    let mut params = Vector3::<f64>::zeros();
+    for _ in 0..20 {
+        let (c, s) = (params.z.cos(), params.z.sin());
+        let mut hessian = remar_core::nalgebra::Matrix3::<f64>::zeros();
+        let mut b = Vector3::<f64>::zeros();
+        for y in 1..h - 1 {
+            for x in 1..w - 1 {
+                let (px, py) = (x as f64 - cx, y as f64 - cy);
+                let (mx, my) = (
+                    c * px - s * py + cx + params.x,
+                    s * px + c * py + cy + params.y,
+                );
+                let (Some(value), Some(l), Some(r), Some(u), Some(d)) = (
+                    at(moving, mx, my),
+                    at(moving, mx - 1.0, my),
+                    at(moving, mx + 1.0, my),
+                    at(moving, mx, my - 1.0),
+                    at(moving, mx, my + 1.0),
+                ) else {
+                    continue;
+                };
+                let (gx, gy) = (0.5 * (r - l), 0.5 * (d - u));
+                let j = Vector3::new(gx, gy, gx * (-s * px - c * py) + gy * (c * px - s * py));
+                let residual = value - f64::from(reference[y * w + x]);
+                hessian += j * j.transpose();
+                b += j * residual;
+            }
+        }
+        let Some(step) = hessian.try_inverse().map(|inv| inv * b) else {
+            break;
+        };
+        params -= step;
+        if step.norm() < 1e-3 {
+            break;
+        }
+    }
+    (params.x, params.y, params.z)
+}
+
+/// PTAM's motion model: the last inter-frame motion, averaged with the previous velocity
+/// and decayed.
+pub fn update_velocity(
+    velocity: &Vector6<f64>,
+    previous: &Isometry3<f64>,
+    current: &Isometry3<f64>,
+    decay: f64,
+) -> Vector6<f64> {
+    let motion = lie::log(&(current * previous.inverse()));
+    (motion * 0.5 + velocity * 0.5) * decay
+}

@@ -1,0 +1,164 @@
+//! The `ptam` SLAM plugin on the synthetic default and the real sequences, run in-process.
+//! (One plugin crate per test binary: see oracle.rs.)
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+mod support;
+
+use std::path::PathBuf;
+
+use remar::{
+    config::{self, Source},
+    loader::{LoadedPlugin, Registry},
+    pipeline::{self, RunOptions},
+};
+use remar_core::{
+    abi::slam_module,
+    map::Frame,
+    roles::{Plugin, SlamBackend, SlamCommand},
+    synthetic::{SyntheticOptions, SyntheticSequence},
+};
+use remar_plugin_slam_ptam::{Ptam, PtamOptions};
+
+fn run(config_text: &str) -> remar::report::Report {
+    let mut registry = Registry::default();
+    registry.add(LoadedPlugin::from_module(slam_module::<Ptam>(), None));
+    let config = config::resolve(
+        &Source {
+            text: format!("{config_text}\n[pipeline]\nslam = \"ptam\"\n"),
+            origin: "test".into(),
+            base_dir: PathBuf::new(),
+        },
+        &[],
+        &registry,
+    )
+    .unwrap();
+    let out = tempfile::tempdir().unwrap();
+    pipeline::run(
+        &config,
+        &registry,
+        &RunOptions {
+            output_dir: out.path().to_path_buf(),
+            quiet: true,
+        },
+    )
+    .unwrap()
+    .report
+}
+
+#[test]
+fn synthetic_default_initialises_early_tracks_every_later_frame_and_meets_the_ate_target() {
+    let report = run("[dataset]\nkind = \"synthetic\"");
+    assert!(report.errors.is_empty(), "{:?}", report.errors);
+    let slam = report.slam.unwrap();
+    let initialised = slam.initialised_at_frame.expect("initialised") as usize;
+    assert!(initialised <= 30, "initialised at frame {initialised}");
+    assert_eq!(
+        slam.frames_tracked,
+        300 - initialised,
+        "every frame after initialisation is tracked"
+    );
+    assert!(slam.points >= 2000, "{} points", slam.points);
+    let trajectory = report.trajectory.unwrap();
+    assert!(
+        trajectory.ate_rmse_m <= 0.005,
+        "ATE {} m",
+        trajectory.ate_rmse_m
+    );
+    assert!(
+        trajectory.rot_rmse_deg <= 0.5,
+        "rotation RMSE {}°",
+        trajectory.rot_rmse_deg
+    );
+}
+
+/// The plugin driven directly over a short synthetic sequence: the snapshot as JSON.
+fn map_of_short_run() -> String {
+    let sequence = SyntheticSequence::new(SyntheticOptions {
+        frames: 60,
+        ..Default::default()
+    })
+    .unwrap();
+    let mut ptam = Ptam::new(PtamOptions::default()).unwrap();
+    ptam.start(&sequence.camera).unwrap();
+    for index in 0..60 {
+        let mut frame: Frame = sequence.render(index);
+        // A SLAM system under test gets neither ground truth nor depth.
+        frame.ground_truth = None.into();
+        frame.depth = None.into();
+        ptam.track(&frame).unwrap();
+    }
+    ptam.command(SlamCommand::Finish).unwrap();
+    let map = ptam.snapshot().unwrap();
+    assert!(map.points.len() > 300, "{} points", map.points.len());
+    let keyframes: Vec<_> = map
+        .keyframes
+        .iter()
+        .map(|k| (k.id, k.world_from_camera))
+        .collect();
+    let points: Vec<_> = map
+        .points
+        .iter()
+        .map(|p| {
+            (
+                p.id,
+                p.position,
+                p.inliers,
+                p.outliers,
+                p.observations
+                    .iter()
+                    .map(|o| (o.keyframe_id, o.pixel))
+                    .collect::<Vec<_>>(),
+            )
+        })
+        .collect();
+    format!("{keyframes:?}\n{points:?}")
+}
+
+#[test]
+fn deterministic_mode_repeats_the_map_exactly() {
+    assert_eq!(map_of_short_run(), map_of_short_run());
+}
+
+#[test]
+fn a_camera_that_stands_still_never_initialises() {
+    let euroc = support::shared_dataset("euroc_v101_start");
+    let report = run(&format!("[dataset]\nkind = \"euroc\"\npath = {euroc:?}"));
+    let slam = report.slam.unwrap();
+    assert_eq!(slam.keyframes, 0);
+    assert_eq!(slam.points, 0);
+    assert_eq!(slam.frames_tracked, 0);
+    assert!(
+        report
+            .errors
+            .iter()
+            .any(|e| e.message.contains("ptam could not initialise")),
+        "{:?}",
+        report.errors
+    );
+}
+
+#[test]
+fn bad_options_name_the_key() {
+    let error = Ptam::new(PtamOptions {
+        quality_lost: 0.5,
+        quality_good: 0.3,
+        ..Default::default()
+    })
+    .err()
+    .unwrap();
+    assert!(
+        error.message().contains("quality_lost = 0.5"),
+        "{}",
+        error.message()
+    );
+    let error = Ptam::new(PtamOptions {
+        init_baseline: f64::NAN,
+        ..Default::default()
+    })
+    .err()
+    .unwrap();
+    assert!(
+        error.message().contains("init_baseline"),
+        "{}",
+        error.message()
+    );
+}
