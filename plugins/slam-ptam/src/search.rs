@@ -159,46 +159,66 @@ impl Template {
         self.refine(&level.image, start, max_zmssd)
     }
 
-    /// Gauss–Newton on the translation (forward additive, brightness offset removed).
+    /// Gauss–Newton on the translation, inverse compositional (Baker & Matthews): the
+    /// template's own gradients give a fixed Hessian, so each step samples the image once.
     pub fn refine(
         &self,
         image: &GrayImage,
         start: Point2<f64>,
         max_zmssd: f32,
     ) -> Option<(Point2<f64>, f32)> {
+        let at = |i: i64, j: i64| -> f64 {
+            let (i, j) = (
+                i.clamp(0, PATCH as i64 - 1) as usize,
+                j.clamp(0, PATCH as i64 - 1) as usize,
+            );
+            f64::from(self.values[j * PATCH + i])
+        };
+        let mut gradients = [Vector2::zeros(); SAMPLES];
+        let mut hessian = Matrix2::zeros();
+        for j in 0..PATCH as i64 {
+            for i in 0..PATCH as i64 {
+                // One-sided at the border of the patch, central inside.
+                let gx = (at(i + 1, j) - at(i - 1, j))
+                    / if i == 0 || i == PATCH as i64 - 1 {
+                        1.0
+                    } else {
+                        2.0
+                    };
+                let gy = (at(i, j + 1) - at(i, j - 1))
+                    / if j == 0 || j == PATCH as i64 - 1 {
+                        1.0
+                    } else {
+                        2.0
+                    };
+                let g = Vector2::new(gx, gy);
+                gradients[j as usize * PATCH + i as usize] = g;
+                hessian += g * g.transpose();
+            }
+        }
+        let inverse = hessian.try_inverse()?;
         let mut p = start;
         let mut score = f32::INFINITY;
         for _ in 0..8 {
             let mut values = [0f64; SAMPLES];
-            let mut gradients = [(0f64, 0f64); SAMPLES];
             for j in 0..PATCH {
                 for i in 0..PATCH {
-                    let (x, y) = (p.x - HALF + i as f64, p.y - HALF + j as f64);
-                    let k = j * PATCH + i;
-                    values[k] = image.bilinear(x, y)?;
-                    gradients[k] = (
-                        0.5 * (image.bilinear(x + 1.0, y)? - image.bilinear(x - 1.0, y)?),
-                        0.5 * (image.bilinear(x, y + 1.0)? - image.bilinear(x, y - 1.0)?),
-                    );
+                    values[j * PATCH + i] =
+                        image.bilinear(p.x - HALF + i as f64, p.y - HALF + j as f64)?;
                 }
             }
             let mean = values.iter().sum::<f64>() / SAMPLES as f64;
-            let (gx_mean, gy_mean) = gradients
-                .iter()
-                .fold((0.0, 0.0), |(a, b), (gx, gy)| (a + gx, b + gy));
-            let (gx_mean, gy_mean) = (gx_mean / SAMPLES as f64, gy_mean / SAMPLES as f64);
-            let mut h = Matrix2::zeros();
             let mut b = Vector2::zeros();
             let mut sum = 0.0;
             for k in 0..SAMPLES {
                 let residual = values[k] - mean - f64::from(self.values[k]);
                 sum += residual * residual;
-                let g = Vector2::new(gradients[k].0 - gx_mean, gradients[k].1 - gy_mean);
-                h += g * g.transpose();
-                b += g * residual;
+                b += gradients[k] * residual;
             }
             score = sum as f32;
-            let step = h.try_inverse()? * b;
+            // The template shifted by Δ matches the image at p; composing with the inverse
+            // warp moves the image point by −Δ.
+            let step = inverse * b;
             p -= step;
             if (p - start).norm() > 2.0 {
                 return None;

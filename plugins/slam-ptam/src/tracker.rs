@@ -32,7 +32,7 @@ struct Candidate {
     point: usize,
     predicted: Point2<f64>,
     level: usize,
-    template: Template,
+    warp: search::Warp,
 }
 
 fn candidates(
@@ -75,12 +75,11 @@ fn candidates(
             };
             let warp = search::warp(camera, &source, &p.position, camera_from_world)?;
             let level = warp.search_level.min(frame.levels.len() - 1);
-            let template = Template::new(&source, &warp)?;
             Some(Candidate {
                 point: i,
                 predicted,
                 level,
-                template,
+                warp,
             })
         })
         .collect()
@@ -102,7 +101,9 @@ fn choose<T>(items: Vec<T>, n: usize) -> Vec<T> {
         .collect()
 }
 
+/// Searches for the chosen candidates; templates are made for these only.
 fn search_all(
+    map: &Map,
     candidates: &[Candidate],
     frame: &TrackingFrame,
     radius_px: f64,
@@ -112,8 +113,17 @@ fn search_all(
     candidates
         .iter()
         .filter_map(|c| {
+            let p = &map.points[c.point];
+            let kf = &map.keyframes[p.source];
+            let source = Source {
+                image: &kf.frame.level(p.source_level).image,
+                level: p.source_level,
+                pixel: p.source_pixel,
+                camera_from_world: &kf.camera_from_world,
+            };
+            let template = Template::new(&source, &c.warp)?;
             let radius = (radius_px / f64::from(1u32 << c.level)).max(2.0);
-            let (found, _) = c.template.find(
+            let (found, _) = template.find(
                 frame.level(c.level),
                 to_level(c.predicted, c.level),
                 radius,
@@ -161,6 +171,7 @@ pub fn track(
         .collect();
     let coarse = choose(coarse, options.coarse_points);
     let coarse_found = search_all(
+        map,
         &coarse,
         frame,
         options.coarse_radius_px * radius_scale,
@@ -178,7 +189,13 @@ pub fn track(
         options.fine_points,
     );
     let attempted: Vec<usize> = fine.iter().map(|c| c.point).collect();
-    let found = search_all(&fine, frame, options.fine_radius_px * radius_scale, options);
+    let found = search_all(
+        map,
+        &fine,
+        frame,
+        options.fine_radius_px * radius_scale,
+        options,
+    );
     timings[1] = clock.elapsed().as_secs_f64() * 1e3;
     let clock = std::time::Instant::now();
     if found.len() < 10 {

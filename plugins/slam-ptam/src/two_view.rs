@@ -220,7 +220,12 @@ fn score_motion(
 }
 
 /// A motion, the points it triangulates in front of both cameras, and their parallax.
-type ScoredMotion = (Matrix3<f64>, Vector3<f64>, Vec<(usize, Point3<f64>)>, Vec<f64>);
+type ScoredMotion = (
+    Matrix3<f64>,
+    Vector3<f64>,
+    Vec<(usize, Point3<f64>)>,
+    Vec<f64>,
+);
 
 fn sample_distinct(rng: &mut Pcg32, n: usize, k: usize) -> Vec<usize> {
     let mut chosen: Vec<usize> = Vec::with_capacity(k);
