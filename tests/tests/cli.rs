@@ -220,12 +220,12 @@ fn unknown_plugin_lists_the_ids_found_and_the_folders_searched() {
         "run",
         "--quiet",
         "--set",
-        "pipeline.slam=ptam",
+        "pipeline.slam=no-such-slam",
     ]);
     let message = text(&output);
     assert_eq!(output.status.code(), Some(2));
     assert!(
-        message.contains("no slam plugin `ptam`; slam plugins found: faulty"),
+        message.contains("no slam plugin `no-such-slam`; slam plugins found: faulty"),
         "{message}"
     );
     assert!(message.contains(dir.path().to_str().unwrap()), "{message}");

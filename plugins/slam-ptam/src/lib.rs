@@ -141,7 +141,7 @@ impl Ptam {
             .initialiser
             .track(camera, &tracking, &self.options, attempt);
         let Step::Ready(ready) = step else {
-            tracing_like(&format!(
+            verbose(&format!(
                 "ptam: frame {}: {}",
                 frame.index,
                 self.initialiser
@@ -217,7 +217,7 @@ impl Ptam {
         mapper::bundle_adjust(&mut self.map, camera, None, self.options.ba_iterations * 2);
         mapper::add_new_points(&mut self.map, camera, 1, &self.options);
         mapper::bundle_adjust(&mut self.map, camera, None, self.options.ba_iterations);
-        tracing_like(&format!(
+        verbose(&format!(
             "ptam: {}",
             self.initialiser.last_attempt.as_deref().unwrap_or("")
         ));
@@ -303,7 +303,7 @@ impl Ptam {
         }
         let retired = mapper::retire_missed_points(&mut self.map, &self.options);
         self.last_keyframe_frame = frame.index;
-        tracing_like(&format!(
+        verbose(&format!(
             "ptam: keyframe {} at frame {}: {} new points, {} good, {retired} retired, local BA {:.0} ms, global BA {:.0} ms",
             self.map.keyframes.len(),
             frame.index,
@@ -316,7 +316,7 @@ impl Ptam {
 }
 
 /// Progress messages go to stderr only when asked for (`REMAR_PTAM_VERBOSE=1`).
-fn tracing_like(message: &str) {
+fn verbose(message: &str) {
     if std::env::var_os("REMAR_PTAM_VERBOSE").is_some() {
         eprintln!("{message}");
     }
@@ -375,7 +375,7 @@ impl SlamBackend for Ptam {
         );
         let Some(tracked) = tracked.filter(|t| t.quality >= self.options.quality_lost) else {
             if !lost {
-                tracing_like(&format!("ptam: lost at frame {}", frame.index));
+                verbose(&format!("ptam: lost at frame {}", frame.index));
             }
             self.state = TrackingState::Lost;
             self.velocity = Vector6::zeros();

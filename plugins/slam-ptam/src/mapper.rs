@@ -11,7 +11,7 @@ use remar_core::{
         triangulate,
     },
     image::GrayImage,
-    nalgebra::{Isometry3, Point2, Point3, Vector3},
+    nalgebra::{Isometry3, Point2, Point3},
     Camera,
 };
 
@@ -360,8 +360,4 @@ pub fn local_window(map: &Map, keyframe: usize, neighbours: usize) -> Vec<usize>
         window.push(keyframe);
     }
     window
-}
-
-pub fn centre_distance(a: &Isometry3<f64>, b: &Vector3<f64>) -> f64 {
-    (a.inverse().translation.vector - b).norm()
 }
