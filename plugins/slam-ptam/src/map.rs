@@ -103,6 +103,18 @@ impl Map {
         order.into_iter().map(|(_, k)| k).collect()
     }
 
+    /// Where a point's patch comes from: its source keyframe's level image and pixel.
+    pub fn source_of(&self, point: usize) -> crate::search::Source<'_> {
+        let p = &self.points[point];
+        let kf = &self.keyframes[p.source];
+        crate::search::Source {
+            image: &kf.frame.level(p.source_level).image,
+            level: p.source_level,
+            pixel: p.source_pixel,
+            camera_from_world: &kf.camera_from_world,
+        }
+    }
+
     /// Marks a point bad and forgets its measurements.
     pub fn retire(&mut self, point: usize) {
         if self.points[point].bad {

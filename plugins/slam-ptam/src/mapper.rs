@@ -19,7 +19,7 @@ use crate::{
     bundle::{self, Problem},
     map::{Map, Measurement, PointData},
     options::Options,
-    search::{self, from_level, to_level, Source, Template},
+    search::{self, from_level, to_level, Template},
 };
 
 /// Smaller eigenvalue of the structure tensor over the 8×8 window at (x, y), per pixel.
@@ -57,13 +57,7 @@ pub fn find_in_keyframe(
     let p = &map.points[point];
     let kf = &map.keyframes[keyframe];
     let pixel = camera.project(&(kf.camera_from_world * Point3::from(p.position)).coords)?;
-    let source_kf = &map.keyframes[p.source];
-    let source = Source {
-        image: &source_kf.frame.level(p.source_level).image,
-        level: p.source_level,
-        pixel: p.source_pixel,
-        camera_from_world: &source_kf.camera_from_world,
-    };
+    let source = map.source_of(point);
     let warp = search::warp(camera, &source, &p.position, &kf.camera_from_world)?;
     let template = Template::new(&source, &warp)?;
     let level = warp.search_level;

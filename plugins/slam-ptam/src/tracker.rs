@@ -13,7 +13,7 @@ use crate::{
     map::{Map, Measurement},
     options::Options,
     pose::{self, Match},
-    search::{self, from_level, to_level, Source, Template},
+    search::{self, from_level, to_level, Template},
 };
 
 /// What one tracking attempt found.
@@ -66,13 +66,7 @@ fn candidates(
             if !inside {
                 return None;
             }
-            let kf = &map.keyframes[p.source];
-            let source = Source {
-                image: &kf.frame.level(p.source_level).image,
-                level: p.source_level,
-                pixel: p.source_pixel,
-                camera_from_world: &kf.camera_from_world,
-            };
+            let source = map.source_of(i);
             let warp = search::warp(camera, &source, &p.position, camera_from_world)?;
             let level = warp.search_level.min(frame.levels.len() - 1);
             Some(Candidate {
@@ -113,14 +107,7 @@ fn search_all(
     candidates
         .iter()
         .filter_map(|c| {
-            let p = &map.points[c.point];
-            let kf = &map.keyframes[p.source];
-            let source = Source {
-                image: &kf.frame.level(p.source_level).image,
-                level: p.source_level,
-                pixel: p.source_pixel,
-                camera_from_world: &kf.camera_from_world,
-            };
+            let source = map.source_of(c.point);
             let template = Template::new(&source, &c.warp)?;
             let radius = (radius_px / f64::from(1u32 << c.level)).max(2.0);
             let (found, _) = template.find(
