@@ -116,6 +116,59 @@ fn sample_bilinear(texture: &RgbImage, u: f64, v: f64) -> [f64; 3] {
     out
 }
 
+/// One clipped, projected triangle: per corner the screen position, 1/z, u/z and v/z.
+type Projected = [[f64; 5]; 3];
+
+/// Clips each triangle against the near plane and projects it; the fan pieces of a clipped
+/// triangle keep the index of the triangle they came from.
+fn project_triangles(
+    in_camera: &[Vector3<f64>],
+    triangles: impl Iterator<Item = ([u32; 3], [[f64; 2]; 3])>,
+    camera: &Pinhole,
+) -> Vec<(Projected, u32)> {
+    let mut prepared = Vec::new();
+    for (index, (vertices, uvs)) in triangles.enumerate() {
+        let corners: Vec<ClipVertex> = (0..3)
+            .map(|i| ClipVertex {
+                position: in_camera[vertices[i] as usize],
+                uv: uvs[i],
+            })
+            .collect();
+        if corners.iter().all(|c| c.position.z < NEAR) {
+            continue;
+        }
+        let polygon = if corners.iter().all(|c| c.position.z >= NEAR) {
+            corners
+        } else {
+            clip_near(&corners)
+        };
+        if polygon.len() < 3 {
+            continue;
+        }
+        let projected: Vec<[f64; 5]> = polygon
+            .iter()
+            .map(|c| {
+                let iz = 1.0 / c.position.z;
+                [
+                    camera.fx * c.position.x * iz + camera.cx,
+                    camera.fy * c.position.y * iz + camera.cy,
+                    iz,
+                    c.uv[0] * iz,
+                    c.uv[1] * iz,
+                ]
+            })
+            .collect();
+        for k in 1..projected.len() - 1 {
+            prepared.push(([projected[0], projected[k], projected[k + 1]], index as u32));
+        }
+    }
+    prepared
+}
+
+/// Rows per band of the parallel rasterisation; each band owns its rows, so the result does
+/// not depend on the thread count.
+const BAND: usize = 16;
+
 /// Renders colour and depth (along the optical axis, metres; 0 where empty) of the scene
 /// seen from `camera_from_world`; pixels nothing covers get `background`.
 pub fn render(
@@ -132,95 +185,95 @@ pub fn render(
         .iter()
         .map(|v| (camera_from_world * Point3::from(*v)).coords)
         .collect();
-    // Clip and project every triangle once, then rasterise horizontal bands in parallel;
-    // each band owns its rows, so the result does not depend on the thread count.
-    let mut prepared: Vec<([[f64; 5]; 3], u16, f64)> = Vec::new();
-    for triangle in &scene.triangles {
-        let corners: Vec<ClipVertex> = (0..3)
-            .map(|i| ClipVertex {
-                position: in_camera[triangle.vertices[i] as usize],
-                uv: triangle.uvs[i],
-            })
-            .collect();
-        if corners.iter().all(|c| c.position.z < NEAR) {
-            continue;
-        }
-        let polygon = if corners.iter().all(|c| c.position.z >= NEAR) {
-            corners
-        } else {
-            clip_near(&corners)
-        };
-        if polygon.len() < 3 {
-            continue;
-        }
-        // Screen position, 1/z, u/z, v/z for each polygon corner.
-        let projected: Vec<[f64; 5]> = polygon
-            .iter()
-            .map(|c| {
-                let iz = 1.0 / c.position.z;
-                [
-                    camera.fx * c.position.x * iz + camera.cx,
-                    camera.fy * c.position.y * iz + camera.cy,
-                    iz,
-                    c.uv[0] * iz,
-                    c.uv[1] * iz,
-                ]
-            })
-            .collect();
-        for k in 1..projected.len() - 1 {
-            prepared.push((
-                [projected[0], projected[k], projected[k + 1]],
-                triangle.texture,
-                triangle.shade,
-            ));
-        }
-    }
-    const BAND: usize = 16;
+    let prepared = project_triangles(
+        &in_camera,
+        scene.triangles.iter().map(|t| (t.vertices, t.uvs)),
+        camera,
+    );
     colour
         .par_chunks_mut(BAND * w)
         .zip(inverse_depth.par_chunks_mut(BAND * w))
         .enumerate()
         .for_each(|(band, (colour, inverse_depth))| {
             let rows = (band * BAND, (band * BAND + colour.len() / w).min(h));
-            for (v, texture, shade) in &prepared {
-                draw_triangle(
-                    [&v[0], &v[1], &v[2]],
-                    &scene.textures[*texture as usize],
-                    *shade,
-                    (w, rows),
-                    colour,
-                    inverse_depth,
-                );
+            for (v, index) in &prepared {
+                let triangle = &scene.triangles[*index as usize];
+                let texture = &scene.textures[triangle.texture as usize];
+                scan_triangle(v, (w, rows), inverse_depth, |pixel, iz, b| {
+                    let u = (b[0] * v[0][3] + b[1] * v[1][3] + b[2] * v[2][3]) / iz;
+                    let t = (b[0] * v[0][4] + b[1] * v[1][4] + b[2] * v[2][4]) / iz;
+                    let sample = sample_bilinear(texture, u, t);
+                    colour[pixel] = sample.map(|c| c * triangle.shade);
+                });
             }
         });
     let mut image = RgbImage::filled(camera.width, camera.height, background);
     let mut depth = DepthImage::filled(camera.width, camera.height, 0.0);
     for (i, (c, iz)) in colour.iter().zip(&inverse_depth).enumerate() {
         if *iz > 0.0 {
-            image.data_mut()[i] = [
-                c[0].round().clamp(0.0, 255.0) as u8,
-                c[1].round().clamp(0.0, 255.0) as u8,
-                c[2].round().clamp(0.0, 255.0) as u8,
-            ];
+            image.data_mut()[i] = c.map(|v| v.round().clamp(0.0, 255.0) as u8);
             depth.data_mut()[i] = (1.0 / iz) as f32;
         }
     }
     (image, depth)
 }
 
-/// Rasterises one triangle into the rows `first..end` that `colour` and `inverse_depth` hold.
-fn draw_triangle(
-    v: [&[f64; 5]; 3],
-    texture: &RgbImage,
-    shade: f64,
+/// Marks pixels no triangle covers in [`render_depth_and_ids`].
+pub const NO_TRIANGLE: u32 = u32::MAX;
+
+/// Depth along the optical axis (0 where empty) and, per pixel, the index of the nearest
+/// triangle ([`NO_TRIANGLE`] where empty): what a view sees of a plain mesh.
+pub fn render_depth_and_ids(
+    positions: &[[f32; 3]],
+    triangles: &[[u32; 3]],
+    camera: &Pinhole,
+    camera_from_world: &Isometry3<f64>,
+) -> (DepthImage, Vec<u32>) {
+    let (w, h) = (camera.width as usize, camera.height as usize);
+    let mut ids = vec![NO_TRIANGLE; w * h];
+    let mut inverse_depth = vec![0.0f64; w * h];
+    let in_camera: Vec<Vector3<f64>> = positions
+        .iter()
+        .map(|v| (camera_from_world * Point3::from(v.map(f64::from))).coords)
+        .collect();
+    let prepared = project_triangles(
+        &in_camera,
+        triangles.iter().map(|t| (*t, [[0.0; 2]; 3])),
+        camera,
+    );
+    ids.par_chunks_mut(BAND * w)
+        .zip(inverse_depth.par_chunks_mut(BAND * w))
+        .enumerate()
+        .for_each(|(band, (ids, inverse_depth))| {
+            let rows = (band * BAND, (band * BAND + ids.len() / w).min(h));
+            for (v, index) in &prepared {
+                scan_triangle(v, (w, rows), inverse_depth, |pixel, _, _| {
+                    ids[pixel] = *index
+                });
+            }
+        });
+    let depth = inverse_depth
+        .iter()
+        .map(|iz| if *iz > 0.0 { (1.0 / iz) as f32 } else { 0.0 })
+        .collect();
+    let depth = DepthImage::from_vec(camera.width, camera.height, depth)
+        .unwrap_or_else(|_| DepthImage::filled(camera.width, camera.height, 0.0));
+    (depth, ids)
+}
+
+/// Visits the pixels of rows `first..end` where the triangle is nearer than `inverse_depth`
+/// holds, updating it; `visit` gets the pixel's index in the band, 1/z and the screen-space
+/// barycentric weights.
+fn scan_triangle(
+    v: &Projected,
     (w, (first, end)): (usize, (usize, usize)),
-    colour: &mut [[f64; 3]],
     inverse_depth: &mut [f64],
+    mut visit: impl FnMut(usize, f64, [f64; 3]),
 ) {
     let edge = |a: &[f64; 5], b: &[f64; 5], x: f64, y: f64| {
         (b[0] - a[0]) * (y - a[1]) - (b[1] - a[1]) * (x - a[0])
     };
-    let area = edge(v[0], v[1], v[2][0], v[2][1]);
+    let area = edge(&v[0], &v[1], v[2][0], v[2][1]);
     if area.abs() < 1e-12 {
         return;
     }
@@ -255,8 +308,8 @@ fn draw_triangle(
     for y in min_y..=max_y {
         for x in min_x..=max_x {
             let (px, py) = (x as f64, y as f64);
-            let w0 = edge(v[1], v[2], px, py) / area;
-            let w1 = edge(v[2], v[0], px, py) / area;
+            let w0 = edge(&v[1], &v[2], px, py) / area;
+            let w1 = edge(&v[2], &v[0], px, py) / area;
             let w2 = 1.0 - w0 - w1;
             // Shared edges: a pixel exactly on one belongs to the triangle with the larger index
             // of the tie, which the depth test resolves; small negative slack closes cracks.
@@ -268,11 +321,8 @@ fn draw_triangle(
             if iz <= inverse_depth[index] {
                 continue;
             }
-            let u = (w0 * v[0][3] + w1 * v[1][3] + w2 * v[2][3]) / iz;
-            let t = (w0 * v[0][4] + w1 * v[1][4] + w2 * v[2][4]) / iz;
-            let sample = sample_bilinear(texture, u, t);
             inverse_depth[index] = iz;
-            colour[index] = [sample[0] * shade, sample[1] * shade, sample[2] * shade];
+            visit(index, iz, [w0, w1, w2]);
         }
     }
 }
@@ -316,6 +366,27 @@ mod tests {
         cx: 19.5,
         cy: 14.5,
     };
+
+    #[test]
+    fn depth_and_ids_name_the_nearer_triangle() {
+        let scene = plane_scene(0.5);
+        let positions: Vec<[f32; 3]> = scene.vertices.iter().map(|v| v.map(|c| c as f32)).collect();
+        let triangles: Vec<[u32; 3]> = scene.triangles.iter().map(|t| t.vertices).collect();
+        let (depth, ids) =
+            render_depth_and_ids(&positions, &triangles, &CAMERA, &Isometry3::identity());
+        assert!(depth.data().iter().all(|d| (*d - 0.5).abs() < 1e-6));
+        // The diagonal from (-1,-1) to (1,1) splits the view: triangle 0 below-right of it.
+        assert_eq!(ids[5 * 40 + 35], 0);
+        assert_eq!(ids[25 * 40 + 5], 1);
+        let (empty, none) = render_depth_and_ids(
+            &positions,
+            &triangles,
+            &CAMERA,
+            &Isometry3::translation(0.0, 0.0, -2.0),
+        );
+        assert!(empty.data().iter().all(|d| *d == 0.0));
+        assert!(none.iter().all(|i| *i == NO_TRIANGLE));
+    }
 
     #[test]
     fn plane_in_front_fills_the_view_with_exact_depth() {

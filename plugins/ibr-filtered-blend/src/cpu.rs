@@ -1,0 +1,324 @@
+//! The CPU executor: rasterises the mesh into the virtual view, then for every pixel picks
+//! the views that see its surface point, chooses each view's filter footprint and blends.
+//! It is the reference every other executor is tested against.
+use rayon::prelude::*;
+use remar_core::{
+    nalgebra::{Isometry3, Point2, Point3, Vector3},
+    roles::RenderedView,
+    synthetic::raster,
+    Camera, DepthImage, GrayImage, PluginError, RgbImage,
+};
+
+use crate::{
+    options::{Footprint, Mode, Options},
+    scene::{pinhole_of, Scene, View},
+    weights::{self, Candidate},
+};
+
+/// Renders the scene seen by `camera` from `world_from_camera`.
+pub fn render(
+    scene: &Scene,
+    options: &Options,
+    camera: &Camera,
+    world_from_camera: &Isometry3<f64>,
+) -> Result<RenderedView, PluginError> {
+    let camera_from_world = world_from_camera.inverse();
+    let pinhole = pinhole_of(camera);
+    let (model_depth, triangle_ids) = raster::render_depth_and_ids(
+        &scene.positions,
+        &scene.triangles,
+        &pinhole,
+        &camera_from_world,
+    );
+    let frame = VirtualView {
+        camera,
+        world_from_camera,
+        centre: Point3::from(world_from_camera.translation.vector),
+        focal: camera.intrinsics().0,
+        depth: &model_depth,
+        triangle_ids: &triangle_ids,
+        edge_lengths: &scene.edge_lengths,
+        options,
+    };
+    let candidates = candidate_views(scene, options, &frame);
+    let (w, h) = (camera.width as usize, camera.height as usize);
+    let mut colour = vec![[0u8; 3]; w * h];
+    let mut coverage = vec![0u8; w * h];
+    let mut depth = vec![0f32; w * h];
+    colour
+        .par_chunks_mut(w)
+        .zip(coverage.par_chunks_mut(w))
+        .zip(depth.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(y, ((colour, coverage), depth))| {
+            let mut seen = Vec::with_capacity(candidates.len());
+            let mut chosen = Vec::with_capacity(options.blended_views());
+            for x in 0..w {
+                let pixel = Point2::new(x as f64, y as f64);
+                let Some(point) = frame.surface_point(&pixel) else {
+                    continue;
+                };
+                if let Some(rgb) = shade(
+                    scene,
+                    options,
+                    &frame,
+                    &point,
+                    &candidates,
+                    &mut seen,
+                    &mut chosen,
+                ) {
+                    colour[x] = rgb;
+                    coverage[x] = 255;
+                    depth[x] = point.depth as f32;
+                }
+            }
+        });
+    let internal = |e: remar_core::image::ImageError| PluginError::internal(e.to_string());
+    Ok(RenderedView {
+        image: RgbImage::from_vec(camera.width, camera.height, colour).map_err(internal)?,
+        coverage: GrayImage::from_vec(camera.width, camera.height, coverage).map_err(internal)?,
+        depth: DepthImage::from_vec(camera.width, camera.height, depth).map_err(internal)?,
+    })
+}
+
+/// The view being rendered and the mesh's depth in it (ideal pinhole).
+struct VirtualView<'a> {
+    camera: &'a Camera,
+    world_from_camera: &'a Isometry3<f64>,
+    centre: Point3<f64>,
+    focal: f64,
+    depth: &'a DepthImage,
+    triangle_ids: &'a [u32],
+    edge_lengths: &'a [f64],
+    options: &'a Options,
+}
+
+/// The surface point a virtual pixel shows.
+struct SurfacePoint {
+    world: Point3<f64>,
+    /// Unit direction of the viewing ray, in the world frame.
+    direction: Vector3<f64>,
+    /// Depth along the optical axis.
+    depth: f64,
+    /// How far (map units, along the ray) the true surface may lie from it.
+    uncertainty: f64,
+}
+
+impl VirtualView<'_> {
+    fn surface_point(&self, pixel: &Point2<f64>) -> Option<SurfacePoint> {
+        let ideal = if self.camera.has_distortion() {
+            self.camera.undistort_pixel(pixel)?
+        } else {
+            *pixel
+        };
+        let (xi, yi) = (ideal.x.round(), ideal.y.round());
+        if xi < 0.0 || yi < 0.0 {
+            return None;
+        }
+        let (xi, yi) = (xi as u32, yi as u32);
+        let depth = f64::from(*self.depth.get(xi, yi)?);
+        if depth <= 0.0 {
+            return None;
+        }
+        let triangle = self.triangle_ids[(yi * self.depth.width() + xi) as usize];
+        let edge = self
+            .edge_lengths
+            .get(triangle as usize)
+            .copied()
+            .unwrap_or(0.0);
+        let ray = self.camera.unproject(pixel)?;
+        let in_camera = ray * depth;
+        let range = in_camera.norm();
+        let world = self.world_from_camera * Point3::from(in_camera);
+        Some(SurfacePoint {
+            world,
+            direction: (world - self.centre) / range,
+            depth,
+            uncertainty: self.options.depth_uncertainty_ratio * range
+                + self.options.depth_uncertainty
+                + self.options.edge_uncertainty * edge,
+        })
+    }
+}
+
+/// The views worth testing this frame: ranked by their penalty at the point the virtual
+/// camera looks at (median depth on its optical axis, else the mesh's centre).
+fn candidate_views(scene: &Scene, options: &Options, frame: &VirtualView<'_>) -> Vec<usize> {
+    let mut depths: Vec<f32> = frame
+        .depth
+        .data()
+        .iter()
+        .copied()
+        .filter(|d| *d > 0.0)
+        .collect();
+    let target = if depths.is_empty() {
+        scene.centre
+    } else {
+        let middle = depths.len() / 2;
+        let (_, median, _) = depths.select_nth_unstable_by(middle, f32::total_cmp);
+        frame.world_from_camera * Point3::new(0.0, 0.0, f64::from(*median))
+    };
+    let mut ranked: Vec<(f64, usize)> = scene
+        .views
+        .iter()
+        .enumerate()
+        .map(|(i, view)| {
+            let p = weights::penalty(
+                &target,
+                &frame.centre,
+                &view.centre,
+                options.resolution_weight,
+            );
+            (p, i)
+        })
+        .collect();
+    ranked.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    let keep = if options.candidate_views == 0 {
+        ranked.len()
+    } else {
+        options.candidate_views.min(ranked.len())
+    };
+    ranked.into_iter().take(keep).map(|(_, i)| i).collect()
+}
+
+/// Whether a view sees the point, and where: its depth map must agree and the point must
+/// project inside its image.
+fn sight(
+    view: &View,
+    index: usize,
+    point: &SurfacePoint,
+    frame: &VirtualView<'_>,
+    options: &Options,
+) -> Option<Candidate> {
+    let in_view = view.camera_from_world * point.world;
+    let z = in_view.z;
+    if z <= 0.0 {
+        return None;
+    }
+    let p = &view.pinhole;
+    let (u, v) = (
+        (p.fx * in_view.x / z + p.cx).round(),
+        (p.fy * in_view.y / z + p.cy).round(),
+    );
+    if u < 0.0 || v < 0.0 {
+        return None;
+    }
+    let seen = f64::from(*view.depth.get(u as u32, v as u32)?);
+    if seen <= 0.0 || (z - seen).abs() > options.visibility_tolerance * seen {
+        return None;
+    }
+    let pixel = view.camera.project(&in_view.coords)?;
+    if !view.camera.contains(&pixel) {
+        return None;
+    }
+    let fade = if options.border_fade_px > 0.0 {
+        let inside = (pixel.x + 0.5)
+            .min(pixel.y + 0.5)
+            .min(view.camera.width as f64 - 0.5 - pixel.x)
+            .min(view.camera.height as f64 - 0.5 - pixel.y);
+        (inside / options.border_fade_px).clamp(0.0, 1.0)
+    } else {
+        1.0
+    };
+    Some(Candidate {
+        view: index,
+        penalty: weights::penalty(
+            &point.world,
+            &frame.centre,
+            &view.centre,
+            options.resolution_weight,
+        ),
+        fade,
+        pixel: [pixel.x, pixel.y],
+        depth: z,
+    })
+}
+
+/// The blended colour of one surface point, or `None` when no view sees it.
+fn shade(
+    scene: &Scene,
+    options: &Options,
+    frame: &VirtualView<'_>,
+    point: &SurfacePoint,
+    candidates: &[usize],
+    seen: &mut Vec<Candidate>,
+    chosen: &mut Vec<(Candidate, f64)>,
+) -> Option<[u8; 3]> {
+    seen.clear();
+    for &index in candidates {
+        if let Some(c) = sight(&scene.views[index], index, point, frame, options) {
+            seen.push(c);
+        }
+    }
+    weights::choose(
+        seen,
+        options.blended_views(),
+        options.weight_epsilon_rad,
+        chosen,
+    );
+    if chosen.is_empty() {
+        return None;
+    }
+    let mut sum = [0.0f64; 3];
+    for (candidate, weight) in chosen.iter() {
+        let view = &scene.views[candidate.view];
+        let sample = sample_view(view, candidate, point, frame, options);
+        for c in 0..3 {
+            sum[c] += weight * f64::from(sample[c]);
+        }
+    }
+    Some(sum.map(|v| v.round().clamp(0.0, 255.0) as u8))
+}
+
+/// Samples one view at its candidate pixel with the filter the mode asks for.
+fn sample_view(
+    view: &View,
+    candidate: &Candidate,
+    point: &SurfacePoint,
+    frame: &VirtualView<'_>,
+    options: &Options,
+) -> [f32; 3] {
+    let [x, y] = candidate.pixel;
+    // An output pixel spans depth/focal metres; the view sees that as this many of its pixels.
+    let footprint = (point.depth * view.pinhole.fx) / (frame.focal * candidate.depth);
+    let minification = footprint.max(1.0).log2();
+    if options.mode != Mode::Filtered {
+        return view.mip.sample(x, y, minification);
+    }
+    // The surface lies somewhere within ±delta of the point along the viewing ray; where
+    // that segment lands in this view is how far the sample may be off.
+    let delta = point.uncertainty;
+    let project = |p: Point3<f64>| view.camera.project(&(view.camera_from_world * p).coords);
+    let (Some(near), Some(far)) = (
+        project(point.world - point.direction * delta),
+        project(point.world + point.direction * delta),
+    ) else {
+        return view.mip.sample(x, y, minification);
+    };
+    let length = (far - near).norm();
+    match options.footprint {
+        Footprint::Isotropic => {
+            let level = minification.max((2.0 * length).max(1.0).log2());
+            view.mip.sample(x, y, level)
+        }
+        Footprint::Anisotropic => {
+            let texel = minification.exp2();
+            let taps = ((2.0 * length / texel).ceil() as usize).clamp(1, options.max_taps);
+            if taps == 1 {
+                let level = minification.max((2.0 * length).max(1.0).log2());
+                return view.mip.sample(x, y, level);
+            }
+            let level = minification.max((2.0 * length / taps as f64).max(1.0).log2());
+            let mut sum = [0.0f32; 3];
+            for j in 0..taps {
+                let t = (j as f64 + 0.5) / taps as f64;
+                let at = near + (far - near) * t;
+                let s = view.mip.sample(at.x, at.y, level);
+                for c in 0..3 {
+                    sum[c] += s[c];
+                }
+            }
+            sum.map(|v| v / taps as f32)
+        }
+    }
+}

@@ -1,0 +1,314 @@
+//! The filtered-blend IBR plugin on the synthetic default: oracle poses, the graphcut mesh of
+//! the oracle's points, and frames that are not keyframes as the truth to compare against.
+//! (The IBR crate is linked in-process; oracle and graphcut are loaded from their built
+//! libraries, since one test binary links at most one plugin crate: see oracle.rs.)
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+mod support;
+
+use std::{path::Path, sync::OnceLock};
+
+use remar_core::{
+    abi::{ReconstructionHandle, SlamHandle},
+    abi_stable::std_types::{RArc, ROption},
+    dataset::{self, DatasetSpec},
+    map::{Frame, SceneMap},
+    metrics::images::{psnr, ssim},
+    rng::Pcg32,
+    roles::{IbrBackend, Plugin, Role, SlamCommand},
+    GrayImage, Mesh, Se3,
+};
+use remar_plugin_ibr_filtered_blend::{FilteredBlend, Mode, Options};
+
+struct Fixture {
+    map: SceneMap,
+    mesh: Mesh,
+    /// Frames that are not keyframes, evenly spread over the sequence.
+    held_out: Vec<Frame>,
+}
+
+fn module(role: Role, id: &str) -> remar_core::abi::PluginModuleRef {
+    support::built_plugins()
+        .into_iter()
+        .find(|p| p.role == role && p.id == id)
+        .unwrap_or_else(|| panic!("no built {role} plugin `{id}`"))
+        .module
+}
+
+fn fixture() -> &'static Fixture {
+    static FIXTURE: OnceLock<Fixture> = OnceLock::new();
+    FIXTURE.get_or_init(|| {
+        let spec: DatasetSpec = toml::from_str("kind = \"synthetic\"").unwrap();
+        let mut data = dataset::open(&spec, Path::new(".")).unwrap();
+        let mut slam = SlamHandle::new(module(Role::Slam, "oracle"), "").unwrap();
+        slam.start(&data.info.camera).unwrap();
+        let mut frames = Vec::new();
+        let mut keyframe_indices = Vec::new();
+        while let Some(frame) = data.next_frame() {
+            let frame = frame.unwrap();
+            let output = slam.track(&frame).unwrap();
+            if output.keyframe_added {
+                keyframe_indices.push(frame.index);
+            }
+            frames.push(frame);
+        }
+        slam.command(SlamCommand::Finish).unwrap();
+        let map = slam.snapshot().unwrap();
+        let mut recon =
+            ReconstructionHandle::new(module(Role::Reconstruction, "graphcut"), "").unwrap();
+        let mesh = recon.build(&map).unwrap();
+        let others: Vec<Frame> = frames
+            .into_iter()
+            .filter(|f| {
+                !map.keyframes
+                    .iter()
+                    .any(|k| (k.timestamp - f.timestamp).abs() < 1e-9)
+            })
+            .collect();
+        let step = others.len() as f64 / 20.0;
+        let held_out = (0..20)
+            .map(|i| others[(i as f64 * step + step / 2.0) as usize].clone())
+            .collect();
+        Fixture {
+            map,
+            mesh,
+            held_out,
+        }
+    })
+}
+
+fn renderer(mode: Mode) -> FilteredBlend {
+    renderer_of(
+        &fixture().mesh,
+        Options {
+            mode,
+            ..Options::default()
+        },
+    )
+}
+
+fn renderer_of(mesh: &Mesh, options: Options) -> FilteredBlend {
+    let mut ibr = FilteredBlend::new(options).unwrap();
+    ibr.set_scene(mesh, &fixture().map.keyframes).unwrap();
+    ibr
+}
+
+/// The mesh with every vertex moved by Gaussian noise of `sigma` (map units) per axis.
+fn perturbed(mesh: &Mesh, sigma: f64) -> Mesh {
+    let mut rng = Pcg32::new(7, 3);
+    let mut out = mesh.clone();
+    for p in out.positions.iter_mut() {
+        for c in p.iter_mut() {
+            *c += (rng.gaussian() * sigma) as f32;
+        }
+    }
+    out
+}
+
+struct Scores {
+    psnr: f64,
+    ssim: f64,
+    coverage: f64,
+}
+
+/// Mean PSNR, SSIM and coverage over the held-out frames, each on its covered pixels.
+fn score(mode: Mode) -> Scores {
+    score_with(&mut renderer(mode), &format!("{mode:?}"))
+}
+
+fn score_with(ibr: &mut FilteredBlend, name: &str) -> Scores {
+    let fixture = fixture();
+    let camera = fixture.map.keyframes[0].camera;
+    let (mut p, mut s, mut c) = (0.0, 0.0, 0.0);
+    for frame in &fixture.held_out {
+        let ROption::RSome(pose) = frame.ground_truth else {
+            panic!("synthetic frame {} has no ground truth", frame.index)
+        };
+        let view = ibr.render(&camera, &pose).unwrap();
+        // REMAR_IBR_DUMP=folder keeps the renderings and the truth, to look at.
+        if let Some(dir) = std::env::var_os("REMAR_IBR_DUMP") {
+            let dir = Path::new(&dir);
+            std::fs::create_dir_all(dir).unwrap();
+            let name_of = name;
+            let name = |what: &str| dir.join(format!("{:04}-{what}.png", frame.index));
+            view.image.write_png(&name(name_of)).unwrap();
+            frame.image.write_png(&name("truth")).unwrap();
+        }
+        p += psnr(&view.image, &frame.image, &view.coverage).unwrap();
+        s += ssim(&view.image, &frame.image, &view.coverage).unwrap();
+        c += covered(&view.coverage);
+    }
+    let n = fixture.held_out.len() as f64;
+    Scores {
+        psnr: p / n,
+        ssim: s / n,
+        coverage: c / n,
+    }
+}
+
+fn covered(mask: &GrayImage) -> f64 {
+    mask.data().iter().filter(|m| **m > 0).count() as f64 / mask.data().len() as f64
+}
+
+#[test]
+fn rendering_at_a_keyframe_reproduces_it() {
+    let fixture = fixture();
+    let mut ibr = renderer(Mode::Filtered);
+    for keyframe in fixture.map.keyframes.iter().step_by(3) {
+        let view = ibr
+            .render(&keyframe.camera, &keyframe.world_from_camera)
+            .unwrap();
+        let db = psnr(&view.image, &keyframe.image, &view.coverage).unwrap();
+        let share = covered(&view.coverage);
+        eprintln!(
+            "keyframe {}: PSNR {db:.1} dB over {:.1} % covered",
+            keyframe.id,
+            share * 100.0
+        );
+        assert!(db >= 35.0, "keyframe {}: PSNR {db:.2} dB", keyframe.id);
+        assert!(share > 0.5, "keyframe {}: {share} covered", keyframe.id);
+    }
+}
+
+/// With the graphcut mesh the geometry is far more precise than the keyframes are apart,
+/// so there is little ghosting to remove: filtered blending must cost little against linear
+/// blending and still beat the single nearest view.
+#[test]
+fn filtered_blending_on_the_reconstructed_mesh_costs_little_and_beats_the_nearest_view() {
+    let nearest = score(Mode::Nearest);
+    let linear = score(Mode::Linear);
+    let filtered = score(Mode::Filtered);
+    for (name, s) in [
+        ("nearest", &nearest),
+        ("linear", &linear),
+        ("filtered", &filtered),
+    ] {
+        eprintln!(
+            "{name}: PSNR {:.2} dB, SSIM {:.4}, coverage {:.1} %",
+            s.psnr,
+            s.ssim,
+            s.coverage * 100.0
+        );
+    }
+    assert!(
+        filtered.ssim >= linear.ssim - 0.005,
+        "SSIM {} vs linear {}",
+        filtered.ssim,
+        linear.ssim
+    );
+    assert!(
+        filtered.ssim > nearest.ssim,
+        "SSIM {} vs nearest {}",
+        filtered.ssim,
+        nearest.ssim
+    );
+    assert!(
+        filtered.psnr >= linear.psnr - 1.0,
+        "PSNR {} vs linear {}",
+        filtered.psnr,
+        linear.psnr
+    );
+    assert!(filtered.coverage > 0.9, "coverage {}", filtered.coverage);
+}
+
+#[test]
+fn bad_scenes_and_poses_are_refused_with_what_is_wrong() {
+    let fixture = fixture();
+    let mut ibr = FilteredBlend::new(Options::default()).unwrap();
+    let camera = fixture.map.keyframes[0].camera;
+    let error = ibr.render(&camera, &Se3::default()).unwrap_err();
+    assert!(error.message().contains("set_scene"), "{error}");
+
+    let error = ibr
+        .set_scene(&Mesh::default(), &fixture.map.keyframes)
+        .unwrap_err();
+    assert!(error.message().contains("no triangles"), "{error}");
+
+    let mut wrong_size = fixture.map.keyframes[..2].to_vec();
+    wrong_size[1].image = RArc::new(remar_core::RgbImage::filled(320, 240, [0, 0, 0]));
+    let error = ibr.set_scene(&fixture.mesh, &wrong_size).unwrap_err();
+    let id = wrong_size[1].id;
+    assert!(
+        error.message().contains(&format!("keyframe {id}")),
+        "{error}"
+    );
+    assert!(error.message().contains("320×240"), "{error}");
+
+    let mut nan_pose = fixture.map.keyframes[..2].to_vec();
+    nan_pose[0].world_from_camera.translation[1] = f64::NAN;
+    let error = ibr.set_scene(&fixture.mesh, &nan_pose).unwrap_err();
+    assert!(error.message().contains("not a finite"), "{error}");
+
+    ibr.set_scene(&fixture.mesh, &fixture.map.keyframes)
+        .unwrap();
+    let mut pose = fixture.map.keyframes[0].world_from_camera;
+    pose.rotation_xyzw[3] = f64::NAN;
+    let error = ibr.render(&camera, &pose).unwrap_err();
+    assert!(error.message().contains("the view to render"), "{error}");
+}
+
+#[test]
+fn rendering_repeats_exactly_and_update_keeps_the_views() {
+    let fixture = fixture();
+    let mut ibr = renderer(Mode::Filtered);
+    let frame = &fixture.held_out[7];
+    let ROption::RSome(pose) = frame.ground_truth else {
+        panic!("no ground truth")
+    };
+    let camera = fixture.map.keyframes[0].camera;
+    let first = ibr.render(&camera, &pose).unwrap();
+    ibr.update(&fixture.mesh, &fixture.map.keyframes).unwrap();
+    let again = ibr.render(&camera, &pose).unwrap();
+    assert_eq!(first.image, again.image);
+    assert_eq!(first.coverage, again.coverage);
+    // Fewer views: the same pixels can only lose coverage, never gain it.
+    ibr.update(&fixture.mesh, &fixture.map.keyframes[..2])
+        .unwrap();
+    let fewer = ibr.render(&camera, &pose).unwrap();
+    assert!(covered(&fewer.coverage) <= covered(&first.coverage));
+}
+
+/// Geometry off by 5 cm (vertex noise, seeded) and an uncertainty bound that says so: now
+/// the views disagree and filtered blending must beat both baselines on SSIM. (At 1 cm and
+/// 3 cm of noise linear blending still wins here: the keyframes are 4 cm apart, too close
+/// for such errors to ghost.)
+#[test]
+fn filtered_blending_removes_the_ghosts_of_imprecise_geometry() {
+    let sigma = 0.05;
+    let mesh = perturbed(&fixture().mesh, sigma);
+    let mut results = Vec::new();
+    for mode in [Mode::Nearest, Mode::Linear, Mode::Filtered] {
+        let options = Options {
+            mode,
+            depth_uncertainty: sigma,
+            depth_uncertainty_ratio: 0.0,
+            ..Options::default()
+        };
+        let s = score_with(&mut renderer_of(&mesh, options), &format!("noisy-{mode:?}"));
+        eprintln!(
+            "noisy {mode:?}: PSNR {:.2} dB, SSIM {:.4}, coverage {:.1} %",
+            s.psnr,
+            s.ssim,
+            s.coverage * 100.0
+        );
+        results.push(s);
+    }
+    let (nearest, linear, filtered) = (&results[0], &results[1], &results[2]);
+    assert!(
+        filtered.ssim > linear.ssim,
+        "SSIM {} vs linear {}",
+        filtered.ssim,
+        linear.ssim
+    );
+    assert!(
+        filtered.ssim > nearest.ssim,
+        "SSIM {} vs nearest {}",
+        filtered.ssim,
+        nearest.ssim
+    );
+    assert!(
+        filtered.psnr >= linear.psnr - 1.0,
+        "PSNR {} vs linear {}",
+        filtered.psnr,
+        linear.psnr
+    );
+}
