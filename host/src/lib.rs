@@ -4,6 +4,7 @@ pub mod bench;
 pub mod compare;
 pub mod config;
 pub mod eval;
+pub mod held_out;
 pub mod loader;
 pub mod pipeline;
 pub mod plots;

@@ -23,10 +23,11 @@ use remar_core::{
 
 use crate::{
     config::Config,
+    held_out::{self, HeldOut},
     loader::Registry,
     report::{
-        peak_rss_bytes, BytesSection, DatasetSection, MeshSection, OverlaySection, PipelineSection,
-        Report, SlamSection, StageNote, StagesMs, UpdateSection,
+        peak_rss_bytes, BytesSection, DatasetSection, IbrSection, MeshSection, OverlaySection,
+        PipelineSection, Report, SlamSection, StageNote, StagesMs, UpdateSection,
     },
 };
 
@@ -218,6 +219,7 @@ pub fn run(
     let mut display_ms = 0.0;
     let mut dataset_error = None;
     let had_slam = stages.slam.is_some();
+    let mut held_out = HeldOut::new(info.frame_count);
     while let Some(frame) = dataset.as_mut().and_then(|d| d.next_frame()) {
         let frame = match frame {
             Ok(frame) => frame,
@@ -267,6 +269,16 @@ pub fn run(
             continue;
         }
         initialised_at.get_or_insert(frame.index);
+        if stages.ibr.is_some() {
+            held_out.offer(
+                frames_read - 1,
+                frame.index,
+                frame.timestamp,
+                &frame.image,
+                world_from_camera,
+                output.keyframe_added,
+            );
+        }
         trajectory.push(StampedPose {
             timestamp: frame.timestamp,
             world_from_camera: world_from_camera.to_isometry(),
@@ -384,10 +396,11 @@ pub fn run(
         ),
         _ => None,
     };
-    run_ibr(
+    let ibr_section = run_ibr(
         &mut stages,
         snapshot.as_ref(),
         mesh.as_ref(),
+        (&camera, &mut held_out),
         out,
         &mut stages_ms,
         &mut errors,
@@ -515,6 +528,7 @@ pub fn run(
                 &mut skipped,
             )
         }),
+        ibr: ibr_section,
         filters: filter_steps,
         overlay: overlay_section,
         bytes,
@@ -841,48 +855,48 @@ fn measure_update(
     }
 }
 
+/// Gives the IBR stage the mesh and keyframes, then renders the held-out frames.
+#[allow(clippy::too_many_arguments)]
 fn run_ibr(
     stages: &mut Stages,
     snapshot: Option<&SceneMap>,
     mesh: Option<&Mesh>,
+    (camera, held_out): (&remar_core::Camera, &mut HeldOut),
     out: &Path,
     stages_ms: &mut StagesMs,
     errors: &mut Vec<StageNote>,
     skipped: &mut Vec<StageNote>,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<Option<IbrSection>> {
     let Some(ibr) = stages.ibr.as_mut() else {
         skipped.push(StageNote {
             stage: "ibr".into(),
             message: "no IBR plugin configured".into(),
         });
-        return Ok(());
+        return Ok(None);
     };
     let (Some(map), Some(mesh)) = (snapshot, mesh) else {
         skipped.push(StageNote {
             stage: "ibr".into(),
             message: "no mesh: the reconstruction stage did not run or failed".into(),
         });
-        return Ok(());
+        return Ok(None);
     };
     let start = Instant::now();
     let views_dir = out.join("views");
     std::fs::create_dir_all(&views_dir).map_err(write_error(&views_dir))?;
-    // Rendering every keyframe's own view shows what the model reproduces of its inputs.
-    let result = ibr.set_scene(mesh, &map.keyframes).and_then(|()| {
-        for keyframe in map.keyframes.iter() {
-            let view = ibr.render(&keyframe.camera, &keyframe.world_from_camera)?;
-            view.image
-                .write_png(&views_dir.join(format!("keyframe-{:06}.png", keyframe.id)))
-                .map_err(|e| PluginError::internal(e.to_string()))?;
-        }
-        Ok(())
-    });
+    held_out.without_keyframes(&map.keyframes);
+    let result = ibr
+        .set_scene(mesh, &map.keyframes)
+        .and_then(|()| held_out::evaluate(ibr, camera, held_out, &views_dir));
     stages_ms.ibr = Some(elapsed_ms(start));
-    if let Err(e) = result {
-        errors.push(StageNote {
-            stage: "ibr".into(),
-            message: e.to_string(),
-        });
+    match result {
+        Ok(section) => Ok(Some(section)),
+        Err(e) => {
+            errors.push(StageNote {
+                stage: "ibr".into(),
+                message: e.to_string(),
+            });
+            Ok(None)
+        }
     }
-    Ok(())
 }

@@ -22,6 +22,9 @@ pub struct Report {
     /// With `pipeline.measure_update`: an update against the full build.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub reconstruction_update: Option<UpdateSection>,
+    /// The IBR stage on frames that are not keyframes.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ibr: Option<IbrSection>,
     /// What each point filter removed, in chain order (empty when no reconstruction ran).
     pub filters: Vec<FilterStep>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -86,6 +89,18 @@ pub struct MeshSection {
     pub accuracy_p90_m: Option<f64>,
     pub completeness: Option<f64>,
     pub tau_m: Option<f64>,
+}
+
+/// Held-out frames rendered at their tracked pose against what the camera saw.
+#[derive(Clone, Debug, Serialize)]
+pub struct IbrSection {
+    pub frames: usize,
+    /// Means over the frames, each on the pixels the rendering covers.
+    pub psnr_db: Option<f64>,
+    pub ssim: Option<f64>,
+    /// Mean share of the image the rendering covers.
+    pub coverage: f64,
+    pub render_ms: Option<Summary>,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -204,6 +219,20 @@ impl Report {
                 u.rebuild_ms,
                 100.0 * u.update_ms / u.rebuild_ms
             );
+        }
+        if let Some(i) = &self.ibr {
+            md += &format!(
+                "\n## Image-based rendering\n\n{} frames that are not keyframes, rendered at their tracked pose: coverage {:.1} %",
+                i.frames,
+                100.0 * i.coverage
+            );
+            if let (Some(p), Some(s)) = (i.psnr_db, i.ssim) {
+                md += &format!("; PSNR {p:.2} dB, SSIM {s:.4} on covered pixels");
+            }
+            if let Some(r) = i.render_ms {
+                md += &format!("; render ms median {:.1}, max {:.1}", r.median, r.max);
+            }
+            md += "\n";
         }
         if let Some(o) = &self.overlay {
             md += &format!("\n## Overlay\n\n{} elements", o.elements);

@@ -121,6 +121,15 @@ fn the_built_in_default_is_the_synthetic_scene_through_the_oracle_and_graphcut()
         written.triangles.len() as u64,
         mesh["triangles"].as_u64().unwrap()
     );
+    // Issue 7: the model rendered at 20 frames that are not keyframes matches them (the
+    // plugin's own tests hold the comparison of modes).
+    assert_eq!(json["pipeline"]["ibr"], "filtered-blend");
+    let ibr = &json["ibr"];
+    assert_eq!(ibr["frames"], 20, "{ibr}");
+    assert!(ibr["psnr_db"].as_f64().unwrap() >= 30.0, "{ibr}");
+    assert!(ibr["coverage"].as_f64().unwrap() >= 0.7, "{ibr}");
+    let views = std::fs::read_dir(out.path().join("views")).unwrap().count();
+    assert_eq!(views, 20);
 }
 
 #[test]

@@ -120,49 +120,93 @@ fn sample_bilinear(texture: &RgbImage, u: f64, v: f64) -> [f64; 3] {
 type Projected = [[f64; 5]; 3];
 
 /// Clips each triangle against the near plane and projects it; the fan pieces of a clipped
-/// triangle keep the index of the triangle they came from.
+/// triangle keep the index of the triangle they came from. Triangles wholly outside the
+/// image are dropped.
 fn project_triangles(
     in_camera: &[Vector3<f64>],
     triangles: impl Iterator<Item = ([u32; 3], [[f64; 2]; 3])>,
     camera: &Pinhole,
 ) -> Vec<(Projected, u32)> {
+    let project = |c: &ClipVertex| {
+        let iz = 1.0 / c.position.z;
+        [
+            camera.fx * c.position.x * iz + camera.cx,
+            camera.fy * c.position.y * iz + camera.cy,
+            iz,
+            c.uv[0] * iz,
+            c.uv[1] * iz,
+        ]
+    };
+    let (w, h) = (camera.width as f64, camera.height as f64);
+    let on_screen = |t: &Projected| {
+        let (mut x0, mut x1, mut y0, mut y1) = (
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        );
+        for p in t {
+            (x0, x1, y0, y1) = (x0.min(p[0]), x1.max(p[0]), y0.min(p[1]), y1.max(p[1]));
+        }
+        x1 >= 0.0 && y1 >= 0.0 && x0 <= w - 1.0 && y0 <= h - 1.0
+    };
     let mut prepared = Vec::new();
     for (index, (vertices, uvs)) in triangles.enumerate() {
-        let corners: Vec<ClipVertex> = (0..3)
-            .map(|i| ClipVertex {
-                position: in_camera[vertices[i] as usize],
-                uv: uvs[i],
-            })
-            .collect();
-        if corners.iter().all(|c| c.position.z < NEAR) {
+        let corners = [0, 1, 2].map(|i| ClipVertex {
+            position: in_camera[vertices[i] as usize],
+            uv: uvs[i],
+        });
+        let in_front = corners.iter().filter(|c| c.position.z >= NEAR).count();
+        if in_front == 0 {
             continue;
         }
-        let polygon = if corners.iter().all(|c| c.position.z >= NEAR) {
-            corners
-        } else {
-            clip_near(&corners)
-        };
+        if in_front == 3 {
+            let t = corners.map(|c| project(&c));
+            if on_screen(&t) {
+                prepared.push((t, index as u32));
+            }
+            continue;
+        }
+        let polygon = clip_near(&corners);
         if polygon.len() < 3 {
             continue;
         }
-        let projected: Vec<[f64; 5]> = polygon
-            .iter()
-            .map(|c| {
-                let iz = 1.0 / c.position.z;
-                [
-                    camera.fx * c.position.x * iz + camera.cx,
-                    camera.fy * c.position.y * iz + camera.cy,
-                    iz,
-                    c.uv[0] * iz,
-                    c.uv[1] * iz,
-                ]
-            })
-            .collect();
+        let projected: Vec<[f64; 5]> = polygon.iter().map(project).collect();
         for k in 1..projected.len() - 1 {
-            prepared.push(([projected[0], projected[k], projected[k + 1]], index as u32));
+            let t = [projected[0], projected[k], projected[k + 1]];
+            if on_screen(&t) {
+                prepared.push((t, index as u32));
+            }
         }
     }
     prepared
+}
+
+/// For each band of rows, the prepared triangles that reach into it, in order.
+fn bin_by_band(prepared: &[(Projected, u32)], height: usize) -> Vec<Vec<u32>> {
+    let bands = height.div_ceil(BAND).max(1);
+    let mut bins = vec![Vec::new(); bands];
+    for (i, (t, _)) in prepared.iter().enumerate() {
+        let y0 = t
+            .iter()
+            .map(|p| p[1])
+            .fold(f64::INFINITY, f64::min)
+            .ceil()
+            .max(0.0);
+        let y1 = t
+            .iter()
+            .map(|p| p[1])
+            .fold(f64::NEG_INFINITY, f64::max)
+            .floor();
+        if y1 < y0 {
+            continue;
+        }
+        let (first, last) = (y0 as usize / BAND, (y1 as usize / BAND).min(bands - 1));
+        for bin in bins.iter_mut().take(last + 1).skip(first) {
+            bin.push(i as u32);
+        }
+    }
+    bins
 }
 
 /// Rows per band of the parallel rasterisation; each band owns its rows, so the result does
@@ -190,13 +234,14 @@ pub fn render(
         scene.triangles.iter().map(|t| (t.vertices, t.uvs)),
         camera,
     );
+    let bins = bin_by_band(&prepared, h);
     colour
         .par_chunks_mut(BAND * w)
         .zip(inverse_depth.par_chunks_mut(BAND * w))
         .enumerate()
         .for_each(|(band, (colour, inverse_depth))| {
             let rows = (band * BAND, (band * BAND + colour.len() / w).min(h));
-            for (v, index) in &prepared {
+            for (v, index) in bins[band].iter().map(|&i| &prepared[i as usize]) {
                 let triangle = &scene.triangles[*index as usize];
                 let texture = &scene.textures[triangle.texture as usize];
                 scan_triangle(v, (w, rows), inverse_depth, |pixel, iz, b| {
@@ -233,7 +278,7 @@ pub fn render_depth_and_ids(
     let mut ids = vec![NO_TRIANGLE; w * h];
     let mut inverse_depth = vec![0.0f64; w * h];
     let in_camera: Vec<Vector3<f64>> = positions
-        .iter()
+        .par_iter()
         .map(|v| (camera_from_world * Point3::from(v.map(f64::from))).coords)
         .collect();
     let prepared = project_triangles(
@@ -241,12 +286,13 @@ pub fn render_depth_and_ids(
         triangles.iter().map(|t| (*t, [[0.0; 2]; 3])),
         camera,
     );
+    let bins = bin_by_band(&prepared, h);
     ids.par_chunks_mut(BAND * w)
         .zip(inverse_depth.par_chunks_mut(BAND * w))
         .enumerate()
         .for_each(|(band, (ids, inverse_depth))| {
             let rows = (band * BAND, (band * BAND + ids.len() / w).min(h));
-            for (v, index) in &prepared {
+            for (v, index) in bins[band].iter().map(|&i| &prepared[i as usize]) {
                 scan_triangle(v, (w, rows), inverse_depth, |pixel, _, _| {
                     ids[pixel] = *index
                 });

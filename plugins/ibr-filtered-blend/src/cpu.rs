@@ -111,11 +111,10 @@ impl VirtualView<'_> {
         } else {
             *pixel
         };
-        let (xi, yi) = (ideal.x.round(), ideal.y.round());
-        if xi < 0.0 || yi < 0.0 {
+        if ideal.x < -0.5 || ideal.y < -0.5 {
             return None;
         }
-        let (xi, yi) = (xi as u32, yi as u32);
+        let (xi, yi) = ((ideal.x + 0.5) as u32, (ideal.y + 0.5) as u32);
         let depth = f64::from(*self.depth.get(xi, yi)?);
         if depth <= 0.0 {
             return None;
@@ -190,24 +189,27 @@ fn sight(
     frame: &VirtualView<'_>,
     options: &Options,
 ) -> Option<Candidate> {
-    let in_view = view.camera_from_world * point.world;
-    let z = in_view.z;
+    let projected = view.projection * point.world.to_homogeneous();
+    let z = projected.z;
     if z <= 0.0 {
         return None;
     }
-    let p = &view.pinhole;
-    let (u, v) = (
-        (p.fx * in_view.x / z + p.cx).round(),
-        (p.fy * in_view.y / z + p.cy).round(),
-    );
-    if u < 0.0 || v < 0.0 {
+    let ideal = Point2::new(projected.x / z, projected.y / z);
+    if ideal.x < -0.5 || ideal.y < -0.5 {
         return None;
     }
-    let seen = f64::from(*view.depth.get(u as u32, v as u32)?);
+    // Truncation rounds here: both are at least −0.5.
+    let (u, v) = ((ideal.x + 0.5) as u32, (ideal.y + 0.5) as u32);
+    let seen = f64::from(*view.depth.get(u, v)?);
     if seen <= 0.0 || (z - seen).abs() > options.visibility_tolerance * seen {
         return None;
     }
-    let pixel = view.camera.project(&in_view.coords)?;
+    let pixel = if view.distorted {
+        view.camera
+            .project(&(view.camera_from_world * point.world).coords)?
+    } else {
+        ideal
+    };
     if !view.camera.contains(&pixel) {
         return None;
     }
@@ -288,7 +290,14 @@ fn sample_view(
     // The surface lies somewhere within ±delta of the point along the viewing ray; where
     // that segment lands in this view is how far the sample may be off.
     let delta = point.uncertainty;
-    let project = |p: Point3<f64>| view.camera.project(&(view.camera_from_world * p).coords);
+    let project = |p: Point3<f64>| {
+        if view.distorted {
+            view.camera.project(&(view.camera_from_world * p).coords)
+        } else {
+            let q = view.projection * p.to_homogeneous();
+            (q.z > 1e-12).then(|| Point2::new(q.x / q.z, q.y / q.z))
+        }
+    };
     let (Some(near), Some(far)) = (
         project(point.world - point.direction * delta),
         project(point.world + point.direction * delta),

@@ -52,9 +52,8 @@ impl MipChain {
         let scale = f64::from(1u32 << level.min(31));
         let (xl, yl) = ((x + 0.5) / scale - 0.5, (y + 0.5) / scale - 0.5);
         let (w, h) = (image.width() as i64, image.height() as i64);
-        let (x0, y0) = (xl.floor(), yl.floor());
-        let (fx, fy) = ((xl - x0) as f32, (yl - y0) as f32);
-        let (x0, y0) = (x0 as i64, y0 as i64);
+        let (x0, y0) = (floor(xl), floor(yl));
+        let (fx, fy) = ((xl - x0 as f64) as f32, (yl - y0 as f64) as f32);
         let data = image.data();
         let at = |xi: i64, yi: i64| {
             let (xi, yi) = (xi.clamp(0, w - 1), yi.clamp(0, h - 1));
@@ -71,6 +70,16 @@ impl MipChain {
             let bottom = p01[c] + (p11[c] - p01[c]) * fx;
             top + (bottom - top) * fy
         })
+    }
+}
+
+/// `x.floor()` as an integer without the libm call that targets without SSE4.1 make of it.
+fn floor(x: f64) -> i64 {
+    let t = x as i64;
+    if (t as f64) > x {
+        t - 1
+    } else {
+        t
     }
 }
 

@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 
 use remar_core::{
     abi_stable::std_types::RArc,
-    nalgebra::{Isometry3, Point3, Vector3},
+    nalgebra::{Isometry3, Matrix3, Matrix3x4, Point3, Vector3},
     synthetic::raster::{self, Pinhole},
     Camera, DepthImage, Keyframe, Mesh, PluginError, RgbImage, Se3,
 };
@@ -17,9 +17,13 @@ pub struct View {
     pub id: u64,
     pub camera: Camera,
     pub camera_from_world: Isometry3<f64>,
+    /// `K · camera_from_world` of the ideal pinhole: a world point to (u·z, v·z, z).
+    pub projection: Matrix3x4<f64>,
     pub centre: Point3<f64>,
     /// The view's pinhole without distortion, for its depth map.
     pub pinhole: Pinhole,
+    /// False for an ideal pinhole: its pixel is the pinhole projection.
+    pub distorted: bool,
     pub depth: DepthImage,
     pub mip: MipChain,
     image: RArc<RgbImage>,
@@ -46,6 +50,15 @@ pub fn pinhole_of(camera: &Camera) -> Pinhole {
         cx,
         cy,
     }
+}
+
+/// The ideal pinhole's projection matrix `K [R | t]`.
+pub fn projection_of(pinhole: &Pinhole, camera_from_world: &Isometry3<f64>) -> Matrix3x4<f64> {
+    let k = Matrix3::new(
+        pinhole.fx, 0.0, pinhole.cx, 0.0, pinhole.fy, pinhole.cy, 0.0, 0.0, 1.0,
+    );
+    let rt = camera_from_world.to_homogeneous();
+    k * rt.fixed_view::<3, 4>(0, 0)
 }
 
 /// The pose as an isometry, refusing a non-finite or non-rotation one; `what` names it.
@@ -133,8 +146,10 @@ impl Scene {
                     id: keyframe.id,
                     camera: keyframe.camera,
                     camera_from_world,
+                    projection: projection_of(&pinhole, &camera_from_world),
                     centre: Point3::from(world_from_camera.translation.vector),
                     pinhole,
+                    distorted: keyframe.camera.has_distortion(),
                     depth,
                     mip,
                     image: keyframe.image.clone(),

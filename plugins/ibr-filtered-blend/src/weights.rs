@@ -34,9 +34,22 @@ pub fn penalty(
         return 0.0;
     }
     let cosine = (to_virtual.dot(&to_view) / (dv * di)).clamp(-1.0, 1.0);
-    let angle = cosine.acos();
+    let angle = fast_acos(cosine);
     let resolution = (di / dv - 1.0).max(0.0);
     (1.0 - resolution_weight) * angle + resolution_weight * resolution
+}
+
+/// acos within 7e-5 rad (Abramowitz & Stegun 4.4.45), exact at 1: the penalty is computed
+/// for every view at every pixel, and libm's acos was a tenth of the rendering time.
+pub fn fast_acos(x: f64) -> f64 {
+    let a = x.abs().min(1.0);
+    let r = (1.0 - a).sqrt()
+        * (1.570_728_8 + a * (-0.212_114_4 + a * (0.074_261_0 + a * -0.018_729_3)));
+    if x >= 0.0 {
+        r
+    } else {
+        std::f64::consts::PI - r
+    }
 }
 
 /// Orders `candidates` best first and writes the k best with normalised weights to `out`:
@@ -100,11 +113,20 @@ mod tests {
         let same = penalty(&point, &virtual_centre, &virtual_centre, 0.5);
         assert!(same.abs() < 1e-12);
         let side = penalty(&point, &virtual_centre, &Point3::new(1.0, 0.0, -1.0), 0.0);
-        assert!((side - std::f64::consts::FRAC_PI_4).abs() < 1e-12);
+        assert!((side - std::f64::consts::FRAC_PI_4).abs() < 1e-4);
         let farther = penalty(&point, &virtual_centre, &Point3::new(0.0, 0.0, -2.0), 1.0);
         assert!((farther - 1.0).abs() < 1e-12);
         let nearer = penalty(&point, &virtual_centre, &Point3::new(0.0, 0.0, -0.5), 1.0);
         assert_eq!(nearer, 0.0);
+    }
+
+    #[test]
+    fn fast_acos_is_close_everywhere_and_exact_at_one() {
+        assert_eq!(fast_acos(1.0), 0.0);
+        for i in 0..=2000 {
+            let x = -1.0 + i as f64 / 1000.0;
+            assert!((fast_acos(x) - x.acos()).abs() < 1e-4, "{x}");
+        }
     }
 
     #[test]

@@ -1,0 +1,132 @@
+//! Rendering time of the CPU executor: 640×480 views of the synthetic panel from 20 input
+//! views over its true mesh, subdivided to at least 100k triangles, in each mode.
+//! `cargo bench -p remar-plugin-ibr-filtered-blend`
+use std::{path::Path, time::Instant};
+
+use remar_core::{
+    abi_stable::std_types::{RArc, ROption},
+    dataset::{self, DatasetSpec},
+    map::Keyframe,
+    roles::{IbrBackend, Plugin},
+    Mesh,
+};
+use remar_plugin_ibr_filtered_blend::{FilteredBlend, Mode, Options};
+
+/// Splits the first `count` triangles into four at their edge midpoints (T-junctions where
+/// a split one meets an unsplit one: sub-pixel cracks, harmless to a timing).
+fn subdivide(mesh: &Mesh, count: usize) -> Mesh {
+    let mut positions = mesh.positions.to_vec();
+    let mut triangles = Vec::with_capacity(mesh.triangles.len() * 4);
+    let mut midpoints = std::collections::HashMap::new();
+    let mut midpoint = |a: u32, b: u32, positions: &mut Vec<[f32; 3]>| {
+        *midpoints.entry((a.min(b), a.max(b))).or_insert_with(|| {
+            let (pa, pb) = (positions[a as usize], positions[b as usize]);
+            positions.push([0, 1, 2].map(|c| (pa[c] + pb[c]) / 2.0));
+            (positions.len() - 1) as u32
+        })
+    };
+    for (i, &[a, b, c]) in mesh.triangles.iter().enumerate() {
+        if i >= count {
+            triangles.push([a, b, c]);
+            continue;
+        }
+        let ab = midpoint(a, b, &mut positions);
+        let bc = midpoint(b, c, &mut positions);
+        let ca = midpoint(c, a, &mut positions);
+        triangles.extend([[a, ab, ca], [ab, b, bc], [ca, bc, c], [ab, bc, ca]]);
+    }
+    Mesh {
+        positions: positions.into(),
+        triangles: triangles.into(),
+        ..Mesh::default()
+    }
+}
+
+fn main() {
+    let Ok(spec) = toml_spec() else {
+        eprintln!("cannot describe the synthetic dataset");
+        return;
+    };
+    let Ok(mut data) = dataset::open(&spec, Path::new(".")) else {
+        eprintln!("cannot open the synthetic dataset");
+        return;
+    };
+    let camera = data.info.camera;
+    let Some(mut mesh) = data.info.truth.as_ref().map(|t| t.mesh.clone()) else {
+        eprintln!("the synthetic dataset has no true mesh");
+        return;
+    };
+    // Whole subdivisions while they stay under 100k triangles, then a part of one.
+    while mesh.triangles.len() * 4 <= 100_000 {
+        mesh = subdivide(&mesh, mesh.triangles.len());
+    }
+    let missing = 100_000usize.saturating_sub(mesh.triangles.len());
+    mesh = subdivide(&mesh, missing.div_ceil(3));
+    let (mut views, mut poses) = (Vec::new(), Vec::new());
+    for frame in data.by_ref().take(200) {
+        let Ok(frame) = frame else {
+            eprintln!("a synthetic frame failed to render");
+            return;
+        };
+        let ROption::RSome(pose) = frame.ground_truth else {
+            continue;
+        };
+        match frame.index % 10 {
+            0 => views.push(Keyframe {
+                id: frame.index,
+                timestamp: frame.timestamp,
+                world_from_camera: pose,
+                camera,
+                image: RArc::new(frame.image),
+                revision: 0,
+            }),
+            5 => poses.push(pose),
+            _ => {}
+        }
+    }
+    println!(
+        "{} views, {} triangles, {}×{}; per frame over {} poses",
+        views.len(),
+        mesh.triangles.len(),
+        camera.width,
+        camera.height,
+        poses.len()
+    );
+    println!("mode       set_scene_s  median_ms  p95_ms  max_ms");
+    for mode in [Mode::Nearest, Mode::Linear, Mode::Filtered] {
+        let Ok(mut ibr) = FilteredBlend::new(Options {
+            mode,
+            ..Options::default()
+        }) else {
+            return;
+        };
+        let start = Instant::now();
+        if let Err(e) = ibr.set_scene(&mesh, &views) {
+            eprintln!("set_scene: {}", e.message());
+            return;
+        }
+        let set_scene_s = start.elapsed().as_secs_f64();
+        let mut ms: Vec<f64> = Vec::new();
+        for pose in &poses {
+            let start = Instant::now();
+            if let Err(e) = ibr.render(&camera, pose) {
+                eprintln!("render: {}", e.message());
+                return;
+            }
+            ms.push(start.elapsed().as_secs_f64() * 1e3);
+        }
+        ms.sort_by(f64::total_cmp);
+        let at = |q: f64| ms[((ms.len() - 1) as f64 * q).round() as usize];
+        println!(
+            "{:<10} {set_scene_s:>11.2} {:>10.1} {:>7.1} {:>7.1}",
+            format!("{mode:?}").to_lowercase(),
+            at(0.5),
+            at(0.95),
+            at(1.0)
+        );
+    }
+}
+
+fn toml_spec() -> Result<DatasetSpec, String> {
+    toml::from_str("kind = \"synthetic\"").map_err(|e| e.to_string())
+}
