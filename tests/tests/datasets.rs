@@ -293,3 +293,87 @@ fn video_without_opencv_says_how_to_get_it() {
     .to_string();
     assert!(error.contains("--features opencv"), "{error}");
 }
+
+#[test]
+fn middlebury_temple_ring_reads_its_cameras_and_the_object_is_in_every_view() {
+    let path = support::shared_dataset("middlebury_temple_sparse_ring");
+    let mut data = dataset::open(
+        &DatasetSpec::new(DatasetKind::Middlebury, &path),
+        Path::new(""),
+    )
+    .unwrap();
+    let info = data.info.clone();
+    assert_eq!(info.frame_count, Some(16));
+    assert_eq!((info.camera.width, info.camera.height), (640, 480));
+    assert_eq!(info.camera.intrinsics(), (1520.4, 1525.9, 302.32, 246.87));
+    assert_eq!(info.ground_truth_frames(), 16);
+    // The centre of the README's bounding box lies in front of every camera, inside its image.
+    let centre = remar_core::nalgebra::Point3::new(
+        (-0.073568 + 0.028855) / 2.0,
+        (0.021728 + 0.181892) / 2.0,
+        (-0.012445 + 0.062736) / 2.0,
+    );
+    for (i, pose) in info.ground_truth.iter().enumerate() {
+        let in_camera = pose.unwrap().inverse() * centre;
+        let pixel = info.camera.project(&in_camera.coords).unwrap();
+        assert!(info.camera.contains(&pixel), "view {i}: {pixel}");
+    }
+    let first = data.next().unwrap().unwrap();
+    assert_eq!((first.image.width(), first.image.height()), (640, 480));
+    // The par file can be named directly.
+    let file = path.join("templeSR_par.txt");
+    let direct = dataset::open(
+        &DatasetSpec::new(DatasetKind::Middlebury, &file),
+        Path::new(""),
+    )
+    .unwrap();
+    assert_eq!(direct.info.frame_count, Some(16));
+}
+
+#[test]
+fn middlebury_errors_name_the_file_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    write_images(dir.path(), &["a.png".to_string()], (8, 6));
+    let par = dir.path().join("set_par.txt");
+    let good = "a.png 10 0 4 0 10 3 0 0 1 1 0 0 0 1 0 0 0 1 0 0 1";
+    let open = |text: &str| {
+        std::fs::write(&par, text).unwrap();
+        dataset::open(
+            &DatasetSpec::new(DatasetKind::Middlebury, dir.path()),
+            Path::new(""),
+        )
+        .map(|d| d.info)
+    };
+    let info = open(&format!("1\n{good}\n")).unwrap();
+    assert_eq!((info.camera.width, info.camera.height), (8, 6));
+    let cases = [
+        (format!("2\n{good}\n"), "announces 2 images, 1 follow"),
+        (
+            format!("x\n{good}\n"),
+            "line 1: expected the number of images",
+        ),
+        (
+            "1\na.png 10 0 4 0 10 3 0 0 1 1 0 0 0 1 0 0 0 1 0 0\n".into(),
+            "line 2: expected the image name and 21 numbers",
+        ),
+        (
+            "1\na.png 10 0 4 0 10 3 0 0 1 1 0 0 0 1 0 0 0 1 0 nan 1\n".into(),
+            "`nan` is not a finite number",
+        ),
+        (
+            "1\na.png 10 0 4 0 10 3 0 0 1 2 0 0 0 1 0 0 0 1 0 0 1\n".into(),
+            "R is not a rotation",
+        ),
+        (
+            format!("2\n{good}\nb.png 11 0 4 0 10 3 0 0 1 1 0 0 0 1 0 0 0 1 0 0 1\n"),
+            "line 3: its K differs",
+        ),
+    ];
+    for (text, expected) in cases {
+        let error = open(&text).err().unwrap().to_string();
+        assert!(
+            error.contains("set_par.txt") && error.contains(expected),
+            "{error}"
+        );
+    }
+}

@@ -312,3 +312,91 @@ fn filtered_blending_removes_the_ghosts_of_imprecise_geometry() {
         linear.psnr
     );
 }
+
+/// Leave-one-out on the Middlebury temple ring: the oracle triangulates points from the true
+/// cameras, graphcut meshes them, and each of the 16 views is rendered from the others.
+#[test]
+fn middlebury_temple_leave_one_out() {
+    let path = support::shared_dataset("middlebury_temple_sparse_ring");
+    let mut spec: DatasetSpec = toml::from_str("kind = \"middlebury\"").unwrap();
+    spec.path = Some(path);
+    let mut data = dataset::open(&spec, Path::new(".")).unwrap();
+    let mut slam = SlamHandle::new(module(Role::Slam, "oracle"), "").unwrap();
+    slam.start(&data.info.camera).unwrap();
+    let mut frames = Vec::new();
+    while let Some(frame) = data.next_frame() {
+        let frame = frame.unwrap();
+        slam.track(&frame).unwrap();
+        frames.push(frame);
+    }
+    slam.command(SlamCommand::Finish).unwrap();
+    let map = slam.snapshot().unwrap();
+    let mut recon =
+        ReconstructionHandle::new(module(Role::Reconstruction, "graphcut"), "").unwrap();
+    let mesh = recon.build(&map).unwrap();
+    eprintln!(
+        "temple: {} keyframes, {} points, mesh of {} triangles",
+        map.keyframes.len(),
+        map.points.len(),
+        mesh.triangles.len()
+    );
+    let camera = data.info.camera;
+    let mut results = Vec::new();
+    for mode in [Mode::Nearest, Mode::Linear, Mode::Filtered] {
+        let (mut p, mut s, mut c, mut n) = (0.0, 0.0, 0.0, 0.0);
+        for frame in &frames {
+            let others: Vec<_> = map
+                .keyframes
+                .iter()
+                .filter(|k| (k.timestamp - frame.timestamp).abs() > 1e-9)
+                .cloned()
+                .collect();
+            let mut ibr = FilteredBlend::new(Options {
+                mode,
+                ..Options::default()
+            })
+            .unwrap();
+            ibr.set_scene(&mesh, &others).unwrap();
+            let ROption::RSome(pose) = frame.ground_truth else {
+                panic!("view {} has no pose", frame.index)
+            };
+            let view = ibr.render(&camera, &pose).unwrap();
+            c += covered(&view.coverage);
+            if let (Ok(db), Ok(ss)) = (
+                psnr(&view.image, &frame.image, &view.coverage),
+                ssim(&view.image, &frame.image, &view.coverage),
+            ) {
+                p += db;
+                s += ss;
+                n += 1.0;
+            }
+        }
+        let scores = Scores {
+            psnr: p / n,
+            ssim: s / n,
+            coverage: c / frames.len() as f64,
+        };
+        eprintln!(
+            "temple {mode:?}: PSNR {:.2} dB, SSIM {:.4}, coverage {:.1} % over {n} views",
+            scores.psnr,
+            scores.ssim,
+            scores.coverage * 100.0
+        );
+        results.push(scores);
+    }
+    let (nearest, linear, filtered) = (&results[0], &results[1], &results[2]);
+    // The temple fills about a sixth of each image; the rest is black backdrop.
+    assert!(filtered.coverage > 0.12, "coverage {}", filtered.coverage);
+    assert!(
+        linear.psnr > nearest.psnr,
+        "PSNR {} vs nearest {}",
+        linear.psnr,
+        nearest.psnr
+    );
+    assert!(
+        filtered.psnr >= linear.psnr - 1.0,
+        "PSNR {} vs linear {}",
+        filtered.psnr,
+        linear.psnr
+    );
+}

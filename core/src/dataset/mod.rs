@@ -1,9 +1,10 @@
-//! Dataset readers: TUM RGB-D, EuRoC/ASL, KITTI odometry, a folder of images, and (feature
-//! `opencv`) a video file or a live camera. Each gives frames with timestamps, the camera,
-//! and ground truth (world_from_camera) for the frames it covers.
+//! Dataset readers: TUM RGB-D, EuRoC/ASL, KITTI odometry, Middlebury multi-view, a folder of
+//! images, and (feature `opencv`) a video file or a live camera. Each gives frames with
+//! timestamps, the camera, and ground truth (world_from_camera) for the frames it covers.
 mod euroc;
 mod images;
 mod kitti;
+mod middlebury;
 mod spec;
 mod synthetic;
 mod tum;
@@ -162,6 +163,12 @@ pub fn open(spec: &DatasetSpec, base: &Path) -> Result<Dataset, DatasetError> {
             camera,
             ground_truth.as_deref(),
             spec.images.as_deref(),
+        )?,
+        DatasetKind::Middlebury => middlebury::list(
+            &require_path("middlebury")?,
+            camera,
+            ground_truth.as_deref(),
+            spec.fps,
         )?,
         DatasetKind::Images => images::list(
             &require_path("images")?,

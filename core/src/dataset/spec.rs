@@ -15,6 +15,8 @@ pub enum DatasetKind {
     Tum,
     Euroc,
     Kitti,
+    /// Middlebury multi-view stereo: images and a `*_par.txt` of K, R, t per image.
+    Middlebury,
     Images,
     Video,
     Camera,
@@ -29,6 +31,7 @@ impl DatasetKind {
             DatasetKind::Tum => "tum",
             DatasetKind::Euroc => "euroc",
             DatasetKind::Kitti => "kitti",
+            DatasetKind::Middlebury => "middlebury",
             DatasetKind::Images => "images",
             DatasetKind::Video => "video",
             DatasetKind::Camera => "camera",
@@ -41,7 +44,8 @@ impl DatasetKind {
 #[serde(deny_unknown_fields)]
 pub struct DatasetSpec {
     pub kind: DatasetKind,
-    /// Folder (tum, euroc, kitti, images) or file (video); relative to the config's folder.
+    /// Folder (tum, euroc, kitti, middlebury, images) or file (video, or a Middlebury
+    /// `_par.txt`); relative to the config's folder.
     /// Not used by `synthetic`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub path: Option<PathBuf>,

@@ -23,7 +23,8 @@ pub enum Footprint {
     /// One trilinear sample at the mip level where the whole segment fits in half a texel.
     Isotropic,
     /// Several samples along the projected segment at a finer level: blurs along the
-    /// direction the uncertainty moves the sample, not across it.
+    /// direction the uncertainty moves the sample (the epipolar line), not across it. The
+    /// default: sharper than isotropic at the same ghost suppression.
     Anisotropic,
 }
 
@@ -70,7 +71,7 @@ impl Default for Options {
             depth_uncertainty_ratio: 0.01,
             depth_uncertainty: 0.0,
             edge_uncertainty: 0.0,
-            footprint: Footprint::Isotropic,
+            footprint: Footprint::Anisotropic,
             max_taps: 8,
             visibility_tolerance: 0.01,
             border_fade_px: 8.0,
