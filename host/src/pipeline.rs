@@ -890,7 +890,26 @@ fn run_ibr(
         .and_then(|()| held_out::evaluate(ibr, camera, held_out, &views_dir));
     stages_ms.ibr = Some(elapsed_ms(start));
     match result {
-        Ok(section) => Ok(Some(section)),
+        Ok(mut section) => {
+            // The textured model, where the plugin can bake one.
+            let start = Instant::now();
+            match ibr.bake() {
+                Ok(model) => {
+                    let path = out.join("model.glb");
+                    remar_core::formats::glb::write(&path, &model)?;
+                    section.bake_ms = Some(elapsed_ms(start));
+                }
+                Err(e) if e.kind == remar_core::ErrorKind::Unsupported => skipped.push(StageNote {
+                    stage: "bake".into(),
+                    message: e.to_string(),
+                }),
+                Err(e) => errors.push(StageNote {
+                    stage: "bake".into(),
+                    message: e.to_string(),
+                }),
+            }
+            Ok(Some(section))
+        }
         Err(e) => {
             errors.push(StageNote {
                 stage: "ibr".into(),

@@ -101,6 +101,8 @@ pub struct IbrSection {
     /// Mean share of the image the rendering covers.
     pub coverage: f64,
     pub render_ms: Option<Summary>,
+    /// Baking the textured model (`model.glb`), where the plugin bakes.
+    pub bake_ms: Option<f64>,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -231,6 +233,9 @@ impl Report {
             }
             if let Some(r) = i.render_ms {
                 md += &format!("; render ms median {:.1}, max {:.1}", r.median, r.max);
+            }
+            if let Some(b) = i.bake_ms {
+                md += &format!("; baked `model.glb` in {b:.0} ms");
             }
             md += "\n";
         }

@@ -130,6 +130,11 @@ fn the_built_in_default_is_the_synthetic_scene_through_the_oracle_and_graphcut()
     assert!(ibr["coverage"].as_f64().unwrap() >= 0.7, "{ibr}");
     let views = std::fs::read_dir(out.path().join("views")).unwrap().count();
     assert_eq!(views, 20);
+    let model = std::fs::metadata(out.path().join("model.glb"))
+        .unwrap()
+        .len();
+    assert_eq!(json["bytes"]["model"], model, "{}", json["bytes"]);
+    assert!(ibr["bake_ms"].as_f64().is_some(), "{ibr}");
 }
 
 #[test]

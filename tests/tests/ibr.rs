@@ -15,6 +15,7 @@ use remar_core::{
     metrics::images::{psnr, ssim},
     rng::Pcg32,
     roles::{IbrBackend, Plugin, Role, SlamCommand},
+    synthetic::raster::{self, Pinhole as RasterPinhole, SceneTriangle, TexturedScene},
     GrayImage, Mesh, Se3,
 };
 use remar_plugin_ibr_filtered_blend::{FilteredBlend, Mode, Options};
@@ -399,4 +400,119 @@ fn middlebury_temple_leave_one_out() {
         filtered.psnr,
         linear.psnr
     );
+}
+
+/// The Khronos validator (npm `gltf-validator`), installed under target/ on first use.
+fn gltf_validator() -> std::path::PathBuf {
+    let prefix = Path::new(support::WORKSPACE)
+        .join("target")
+        .join("gltf-validator");
+    let module = prefix.join("node_modules");
+    if !module.join("gltf-validator").is_dir() {
+        let status = std::process::Command::new("npm")
+            .args(["install", "--no-audit", "--no-fund", "--prefix"])
+            .arg(&prefix)
+            .arg("gltf-validator@2.0.0-dev.3.10")
+            .status()
+            .expect("the glTF test needs node and npm on the PATH");
+        assert!(
+            status.success(),
+            "npm install gltf-validator into {} failed",
+            prefix.display()
+        );
+    }
+    module
+}
+
+fn validate_glb(path: &Path) -> serde_json::Value {
+    let script = Path::new(support::WORKSPACE).join("tests/js/validate-gltf.mjs");
+    let output = std::process::Command::new("node")
+        .arg(&script)
+        .arg(gltf_validator())
+        .arg(path)
+        .output()
+        .expect("the glTF test needs node on the PATH");
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    serde_json::from_slice(&output.stdout).unwrap()
+}
+
+#[test]
+fn baked_model_is_valid_gltf_and_looks_like_the_frames() {
+    let fixture = fixture();
+    let mut ibr = renderer(Mode::Filtered);
+    let start = std::time::Instant::now();
+    let model = ibr.bake().unwrap();
+    let bake_s = start.elapsed().as_secs_f64();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("model.glb");
+    remar_core::formats::glb::write(&path, &model).unwrap();
+    let bytes = std::fs::metadata(&path).unwrap().len();
+    let report = validate_glb(&path);
+    eprintln!(
+        "baked in {bake_s:.2} s: {} triangles, {}×{} atlas, {bytes} bytes; validator: {}",
+        model.mesh.triangles.len(),
+        model.texture.width(),
+        model.texture.height(),
+        report["issues"]
+    );
+    assert_eq!(report["issues"]["numErrors"], 0, "{}", report["issues"]);
+    assert_eq!(model.mesh.triangles.len(), fixture.mesh.triangles.len());
+
+    // The baked model rendered at the held-out frames, against what the camera saw.
+    let scene = TexturedScene {
+        vertices: model
+            .mesh
+            .positions
+            .iter()
+            .map(|p| p.map(f64::from))
+            .collect(),
+        triangles: model
+            .mesh
+            .triangles
+            .iter()
+            .map(|t| SceneTriangle {
+                vertices: *t,
+                uvs: t.map(|i| model.uvs[i as usize].map(f64::from)),
+                texture: 0,
+                shade: 1.0,
+            })
+            .collect(),
+        textures: vec![model.texture.clone()],
+    };
+    let camera = fixture.map.keyframes[0].camera;
+    let (fx, fy, cx, cy) = camera.intrinsics();
+    let pinhole = RasterPinhole {
+        width: camera.width,
+        height: camera.height,
+        fx,
+        fy,
+        cx,
+        cy,
+    };
+    let mut total = 0.0;
+    for frame in &fixture.held_out {
+        let ROption::RSome(pose) = frame.ground_truth else {
+            panic!("no ground truth")
+        };
+        let (image, depth) =
+            raster::render(&scene, &pinhole, &pose.to_isometry().inverse(), [0, 0, 0]);
+        let mask = GrayImage::from_vec(
+            camera.width,
+            camera.height,
+            depth
+                .data()
+                .iter()
+                .map(|d| if *d > 0.0 { 255 } else { 0 })
+                .collect(),
+        )
+        .unwrap();
+        total += psnr(&image, &frame.image, &mask).unwrap();
+    }
+    let mean = total / fixture.held_out.len() as f64;
+    eprintln!("baked model at the held-out frames: PSNR {mean:.2} dB");
+    assert!(mean >= 30.0, "PSNR {mean}");
 }

@@ -1,6 +1,7 @@
-//! File formats: TUM trajectories, PLY point clouds and meshes, and the atomic write every
-//! output goes through.
+//! File formats: TUM trajectories, PLY point clouds and meshes, glTF binary models, COLMAP
+//! models, and the atomic write every output goes through.
 pub mod colmap;
+pub mod glb;
 pub mod ply;
 pub mod ply_read;
 pub mod tum;

@@ -5,6 +5,7 @@
 //! `linear` and `nearest` modes are the baselines it is compared against. Views are chosen
 //! and weighted per pixel as in unstructured lumigraph rendering (Buehler et al. 2001) and
 //! tested for visibility against depth maps of the mesh.
+mod bake;
 mod cpu;
 mod mip;
 mod options;
@@ -14,7 +15,7 @@ mod weights;
 use remar_core::{
     abi::Describe,
     roles::{IbrBackend, Plugin, RenderedView},
-    Camera, Keyframe, Mesh, PluginError, Se3,
+    Camera, Keyframe, Mesh, PluginError, Se3, TexturedMesh,
 };
 
 pub use mip::MipChain;
@@ -28,6 +29,7 @@ pub struct FilteredBlend {
 impl Describe for FilteredBlend {
     const ID: &'static str = "filtered-blend";
     const VERSION: &'static str = env!("CARGO_PKG_VERSION");
+    const CAPABILITIES: &'static [&'static str] = &["bake"];
 }
 
 impl Plugin for FilteredBlend {
@@ -70,6 +72,15 @@ impl IbrBackend for FilteredBlend {
             .map_err(|e| PluginError::input(format!("the camera to render: {e}")))?;
         let pose = scene::checked_pose(world_from_camera, "the view to render")?;
         cpu::render(scene, &self.options, camera, &pose)
+    }
+
+    fn bake(&mut self) -> Result<TexturedMesh, PluginError> {
+        let Some(scene) = self.scene.as_ref() else {
+            return Err(PluginError::input(
+                "bake before set_scene: there is no mesh and no views yet",
+            ));
+        };
+        bake::bake(scene, &self.options)
     }
 }
 

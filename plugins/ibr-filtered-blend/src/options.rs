@@ -58,6 +58,15 @@ pub struct Options {
     /// Weights fade to zero over this many pixels at an input image's border, so seams do
     /// not show where a view's coverage ends.
     pub border_fade_px: f64,
+    /// Bake: the cost of a neighbouring triangle textured from another view, against a
+    /// triangle's loss of projected area (0: each triangle its best view; more: fewer seams).
+    pub bake_smoothness: f64,
+    /// Bake: pixels of the view kept around each chart, so filtering does not bleed.
+    pub bake_padding_px: u32,
+    /// Bake: the width (view pixels) of the band along a seam where the two views blend.
+    pub bake_seam_band_px: f64,
+    /// Bake: the largest atlas side (texels); crops are scaled down to fit.
+    pub bake_max_atlas_px: usize,
 }
 
 impl Default for Options {
@@ -75,6 +84,10 @@ impl Default for Options {
             max_taps: 8,
             visibility_tolerance: 0.01,
             border_fade_px: 8.0,
+            bake_smoothness: 0.5,
+            bake_padding_px: 2,
+            bake_seam_band_px: 4.0,
+            bake_max_atlas_px: 8192,
         }
     }
 }
@@ -114,12 +127,20 @@ impl Options {
             ("depth_uncertainty", self.depth_uncertainty),
             ("edge_uncertainty", self.edge_uncertainty),
             ("border_fade_px", self.border_fade_px),
+            ("bake_smoothness", self.bake_smoothness),
+            ("bake_seam_band_px", self.bake_seam_band_px),
         ] {
             if !(value.is_finite() && value >= 0.0) {
                 return Err(PluginError::config(format!(
                     "{name} = {value} must be zero or more"
                 )));
             }
+        }
+        if !(64..=16384).contains(&self.bake_max_atlas_px) {
+            return Err(PluginError::config(format!(
+                "bake_max_atlas_px = {} must be 64 to 16384",
+                self.bake_max_atlas_px
+            )));
         }
         Ok(())
     }
