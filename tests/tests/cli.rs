@@ -268,3 +268,41 @@ fn version_names_the_plugin_abi() {
         text(&output)
     );
 }
+
+/// Without an adapter (here: only a backend Linux does not have), the IBR falls back to its
+/// CPU executor, unless REMAR_REQUIRE_GPU=1 makes that an error.
+#[test]
+fn a_missing_gpu_falls_back_to_the_cpu_unless_required() {
+    for (required, expect_success) in [("0", true), ("1", false)] {
+        let out = tempfile::tempdir().unwrap();
+        let output = support::remar_with_env(
+            &[
+                "run",
+                "--quiet",
+                "--out",
+                out.path().to_str().unwrap(),
+                "--set",
+                "dataset.synthetic.frames=40",
+            ],
+            &[("WGPU_BACKEND", "dx12"), ("REMAR_REQUIRE_GPU", required)],
+        );
+        let text = support::text(&output);
+        assert_eq!(output.status.success(), expect_success, "{text}");
+        let report: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.path().join("report.json")).unwrap())
+                .unwrap();
+        if expect_success {
+            assert!(
+                report["ibr"]["psnr_db"].as_f64().unwrap() > 30.0,
+                "{}",
+                report["ibr"]
+            );
+        } else {
+            let errors = report["errors"].to_string();
+            assert!(
+                errors.contains("REMAR_REQUIRE_GPU=1") && errors.contains("no GPU adapter"),
+                "{errors}"
+            );
+        }
+    }
+}

@@ -18,7 +18,7 @@ use remar_core::{
     synthetic::raster::{self, Pinhole as RasterPinhole, SceneTriangle, TexturedScene},
     GrayImage, Mesh, Se3,
 };
-use remar_plugin_ibr_filtered_blend::{FilteredBlend, Mode, Options};
+use remar_plugin_ibr_filtered_blend::{Executor, FilteredBlend, Mode, Options};
 
 struct Fixture {
     map: SceneMap,
@@ -515,4 +515,67 @@ fn baked_model_is_valid_gltf_and_looks_like_the_frames() {
     let mean = total / fixture.held_out.len() as f64;
     eprintln!("baked model at the held-out frames: PSNR {mean:.2} dB");
     assert!(mean >= 30.0, "PSNR {mean}");
+}
+
+/// The GPU executor against the CPU reference, every mode, on held-out frames: the same
+/// pixels covered (up to rasterisation at silhouettes) and colours within a grey level on
+/// average. Needs a wgpu adapter: Mesa's lavapipe (`apt-get install mesa-vulkan-drivers`)
+/// where there is no GPU.
+#[test]
+fn gpu_executor_matches_the_cpu_reference() {
+    let fixture = fixture();
+    let camera = fixture.map.keyframes[0].camera;
+    for mode in [Mode::Nearest, Mode::Linear, Mode::Filtered] {
+        let options = |executor| Options {
+            mode,
+            executor,
+            ..Options::default()
+        };
+        let mut cpu = renderer_of(&fixture.mesh, options(Executor::Cpu));
+        let mut gpu = FilteredBlend::new(options(Executor::Gpu)).unwrap();
+        gpu.set_scene(&fixture.mesh, &fixture.map.keyframes)
+            .unwrap_or_else(|e| panic!("{e} (without a GPU, install Mesa's lavapipe: apt-get install mesa-vulkan-drivers)"));
+        let (mut differences, mut both, mut either, mut disagree) = (0.0, 0usize, 0usize, 0usize);
+        for frame in fixture.held_out.iter().step_by(4) {
+            let ROption::RSome(pose) = frame.ground_truth else {
+                panic!("no ground truth")
+            };
+            let a = cpu.render(&camera, &pose).unwrap();
+            let b = gpu.render(&camera, &pose).unwrap();
+            assert!(
+                gpu.last_executor().starts_with("gpu"),
+                "{}",
+                gpu.last_executor()
+            );
+            for i in 0..a.coverage.data().len() {
+                let (ca, cb) = (a.coverage.data()[i] > 0, b.coverage.data()[i] > 0);
+                if ca || cb {
+                    either += 1;
+                }
+                if ca != cb {
+                    disagree += 1;
+                }
+                if ca && cb {
+                    both += 1;
+                    let (pa, pb) = (a.image.data()[i], b.image.data()[i]);
+                    differences += (0..3)
+                        .map(|c| f64::from(pa[c].abs_diff(pb[c])))
+                        .sum::<f64>()
+                        / 3.0;
+                }
+            }
+        }
+        let mad = differences / both as f64;
+        let disagreement = disagree as f64 / either as f64;
+        eprintln!(
+            "{mode:?}: GPU ({}) against CPU: mean absolute difference {mad:.3} grey levels, coverage differs on {:.3} % of pixels",
+            gpu.last_executor(),
+            disagreement * 100.0
+        );
+        assert!(mad < 1.0, "{mode:?}: mean absolute difference {mad}");
+        assert!(
+            disagreement < 0.005,
+            "{mode:?}: coverage differs on {disagreement}"
+        );
+    }
 }

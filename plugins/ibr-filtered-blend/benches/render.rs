@@ -10,7 +10,7 @@ use remar_core::{
     roles::{IbrBackend, Plugin},
     Mesh,
 };
-use remar_plugin_ibr_filtered_blend::{FilteredBlend, Mode, Options};
+use remar_plugin_ibr_filtered_blend::{Executor, FilteredBlend, Mode, Options};
 
 /// Splits the first `count` triangles into four at their edge midpoints (T-junctions where
 /// a split one meets an unsplit one: sub-pixel cracks, harmless to a timing).
@@ -92,10 +92,14 @@ fn main() {
         camera.height,
         poses.len()
     );
-    println!("mode       set_scene_s  median_ms  p95_ms  max_ms");
-    for mode in [Mode::Nearest, Mode::Linear, Mode::Filtered] {
+    println!("executor  mode       set_scene_s  median_ms  p95_ms  max_ms");
+    for (executor, mode) in [Executor::Cpu, Executor::Gpu]
+        .into_iter()
+        .flat_map(|e| [Mode::Nearest, Mode::Linear, Mode::Filtered].map(|m| (e, m)))
+    {
         let Ok(mut ibr) = FilteredBlend::new(Options {
             mode,
+            executor,
             ..Options::default()
         }) else {
             return;
@@ -106,6 +110,10 @@ fn main() {
             return;
         }
         let set_scene_s = start.elapsed().as_secs_f64();
+        // The first frame compiles pipelines on some drivers: not counted.
+        if let Some(pose) = poses.first() {
+            let _ = ibr.render(&camera, pose);
+        }
         let mut ms: Vec<f64> = Vec::new();
         for pose in &poses {
             let start = Instant::now();
@@ -118,12 +126,16 @@ fn main() {
         ms.sort_by(f64::total_cmp);
         let at = |q: f64| ms[((ms.len() - 1) as f64 * q).round() as usize];
         println!(
-            "{:<10} {set_scene_s:>11.2} {:>10.1} {:>7.1} {:>7.1}",
+            "{:<9} {:<10} {set_scene_s:>11.2} {:>10.1} {:>7.1} {:>7.1}",
+            format!("{executor:?}").to_lowercase(),
             format!("{mode:?}").to_lowercase(),
             at(0.5),
             at(0.95),
             at(1.0)
         );
+        if executor == Executor::Gpu {
+            println!("          on {}", ibr.last_executor());
+        }
     }
 }
 

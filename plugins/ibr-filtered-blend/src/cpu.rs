@@ -40,7 +40,7 @@ pub fn render(
         edge_lengths: &scene.edge_lengths,
         options,
     };
-    let candidates = candidate_views(scene, options, &frame);
+    let candidates = candidate_views(scene, options, world_from_camera);
     let (w, h) = (camera.width as usize, camera.height as usize);
     let mut colour = vec![[0u8; 3]; w * h];
     let mut coverage = vec![0u8; w * h];
@@ -140,34 +140,23 @@ impl VirtualView<'_> {
     }
 }
 
-/// The views worth testing this frame: ranked by their penalty at the point the virtual
-/// camera looks at (median depth on its optical axis, else the mesh's centre).
-fn candidate_views(scene: &Scene, options: &Options, frame: &VirtualView<'_>) -> Vec<usize> {
-    let mut depths: Vec<f32> = frame
-        .depth
-        .data()
-        .iter()
-        .copied()
-        .filter(|d| *d > 0.0)
-        .collect();
-    let target = if depths.is_empty() {
-        scene.centre
-    } else {
-        let middle = depths.len() / 2;
-        let (_, median, _) = depths.select_nth_unstable_by(middle, f32::total_cmp);
-        frame.world_from_camera * Point3::new(0.0, 0.0, f64::from(*median))
-    };
+/// The views worth testing this frame: ranked by their penalty at the point of the virtual
+/// camera's optical axis nearest the mesh's centre. The GPU executor takes the same list.
+pub fn candidate_views(
+    scene: &Scene,
+    options: &Options,
+    world_from_camera: &Isometry3<f64>,
+) -> Vec<usize> {
+    let centre = Point3::from(world_from_camera.translation.vector);
+    let axis = world_from_camera.rotation * Vector3::z();
+    let along = (scene.centre - centre).dot(&axis).max(0.1);
+    let target = centre + axis * along;
     let mut ranked: Vec<(f64, usize)> = scene
         .views
         .iter()
         .enumerate()
         .map(|(i, view)| {
-            let p = weights::penalty(
-                &target,
-                &frame.centre,
-                &view.centre,
-                options.resolution_weight,
-            );
+            let p = weights::penalty(&target, &centre, &view.centre, options.resolution_weight);
             (p, i)
         })
         .collect();

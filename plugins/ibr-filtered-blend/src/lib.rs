@@ -7,6 +7,7 @@
 //! tested for visibility against depth maps of the mesh.
 mod bake;
 mod cpu;
+mod gpu;
 mod mip;
 mod options;
 mod scene;
@@ -19,11 +20,57 @@ use remar_core::{
 };
 
 pub use mip::MipChain;
-pub use options::{Footprint, Mode, Options};
+pub use options::{Executor, Footprint, Mode, Options};
 
 pub struct FilteredBlend {
     options: Options,
     scene: Option<scene::Scene>,
+    /// Opened on the first scene unless the CPU executor is asked for.
+    gpu: Option<Result<gpu::Gpu, gpu::Unavailable>>,
+    gpu_scene: Option<gpu::GpuScene>,
+    /// Which executor rendered last, and why the GPU did not where it did not.
+    last_executor: String,
+}
+
+/// `REMAR_REQUIRE_GPU=1`: a missing adapter is an error, not a fall-back to the CPU.
+fn gpu_required() -> bool {
+    std::env::var("REMAR_REQUIRE_GPU").is_ok_and(|v| v == "1")
+}
+
+impl FilteredBlend {
+    /// `gpu (ADAPTER)` or `cpu` (with the reason the GPU was not used) for the last render.
+    pub fn last_executor(&self) -> &str {
+        &self.last_executor
+    }
+
+    /// Uploads the scene to the GPU where the options and the scene allow.
+    fn prepare_gpu(&mut self) -> Result<(), PluginError> {
+        self.gpu_scene = None;
+        let Some(scene) = self.scene.as_ref() else {
+            return Ok(());
+        };
+        if self.options.executor == Executor::Cpu {
+            return Ok(());
+        }
+        let gpu = self.gpu.get_or_insert_with(gpu::Gpu::new);
+        let must = self.options.executor == Executor::Gpu;
+        match gpu {
+            Ok(gpu) => match gpu::Gpu::unsupported(scene, None) {
+                Some(reason) if must => Err(PluginError::input(format!(
+                    "executor = \"gpu\" cannot render this scene: {reason}"
+                ))),
+                Some(_) => Ok(()),
+                None => {
+                    self.gpu_scene = Some(gpu.upload(scene)?);
+                    Ok(())
+                }
+            },
+            Err(gpu::Unavailable(reason)) if must || gpu_required() => Err(PluginError::internal(format!(
+                "the GPU executor is required (executor = \"gpu\" or REMAR_REQUIRE_GPU=1) but {reason}"
+            ))),
+            Err(_) => Ok(()),
+        }
+    }
 }
 
 impl Describe for FilteredBlend {
@@ -40,6 +87,9 @@ impl Plugin for FilteredBlend {
         Ok(FilteredBlend {
             options,
             scene: None,
+            gpu: None,
+            gpu_scene: None,
+            last_executor: String::new(),
         })
     }
 }
@@ -47,12 +97,15 @@ impl Plugin for FilteredBlend {
 impl IbrBackend for FilteredBlend {
     fn set_scene(&mut self, mesh: &Mesh, views: &[Keyframe]) -> Result<(), PluginError> {
         self.scene = Some(scene::Scene::new(mesh, views)?);
-        Ok(())
+        self.prepare_gpu()
     }
 
     fn update(&mut self, mesh: &Mesh, views: &[Keyframe]) -> Result<(), PluginError> {
         match self.scene.as_mut() {
-            Some(scene) => scene.update(mesh, views),
+            Some(scene) => {
+                scene.update(mesh, views)?;
+                self.prepare_gpu()
+            }
             None => self.set_scene(mesh, views),
         }
     }
@@ -71,6 +124,27 @@ impl IbrBackend for FilteredBlend {
             .validate()
             .map_err(|e| PluginError::input(format!("the camera to render: {e}")))?;
         let pose = scene::checked_pose(world_from_camera, "the view to render")?;
+        if let (Some(Ok(gpu)), Some(gpu_scene)) = (self.gpu.as_ref(), self.gpu_scene.as_ref()) {
+            match gpu::Gpu::unsupported(scene, Some(camera)) {
+                None => {
+                    let candidates = cpu::candidate_views(scene, &self.options, &pose);
+                    self.last_executor = format!("gpu ({})", gpu.adapter_name);
+                    return gpu.render(gpu_scene, &self.options, camera, &pose, &candidates);
+                }
+                Some(reason) if self.options.executor == Executor::Gpu => {
+                    return Err(PluginError::input(format!(
+                        "executor = \"gpu\" cannot render this view: {reason}"
+                    )));
+                }
+                Some(reason) => self.last_executor = format!("cpu ({reason})"),
+            }
+        } else {
+            self.last_executor = match (&self.options.executor, &self.gpu) {
+                (Executor::Cpu, _) => "cpu (executor = \"cpu\")".into(),
+                (_, Some(Err(gpu::Unavailable(reason)))) => format!("cpu ({reason})"),
+                _ => "cpu (the scene is not one the GPU executor renders)".into(),
+            };
+        }
         cpu::render(scene, &self.options, camera, &pose)
     }
 

@@ -2,8 +2,9 @@
 //! that filtered blending picks per sample.
 use remar_core::RgbImage;
 
-/// Level 0 is the image; each next level halves it (2×2 box filter, odd edges repeated)
-/// down to 1×1.
+/// Level 0 is the image; each next level halves it, rounding down as GPU mip chains do (2×2
+/// box filter; a last odd row or column is dropped), down to 1×1. The GPU executor uploads
+/// these same levels.
 #[derive(Clone, Debug)]
 pub struct MipChain {
     levels: Vec<RgbImage>,
@@ -85,7 +86,7 @@ fn floor(x: f64) -> i64 {
 
 fn half(image: &RgbImage) -> RgbImage {
     let (w, h) = (image.width(), image.height());
-    let (nw, nh) = (w.div_ceil(2).max(1), h.div_ceil(2).max(1));
+    let (nw, nh) = ((w / 2).max(1), (h / 2).max(1));
     let mut out = RgbImage::filled(nw, nh, [0, 0, 0]);
     for y in 0..nh {
         for x in 0..nw {
@@ -128,7 +129,7 @@ mod tests {
             .iter()
             .map(|l| (l.width(), l.height()))
             .collect();
-        assert_eq!(sizes, vec![(10, 3), (5, 2), (3, 1), (2, 1), (1, 1)]);
+        assert_eq!(sizes, vec![(10, 3), (5, 1), (2, 1), (1, 1)]);
     }
 
     #[test]

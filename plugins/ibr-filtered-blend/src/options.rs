@@ -28,10 +28,24 @@ pub enum Footprint {
     Anisotropic,
 }
 
+/// Which executor runs the algorithm.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Executor {
+    /// The GPU when an adapter is found and the cameras are ideal pinholes of one size,
+    /// else the CPU. `REMAR_REQUIRE_GPU=1` makes a missing adapter an error.
+    Auto,
+    /// The CPU reference (rayon).
+    Cpu,
+    /// wgpu; an error where it cannot run.
+    Gpu,
+}
+
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Options {
     pub mode: Mode,
+    pub executor: Executor,
     /// Views blended per pixel (k of unstructured lumigraph rendering); 1 in nearest mode.
     pub views_per_pixel: usize,
     /// Views considered per frame: those whose penalty at the scene centre is smallest
@@ -73,6 +87,7 @@ impl Default for Options {
     fn default() -> Self {
         Options {
             mode: Mode::Filtered,
+            executor: Executor::Auto,
             views_per_pixel: 4,
             candidate_views: 8,
             resolution_weight: 0.1,

@@ -72,10 +72,16 @@ pub fn plugin_dir(libraries: &[(&str, &str)]) -> tempfile::TempDir {
 /// Runs the built `remar` with the given arguments from the workspace root, with an empty
 /// REMAR_PLUGIN_PATH so only the folders the test names (and the binary's own) count.
 pub fn remar(args: &[&str]) -> Output {
+    remar_with_env(args, &[])
+}
+
+/// `remar` as above with further environment variables.
+pub fn remar_with_env(args: &[&str], env: &[(&str, &str)]) -> Output {
     Command::new(artifacts().bin_dir.join("remar"))
         .current_dir(WORKSPACE)
         .env("REMAR_PLUGIN_PATH", "")
         .env("RUST_BACKTRACE", "0")
+        .envs(env.iter().copied())
         .args(args)
         .output()
         .expect("run remar")
