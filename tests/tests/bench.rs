@@ -158,11 +158,14 @@ fn same_seed_same_images_and_same_report_numbers() {
             report.as_object_mut().unwrap().remove(key);
         }
         report["slam"].as_object_mut().unwrap().remove("track_ms");
+        for key in ["render_ms", "bake_ms"] {
+            report["ibr"].as_object_mut().unwrap().remove(key);
+        }
         report
     };
     let (ra, rb) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     assert_eq!(run(ra.path()), run(rb.path()));
-    for file in ["trajectory.tum", "points.ply"] {
+    for file in ["trajectory.tum", "points.ply", "model.glb"] {
         assert_eq!(
             std::fs::read(ra.path().join(file)).unwrap(),
             std::fs::read(rb.path().join(file)).unwrap(),

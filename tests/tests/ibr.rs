@@ -16,7 +16,7 @@ use remar_core::{
     rng::Pcg32,
     roles::{IbrBackend, Plugin, Role, SlamCommand},
     synthetic::raster::{self, Pinhole as RasterPinhole, SceneTriangle, TexturedScene},
-    GrayImage, Mesh, Se3,
+    Camera, GrayImage, Mesh, Se3,
 };
 use remar_plugin_ibr_filtered_blend::{Executor, FilteredBlend, Mode, Options};
 
@@ -35,28 +35,31 @@ fn module(role: Role, id: &str) -> remar_core::abi::PluginModuleRef {
         .module
 }
 
+/// The whole sequence through the oracle and graphcut: the map, its mesh, every frame and
+/// the camera.
+fn oracle_and_graphcut(spec: &DatasetSpec) -> (SceneMap, Mesh, Vec<Frame>, Camera) {
+    let mut data = dataset::open(spec, Path::new(".")).unwrap();
+    let mut slam = SlamHandle::new(module(Role::Slam, "oracle"), "").unwrap();
+    slam.start(&data.info.camera).unwrap();
+    let mut frames = Vec::new();
+    while let Some(frame) = data.next_frame() {
+        let frame = frame.unwrap();
+        slam.track(&frame).unwrap();
+        frames.push(frame);
+    }
+    slam.command(SlamCommand::Finish).unwrap();
+    let map = slam.snapshot().unwrap();
+    let mut recon =
+        ReconstructionHandle::new(module(Role::Reconstruction, "graphcut"), "").unwrap();
+    let mesh = recon.build(&map).unwrap();
+    (map, mesh, frames, data.info.camera)
+}
+
 fn fixture() -> &'static Fixture {
     static FIXTURE: OnceLock<Fixture> = OnceLock::new();
     FIXTURE.get_or_init(|| {
         let spec: DatasetSpec = toml::from_str("kind = \"synthetic\"").unwrap();
-        let mut data = dataset::open(&spec, Path::new(".")).unwrap();
-        let mut slam = SlamHandle::new(module(Role::Slam, "oracle"), "").unwrap();
-        slam.start(&data.info.camera).unwrap();
-        let mut frames = Vec::new();
-        let mut keyframe_indices = Vec::new();
-        while let Some(frame) = data.next_frame() {
-            let frame = frame.unwrap();
-            let output = slam.track(&frame).unwrap();
-            if output.keyframe_added {
-                keyframe_indices.push(frame.index);
-            }
-            frames.push(frame);
-        }
-        slam.command(SlamCommand::Finish).unwrap();
-        let map = slam.snapshot().unwrap();
-        let mut recon =
-            ReconstructionHandle::new(module(Role::Reconstruction, "graphcut"), "").unwrap();
-        let mesh = recon.build(&map).unwrap();
+        let (map, mesh, frames, _) = oracle_and_graphcut(&spec);
         let others: Vec<Frame> = frames
             .into_iter()
             .filter(|f| {
@@ -77,14 +80,17 @@ fn fixture() -> &'static Fixture {
     })
 }
 
+/// The CPU reference in a mode: the scores below are its figures; the GPU test compares.
+fn cpu(mode: Mode) -> Options {
+    Options {
+        mode,
+        executor: Executor::Cpu,
+        ..Options::default()
+    }
+}
+
 fn renderer(mode: Mode) -> FilteredBlend {
-    renderer_of(
-        &fixture().mesh,
-        Options {
-            mode,
-            ..Options::default()
-        },
-    )
+    renderer_of(&fixture().mesh, cpu(mode))
 }
 
 fn renderer_of(mesh: &Mesh, options: Options) -> FilteredBlend {
@@ -190,8 +196,15 @@ fn filtered_blending_on_the_reconstructed_mesh_costs_little_and_beats_the_neares
             s.coverage * 100.0
         );
     }
+    compare_modes(&nearest, &linear, &filtered, -0.005);
+    assert!(filtered.coverage > 0.9, "coverage {}", filtered.coverage);
+}
+
+/// Filtered blending's SSIM beats the nearest view, and linear blending's by at least
+/// `ssim_margin` (negative: may lose by that much); its PSNR is within 1 dB of linear's.
+fn compare_modes(nearest: &Scores, linear: &Scores, filtered: &Scores, ssim_margin: f64) {
     assert!(
-        filtered.ssim >= linear.ssim - 0.005,
+        filtered.ssim > linear.ssim + ssim_margin,
         "SSIM {} vs linear {}",
         filtered.ssim,
         linear.ssim
@@ -208,7 +221,6 @@ fn filtered_blending_on_the_reconstructed_mesh_costs_little_and_beats_the_neares
         filtered.psnr,
         linear.psnr
     );
-    assert!(filtered.coverage > 0.9, "coverage {}", filtered.coverage);
 }
 
 #[test]
@@ -279,10 +291,9 @@ fn filtered_blending_removes_the_ghosts_of_imprecise_geometry() {
     let mut results = Vec::new();
     for mode in [Mode::Nearest, Mode::Linear, Mode::Filtered] {
         let options = Options {
-            mode,
             depth_uncertainty: sigma,
             depth_uncertainty_ratio: 0.0,
-            ..Options::default()
+            ..cpu(mode)
         };
         let s = score_with(&mut renderer_of(&mesh, options), &format!("noisy-{mode:?}"));
         eprintln!(
@@ -293,25 +304,7 @@ fn filtered_blending_removes_the_ghosts_of_imprecise_geometry() {
         );
         results.push(s);
     }
-    let (nearest, linear, filtered) = (&results[0], &results[1], &results[2]);
-    assert!(
-        filtered.ssim > linear.ssim,
-        "SSIM {} vs linear {}",
-        filtered.ssim,
-        linear.ssim
-    );
-    assert!(
-        filtered.ssim > nearest.ssim,
-        "SSIM {} vs nearest {}",
-        filtered.ssim,
-        nearest.ssim
-    );
-    assert!(
-        filtered.psnr >= linear.psnr - 1.0,
-        "PSNR {} vs linear {}",
-        filtered.psnr,
-        linear.psnr
-    );
+    compare_modes(&results[0], &results[1], &results[2], 0.0);
 }
 
 /// Leave-one-out on the Middlebury temple ring: the oracle triangulates points from the true
@@ -321,27 +314,13 @@ fn middlebury_temple_leave_one_out() {
     let path = support::shared_dataset("middlebury_temple_sparse_ring");
     let mut spec: DatasetSpec = toml::from_str("kind = \"middlebury\"").unwrap();
     spec.path = Some(path);
-    let mut data = dataset::open(&spec, Path::new(".")).unwrap();
-    let mut slam = SlamHandle::new(module(Role::Slam, "oracle"), "").unwrap();
-    slam.start(&data.info.camera).unwrap();
-    let mut frames = Vec::new();
-    while let Some(frame) = data.next_frame() {
-        let frame = frame.unwrap();
-        slam.track(&frame).unwrap();
-        frames.push(frame);
-    }
-    slam.command(SlamCommand::Finish).unwrap();
-    let map = slam.snapshot().unwrap();
-    let mut recon =
-        ReconstructionHandle::new(module(Role::Reconstruction, "graphcut"), "").unwrap();
-    let mesh = recon.build(&map).unwrap();
+    let (map, mesh, frames, camera) = oracle_and_graphcut(&spec);
     eprintln!(
         "temple: {} keyframes, {} points, mesh of {} triangles",
         map.keyframes.len(),
         map.points.len(),
         mesh.triangles.len()
     );
-    let camera = data.info.camera;
     let mut results = Vec::new();
     for mode in [Mode::Nearest, Mode::Linear, Mode::Filtered] {
         let (mut p, mut s, mut c, mut n) = (0.0, 0.0, 0.0, 0.0);
@@ -352,11 +331,7 @@ fn middlebury_temple_leave_one_out() {
                 .filter(|k| (k.timestamp - frame.timestamp).abs() > 1e-9)
                 .cloned()
                 .collect();
-            let mut ibr = FilteredBlend::new(Options {
-                mode,
-                ..Options::default()
-            })
-            .unwrap();
+            let mut ibr = FilteredBlend::new(cpu(mode)).unwrap();
             ibr.set_scene(&mesh, &others).unwrap();
             let ROption::RSome(pose) = frame.ground_truth else {
                 panic!("view {} has no pose", frame.index)
@@ -484,15 +459,7 @@ fn baked_model_is_valid_gltf_and_looks_like_the_frames() {
         textures: vec![model.texture.clone()],
     };
     let camera = fixture.map.keyframes[0].camera;
-    let (fx, fy, cx, cy) = camera.intrinsics();
-    let pinhole = RasterPinhole {
-        width: camera.width,
-        height: camera.height,
-        fx,
-        fy,
-        cx,
-        cy,
-    };
+    let pinhole = RasterPinhole::of(&camera);
     let mut total = 0.0;
     for frame in &fixture.held_out {
         let ROption::RSome(pose) = frame.ground_truth else {

@@ -118,15 +118,7 @@ impl SyntheticSequence {
 
     /// Renders frame `index` with its depth and sensor noise.
     pub fn render(&self, index: usize) -> Frame {
-        let (fx, fy, cx, cy) = self.camera.intrinsics();
-        let pinhole = raster::Pinhole {
-            width: self.camera.width,
-            height: self.camera.height,
-            fx,
-            fy,
-            cx,
-            cy,
-        };
+        let pinhole = raster::Pinhole::of(&self.camera);
         let camera_from_world = self.world_from_camera[index].inverse();
         let (mut image, depth) = raster::render(
             &self.scene.geometry,

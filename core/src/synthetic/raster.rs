@@ -54,6 +54,21 @@ pub struct Pinhole {
     pub cy: f64,
 }
 
+impl Pinhole {
+    /// The ideal pinhole with a camera's intrinsics and size (its distortion left out).
+    pub fn of(camera: &crate::camera::Camera) -> Pinhole {
+        let (fx, fy, cx, cy) = camera.intrinsics();
+        Pinhole {
+            width: camera.width,
+            height: camera.height,
+            fx,
+            fy,
+            cx,
+            cy,
+        }
+    }
+}
+
 const NEAR: f64 = 0.02;
 
 #[derive(Clone, Copy)]

@@ -77,6 +77,11 @@ fn project(view: &View, point: &Point3<f64>) -> Option<Point2<f64>> {
         .filter(|p| view.camera.contains(p))
 }
 
+/// A face's corners in a view's image, where all three fall inside it.
+fn projected_corners(view: &View, face: &Face) -> Option<Vec<Point2<f64>>> {
+    face.corners.iter().map(|c| project(view, c)).collect()
+}
+
 /// The views that see a face whole, with the face's area in each (pixels²).
 fn data_terms(scene: &Scene, face: &Face, tolerance: f64) -> Vec<(usize, f64)> {
     let mut out = Vec::new();
@@ -93,12 +98,7 @@ fn data_terms(scene: &Scene, face: &Face, tolerance: f64) -> Vec<(usize, f64)> {
         {
             continue;
         }
-        let Some(pixels) = face
-            .corners
-            .iter()
-            .map(|c| project(view, c))
-            .collect::<Option<Vec<_>>>()
-        else {
+        let Some(pixels) = projected_corners(view, face) else {
             continue;
         };
         let area = ((pixels[1] - pixels[0]).perp(&(pixels[2] - pixels[0])) / 2.0).abs();
@@ -350,12 +350,7 @@ pub fn bake(scene: &Scene, options: &Options) -> Result<TexturedMesh, PluginErro
                 if seams.is_empty() {
                     continue;
                 }
-                let Some(corners) = faces[f]
-                    .corners
-                    .iter()
-                    .map(|c| project(view, c))
-                    .collect::<Option<Vec<_>>>()
-                else {
+                let Some(corners) = projected_corners(view, &faces[f]) else {
                     continue;
                 };
                 let texel_range = |axis: usize| {

@@ -11,7 +11,7 @@ use remar_core::{
 
 use crate::{
     options::{Footprint, Mode, Options},
-    scene::{pinhole_of, Scene, View},
+    scene::{Scene, View},
     weights::{self, Candidate},
 };
 
@@ -23,7 +23,7 @@ pub fn render(
     world_from_camera: &Isometry3<f64>,
 ) -> Result<RenderedView, PluginError> {
     let camera_from_world = world_from_camera.inverse();
-    let pinhole = pinhole_of(camera);
+    let pinhole = raster::Pinhole::of(camera);
     let (model_depth, triangle_ids) = raster::render_depth_and_ids(
         &scene.positions,
         &scene.triangles,

@@ -39,19 +39,6 @@ pub struct Scene {
     pub centre: Point3<f64>,
 }
 
-/// The ideal pinhole with a camera's intrinsics and size.
-pub fn pinhole_of(camera: &Camera) -> Pinhole {
-    let (fx, fy, cx, cy) = camera.intrinsics();
-    Pinhole {
-        width: camera.width,
-        height: camera.height,
-        fx,
-        fy,
-        cx,
-        cy,
-    }
-}
-
 /// The ideal pinhole's projection matrix `K [R | t]`.
 pub fn projection_of(pinhole: &Pinhole, camera_from_world: &Isometry3<f64>) -> Matrix3x4<f64> {
     let k = Matrix3::new(
@@ -135,7 +122,7 @@ impl Scene {
                     _ => MipChain::new(&keyframe.image),
                 };
                 let camera_from_world = world_from_camera.inverse();
-                let pinhole = pinhole_of(&keyframe.camera);
+                let pinhole = Pinhole::of(&keyframe.camera);
                 let (depth, _) = raster::render_depth_and_ids(
                     &positions,
                     &triangles,
