@@ -21,30 +21,7 @@ use remar_plugin_slam_oracle::Oracle;
 use serde::{Deserialize, Serialize};
 
 fn run(dataset: &str) -> remar::report::Report {
-    let mut registry = Registry::default();
-    registry.add(LoadedPlugin::from_module(slam_module::<Oracle>(), None));
-    let text = format!("{dataset}\n[pipeline]\nslam = \"oracle\"\n");
-    let config = config::resolve(
-        &Source {
-            text,
-            origin: "test".into(),
-            base_dir: PathBuf::new(),
-        },
-        &[],
-        &registry,
-    )
-    .unwrap();
-    let out = tempfile::tempdir().unwrap();
-    pipeline::run(
-        &config,
-        &registry,
-        &RunOptions {
-            output_dir: out.path().to_path_buf(),
-            quiet: true,
-        },
-    )
-    .unwrap()
-    .report
+    support::run_slam_in_process(slam_module::<Oracle>(), dataset)
 }
 
 #[test]

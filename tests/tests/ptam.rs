@@ -3,13 +3,6 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 mod support;
 
-use std::path::PathBuf;
-
-use remar::{
-    config::{self, Source},
-    loader::{LoadedPlugin, Registry},
-    pipeline::{self, RunOptions},
-};
 use remar_core::{
     abi::slam_module,
     map::Frame,
@@ -19,29 +12,7 @@ use remar_core::{
 use remar_plugin_slam_ptam::{Ptam, PtamOptions};
 
 fn run(config_text: &str) -> remar::report::Report {
-    let mut registry = Registry::default();
-    registry.add(LoadedPlugin::from_module(slam_module::<Ptam>(), None));
-    let config = config::resolve(
-        &Source {
-            text: format!("{config_text}\n[pipeline]\nslam = \"ptam\"\n"),
-            origin: "test".into(),
-            base_dir: PathBuf::new(),
-        },
-        &[],
-        &registry,
-    )
-    .unwrap();
-    let out = tempfile::tempdir().unwrap();
-    pipeline::run(
-        &config,
-        &registry,
-        &RunOptions {
-            output_dir: out.path().to_path_buf(),
-            quiet: true,
-        },
-    )
-    .unwrap()
-    .report
+    support::run_slam_in_process(slam_module::<Ptam>(), config_text)
 }
 
 #[test]

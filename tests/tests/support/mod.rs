@@ -185,3 +185,36 @@ pub fn combinations(
     }
     all
 }
+
+/// Runs the pipeline in-process with one SLAM module (linked into the test binary) and the
+/// config text, the module's id as `pipeline.slam`; the report.
+pub fn run_slam_in_process(
+    module: remar_core::abi::PluginModuleRef,
+    config_text: &str,
+) -> remar::report::Report {
+    let plugin = remar::loader::LoadedPlugin::from_module(module, None);
+    let text = format!("{config_text}\n[pipeline]\nslam = {:?}\n", plugin.id);
+    let mut registry = remar::loader::Registry::default();
+    registry.add(plugin);
+    let config = remar::config::resolve(
+        &remar::config::Source {
+            text,
+            origin: "test".into(),
+            base_dir: PathBuf::new(),
+        },
+        &[],
+        &registry,
+    )
+    .expect("the test config resolves");
+    let out = tempfile::tempdir().expect("temporary run folder");
+    remar::pipeline::run(
+        &config,
+        &registry,
+        &remar::pipeline::RunOptions {
+            output_dir: out.path().to_path_buf(),
+            quiet: true,
+        },
+    )
+    .expect("the pipeline runs")
+    .report
+}
