@@ -92,11 +92,23 @@ fn main() {
         camera.height,
         poses.len()
     );
+    // `cargo bench -p remar-plugin-ibr-filtered-blend -- cpu filtered` times only those.
+    let only: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with('-'))
+        .collect();
     println!("executor  mode       set_scene_s  median_ms  p95_ms  max_ms");
     for (executor, mode) in [Executor::Cpu, Executor::Gpu]
         .into_iter()
         .flat_map(|e| [Mode::Nearest, Mode::Linear, Mode::Filtered].map(|m| (e, m)))
     {
+        let names = [
+            format!("{executor:?}").to_lowercase(),
+            format!("{mode:?}").to_lowercase(),
+        ];
+        if !only.iter().all(|o| names.contains(o)) {
+            continue;
+        }
         let Ok(mut ibr) = FilteredBlend::new(Options {
             mode,
             executor,
