@@ -74,6 +74,12 @@ pub struct Row {
     pub reprojection_median_px: Option<f64>,
     pub track_ms_median: Option<f64>,
     pub mesh_triangles: Option<usize>,
+    pub mesh_accuracy_p90_m: Option<f64>,
+    pub mesh_completeness: Option<f64>,
+    /// The IBR stage on the run's held-out frames.
+    pub ibr_psnr_db: Option<f64>,
+    pub ibr_ssim: Option<f64>,
+    pub ibr_coverage: Option<f64>,
     pub wall_ms: f64,
     pub run_dir: String,
 }
@@ -242,6 +248,11 @@ fn row_from_report(combination: Combination, report: &Report, wall_ms: f64, run_
         reprojection_median_px: slam.and_then(|s| s.reprojection_px).map(|r| r.median),
         track_ms_median: slam.map(|s| s.track_ms.median),
         mesh_triangles: report.mesh.as_ref().map(|m| m.triangles),
+        mesh_accuracy_p90_m: report.mesh.as_ref().and_then(|m| m.accuracy_p90_m),
+        mesh_completeness: report.mesh.as_ref().and_then(|m| m.completeness),
+        ibr_psnr_db: report.ibr.as_ref().and_then(|i| i.psnr_db),
+        ibr_ssim: report.ibr.as_ref().and_then(|i| i.ssim),
+        ibr_coverage: report.ibr.as_ref().map(|i| i.coverage),
         wall_ms,
         run_dir: run_dir.display().to_string(),
     }
@@ -262,6 +273,11 @@ fn failed_row(combination: Combination, error: String, wall_ms: f64, run_dir: &P
         reprojection_median_px: None,
         track_ms_median: None,
         mesh_triangles: None,
+        mesh_accuracy_p90_m: None,
+        mesh_completeness: None,
+        ibr_psnr_db: None,
+        ibr_ssim: None,
+        ibr_coverage: None,
         wall_ms,
         run_dir: run_dir.display().to_string(),
     }
@@ -399,7 +415,7 @@ fn write(report: &CompareReport, out: &Path) -> anyhow::Result<()> {
     formats::write_text(&out.join("compare.json"), &json)
         .with_context(|| format!("cannot write {}", out.join("compare.json").display()))?;
 
-    let header = "index,dataset,slam,reconstruction,ibr,display,status,frames,tracked_fraction,keyframes,points,ate_rmse_m,ate_static_m,rot_rmse_deg,reprojection_median_px,track_ms_median,mesh_triangles,wall_ms,errors";
+    let header = "index,dataset,slam,reconstruction,ibr,display,status,frames,tracked_fraction,keyframes,points,ate_rmse_m,ate_static_m,rot_rmse_deg,reprojection_median_px,track_ms_median,mesh_triangles,mesh_accuracy_p90_m,mesh_completeness,ibr_psnr_db,ibr_ssim,ibr_coverage,wall_ms,errors";
     let mut csv = String::from(header) + "\n";
     for r in &report.rows {
         let c = &r.combination;
@@ -423,6 +439,11 @@ fn write(report: &CompareReport, out: &Path) -> anyhow::Result<()> {
             cell(r.reprojection_median_px),
             cell(r.track_ms_median),
             cell(r.mesh_triangles),
+            cell(r.mesh_accuracy_p90_m),
+            cell(r.mesh_completeness),
+            cell(r.ibr_psnr_db),
+            cell(r.ibr_ssim),
+            cell(r.ibr_coverage),
             format!("{:.1}", r.wall_ms),
             quote(&r.errors.join("; ")),
         ]
@@ -437,13 +458,13 @@ fn write(report: &CompareReport, out: &Path) -> anyhow::Result<()> {
         report.combinations,
         report.shards.join(", ")
     );
-    md += "| # | dataset | slam | recon | ibr | display | status | tracked | points | ATE m | ATE if motionless m | rot ° | reproj px | track ms | wall s |\n";
-    md += "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n";
+    md += "| # | dataset | slam | recon | ibr | display | status | tracked | points | ATE m | ATE if motionless m | rot ° | reproj px | track ms | mesh p90 m | complete | IBR PSNR dB | IBR SSIM | wall s |\n";
+    md += "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n";
     for r in &report.rows {
         let c = &r.combination;
         let name = |v: &Option<String>| v.clone().unwrap_or_else(|| "—".into());
         md += &format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} |\n",
             c.index,
             c.dataset,
             name(&c.slam),
@@ -460,6 +481,12 @@ fn write(report: &CompareReport, out: &Path) -> anyhow::Result<()> {
             fmt(r.rot_rmse_deg, 3),
             fmt(r.reprojection_median_px, 2),
             fmt(r.track_ms_median, 2),
+            fmt(r.mesh_accuracy_p90_m, 4),
+            r.mesh_completeness
+                .map(|f| format!("{:.1} %", 100.0 * f))
+                .unwrap_or_else(|| "—".into()),
+            fmt(r.ibr_psnr_db, 2),
+            fmt(r.ibr_ssim, 4),
             r.wall_ms / 1000.0
         );
     }

@@ -128,3 +128,38 @@ fn shards_split_the_matrix_and_merge_back() {
     ]);
     assert!(text(&output).contains("1 ≤ i ≤ n"), "{}", text(&output));
 }
+
+#[test]
+fn rows_carry_the_mesh_and_ibr_figures() {
+    let work = tempfile::tempdir().unwrap();
+    let file = work.path().join("compare.toml");
+    std::fs::write(
+        &file,
+        "[[datasets]]\nkind = \"synthetic\"\nsynthetic = { frames = 40, width = 320, height = 240 }\n\n\
+         [matrix]\nslam = [\"oracle\"]\nreconstruction = [\"graphcut\"]\nibr = [\"filtered-blend\"]\n",
+    )
+    .unwrap();
+    let out = work.path().join("out");
+    let output = remar(&[
+        "--quiet",
+        "compare",
+        "--config",
+        file.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(output.status.success(), "{}", text(&output));
+    let rows = rows(&out);
+    assert_eq!(rows.len(), 1);
+    let row = &rows[0];
+    assert_eq!(row["status"], "ok", "{row}");
+    assert!(row["ibr_psnr_db"].as_f64().unwrap() > 28.0, "{row}");
+    assert!(row["ibr_coverage"].as_f64().unwrap() > 0.5, "{row}");
+    assert!(row["mesh_completeness"].as_f64().unwrap() > 0.5, "{row}");
+    let csv = std::fs::read_to_string(out.join("compare.csv")).unwrap();
+    assert!(csv
+        .lines()
+        .next()
+        .unwrap()
+        .contains("ibr_psnr_db,ibr_ssim,ibr_coverage"));
+}
