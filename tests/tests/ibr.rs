@@ -491,17 +491,88 @@ fn baked_model_is_valid_gltf_and_looks_like_the_frames() {
 #[test]
 fn gpu_executor_matches_the_cpu_reference() {
     let fixture = fixture();
+    // The same scene seen through TUM freiburg1's lens model: the images do not match it,
+    // but both executors must project alike.
+    let distorted = |camera: Camera| {
+        let (fx, fy, cx, cy) = camera.intrinsics();
+        Camera::pinhole(
+            camera.width,
+            camera.height,
+            remar_core::Pinhole {
+                k1: 0.262383,
+                k2: -0.953104,
+                p1: -0.005358,
+                p2: 0.002628,
+                k3: 1.163314,
+                ..remar_core::Pinhole::ideal(fx, fy, cx, cy)
+            },
+        )
+    };
+    let lens_keyframes: Vec<_> = fixture
+        .map
+        .keyframes
+        .iter()
+        .map(|k| remar_core::Keyframe {
+            camera: distorted(k.camera),
+            ..k.clone()
+        })
+        .collect();
     let camera = fixture.map.keyframes[0].camera;
-    for mode in [Mode::Nearest, Mode::Linear, Mode::Filtered] {
+    // The lens case is no copy of the plain one: the same pose renders otherwise.
+    let ROption::RSome(pose) = fixture.held_out[0].ground_truth else {
+        panic!("no ground truth")
+    };
+    let mut plain = FilteredBlend::new(cpu(Mode::Filtered)).unwrap();
+    plain
+        .set_scene(&fixture.mesh, &fixture.map.keyframes)
+        .unwrap();
+    let mut lens = FilteredBlend::new(cpu(Mode::Filtered)).unwrap();
+    lens.set_scene(&fixture.mesh, &lens_keyframes).unwrap();
+    let (a, b) = (
+        plain.render(&camera, &pose).unwrap(),
+        lens.render(&distorted(camera), &pose).unwrap(),
+    );
+    let changed = a
+        .image
+        .data()
+        .iter()
+        .zip(b.image.data())
+        .filter(|(p, q)| p != q)
+        .count();
+    assert!(
+        changed > a.image.data().len() / 4,
+        "{changed} pixels differ"
+    );
+    let cases = [
+        ("nearest", Mode::Nearest, &fixture.map.keyframes[..], camera),
+        ("linear", Mode::Linear, &fixture.map.keyframes[..], camera),
+        (
+            "filtered",
+            Mode::Filtered,
+            &fixture.map.keyframes[..],
+            camera,
+        ),
+        (
+            "filtered, distorted",
+            Mode::Filtered,
+            &lens_keyframes[..],
+            distorted(camera),
+        ),
+    ];
+    for (name, mode, keyframes, camera) in cases {
         let options = |executor| Options {
             mode,
             executor,
             ..Options::default()
         };
-        let mut cpu = renderer_of(&fixture.mesh, options(Executor::Cpu));
+        let mut cpu = FilteredBlend::new(options(Executor::Cpu)).unwrap();
+        cpu.set_scene(&fixture.mesh, keyframes).unwrap();
         let mut gpu = FilteredBlend::new(options(Executor::Gpu)).unwrap();
-        gpu.set_scene(&fixture.mesh, &fixture.map.keyframes)
-            .unwrap_or_else(|e| panic!("{e} (without a GPU, install Mesa's lavapipe: apt-get install mesa-vulkan-drivers)"));
+        gpu.set_scene(&fixture.mesh, keyframes).unwrap_or_else(|e| {
+            panic!(
+                "{e} (without a GPU, install Mesa's lavapipe: apt-get install mesa-vulkan-drivers)"
+            )
+        });
         let (mut differences, mut both, mut either, mut disagree) = (0.0, 0usize, 0usize, 0usize);
         for frame in fixture.held_out.iter().step_by(4) {
             let ROption::RSome(pose) = frame.ground_truth else {
@@ -516,12 +587,8 @@ fn gpu_executor_matches_the_cpu_reference() {
             );
             for i in 0..a.coverage.data().len() {
                 let (ca, cb) = (a.coverage.data()[i] > 0, b.coverage.data()[i] > 0);
-                if ca || cb {
-                    either += 1;
-                }
-                if ca != cb {
-                    disagree += 1;
-                }
+                either += usize::from(ca || cb);
+                disagree += usize::from(ca != cb);
                 if ca && cb {
                     both += 1;
                     let (pa, pb) = (a.image.data()[i], b.image.data()[i]);
@@ -535,14 +602,14 @@ fn gpu_executor_matches_the_cpu_reference() {
         let mad = differences / both as f64;
         let disagreement = disagree as f64 / either as f64;
         eprintln!(
-            "{mode:?}: GPU ({}) against CPU: mean absolute difference {mad:.3} grey levels, coverage differs on {:.3} % of pixels",
+            "{name}: {} against CPU: mean absolute difference {mad:.3} grey levels, coverage differs on {:.3} % of pixels",
             gpu.last_executor(),
             disagreement * 100.0
         );
-        assert!(mad < 1.0, "{mode:?}: mean absolute difference {mad}");
+        assert!(mad < 1.0, "{name}: mean absolute difference {mad}");
         assert!(
             disagreement < 0.005,
-            "{mode:?}: coverage differs on {disagreement}"
+            "{name}: coverage differs on {disagreement}"
         );
     }
 }

@@ -1,13 +1,15 @@
 //! The GPU executor on wgpu: a render pass draws the mesh's depth and triangle ids into the
 //! virtual view; a compute pass (shade.wgsl) runs the per-pixel algorithm of cpu.rs over
 //! views held in texture arrays (colour mip chains from mip.rs, depth maps from scene.rs).
-//! Ideal pinhole cameras of one size only; otherwise the plugin uses the CPU executor.
-use std::sync::mpsc;
+//! Input views of one size only; otherwise the plugin uses the CPU executor. Lens
+//! distortion: input views are projected with it in the shader; the virtual view's
+//! undistorted rays come from a table made on the CPU once per camera.
+use std::sync::{mpsc, Mutex};
 
 use remar_core::{
     nalgebra::{Isometry3, Matrix4},
     roles::RenderedView,
-    Camera, DepthImage, GrayImage, PluginError, RgbImage,
+    Camera, CameraModel, DepthImage, GrayImage, PluginError, RgbImage,
 };
 use wgpu::util::DeviceExt;
 
@@ -29,6 +31,8 @@ pub struct Gpu {
     shade_pipeline: wgpu::ComputePipeline,
     shade_layout: wgpu::BindGroupLayout,
     sampler: wgpu::Sampler,
+    /// The ray table of the last camera rendered (cameras rarely change between frames).
+    rays: Mutex<Option<(Camera, wgpu::TextureView)>>,
     pub adapter_name: String,
 }
 
@@ -147,6 +151,7 @@ impl Gpu {
                 },
                 storage(9, false),
                 storage(10, false),
+                texture(11, unfilterable, wgpu::TextureViewDimension::D2),
             ],
         });
         let surface_pipeline_layout =
@@ -223,31 +228,81 @@ impl Gpu {
             shade_pipeline,
             shade_layout,
             sampler,
+            rays: Mutex::new(None),
             adapter_name,
         })
     }
 
-    /// Why this scene cannot go to the GPU, if it cannot.
-    pub fn unsupported(scene: &Scene, camera: Option<&Camera>) -> Option<String> {
+    /// Why this scene cannot go to the GPU, if it cannot: its views share one texture array.
+    pub fn unsupported(scene: &Scene) -> Option<String> {
         let first = scene.views.first()?;
         let size = (first.camera.width, first.camera.height);
-        if let Some(view) = scene.views.iter().find(|v| v.distorted) {
-            return Some(format!("keyframe {} has lens distortion", view.id));
-        }
-        if let Some(view) = scene
+        scene
             .views
             .iter()
             .find(|v| (v.camera.width, v.camera.height) != size)
-        {
-            return Some(format!(
-                "keyframe {} differs in size from the first view",
-                view.id
-            ));
+            .map(|v| format!("keyframe {} differs in size from the first view", v.id))
+    }
+
+    /// The undistorted normalised ray of every pixel of `camera`, as a texture (NaN where
+    /// the model cannot be inverted), made once per camera.
+    fn rays_for(&self, camera: &Camera) -> Result<wgpu::TextureView, PluginError> {
+        let mut cached = self
+            .rays
+            .lock()
+            .map_err(|_| PluginError::internal("GPU executor: the ray table lock is poisoned"))?;
+        if let Some((known, view)) = cached.as_ref() {
+            if known == camera {
+                return Ok(view.clone());
+            }
         }
-        if camera.is_some_and(|c| c.has_distortion()) {
-            return Some("the camera to render has lens distortion".into());
+        let (w, h) = (camera.width, camera.height);
+        let mut table: Vec<f32> = Vec::with_capacity((w * h * 2) as usize);
+        for y in 0..h {
+            for x in 0..w {
+                let pixel = remar_core::nalgebra::Point2::new(f64::from(x), f64::from(y));
+                match camera.pixel_to_normalised(&pixel) {
+                    Some(n) => table.extend([n.x as f32, n.y as f32]),
+                    None => table.extend([f32::NAN, f32::NAN]),
+                }
+            }
         }
-        None
+        let texture = self.device.create_texture(&wgpu::TextureDescriptor {
+            label: Some("rays"),
+            size: wgpu::Extent3d {
+                width: w,
+                height: h,
+                depth_or_array_layers: 1,
+            },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format: wgpu::TextureFormat::Rg32Float,
+            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+            view_formats: &[],
+        });
+        self.queue.write_texture(
+            wgpu::TexelCopyTextureInfo {
+                texture: &texture,
+                mip_level: 0,
+                origin: wgpu::Origin3d::ZERO,
+                aspect: wgpu::TextureAspect::All,
+            },
+            bytemuck::cast_slice(&table),
+            wgpu::TexelCopyBufferLayout {
+                offset: 0,
+                bytes_per_row: Some(8 * w),
+                rows_per_image: Some(h),
+            },
+            wgpu::Extent3d {
+                width: w,
+                height: h,
+                depth_or_array_layers: 1,
+            },
+        );
+        let view = texture.create_view(&Default::default());
+        *cached = Some((*camera, view.clone()));
+        Ok(view)
     }
 
     /// Uploads the scene: vertices (one per triangle corner, with the triangle's id), the
@@ -278,7 +333,7 @@ impl Gpu {
                 contents: bytemuck::cast_slice(&edges),
                 usage: wgpu::BufferUsages::STORAGE,
             });
-        let mut views: Vec<f32> = Vec::with_capacity(scene.views.len() * 16);
+        let mut views: Vec<f32> = Vec::with_capacity(scene.views.len() * 40);
         for view in &scene.views {
             let p = view.projection;
             for row in 0..3 {
@@ -290,6 +345,21 @@ impl Gpu {
                 view.centre.z as f32,
                 view.pinhole.fx as f32,
             ]);
+            let rt = view.camera_from_world.to_homogeneous();
+            for row in 0..3 {
+                views.extend((0..4).map(|c| rt[(row, c)] as f32));
+            }
+            let (fx, fy, cx, cy) = view.camera.intrinsics();
+            views.extend([fx, fy, cx, cy].map(|v| v as f32));
+            let (distortion, more) = match view.camera.model {
+                CameraModel::Pinhole(p) if view.distorted => {
+                    ([p.k1, p.k2, p.p1, p.p2], [p.k3, 0.0, 1.0, 0.0])
+                }
+                CameraModel::Pinhole(_) => ([0.0; 4], [0.0; 4]),
+                CameraModel::Fov(f) => ([0.0; 4], [0.0, f.omega, 2.0, 0.0]),
+            };
+            views.extend(distortion.map(|v| v as f32));
+            views.extend(more.map(|v| v as f32));
         }
         let views_buffer = self
             .device
@@ -542,6 +612,7 @@ impl Gpu {
             })
         };
         let (colour_out, depth_out) = (output("colour"), output("depth"));
+        let rays = self.rays_for(camera)?;
         let readback = self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("readback"),
             size: pixels * 8,
@@ -595,6 +666,10 @@ impl Gpu {
                 wgpu::BindGroupEntry {
                     binding: 10,
                     resource: depth_out.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 11,
+                    resource: wgpu::BindingResource::TextureView(&rays),
                 },
             ],
         });

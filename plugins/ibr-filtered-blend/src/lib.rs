@@ -55,7 +55,7 @@ impl FilteredBlend {
         let gpu = self.gpu.get_or_insert_with(gpu::Gpu::new);
         let must = self.options.executor == Executor::Gpu;
         match gpu {
-            Ok(gpu) => match gpu::Gpu::unsupported(scene, None) {
+            Ok(gpu) => match gpu::Gpu::unsupported(scene) {
                 Some(reason) if must => Err(PluginError::input(format!(
                     "executor = \"gpu\" cannot render this scene: {reason}"
                 ))),
@@ -125,19 +125,9 @@ impl IbrBackend for FilteredBlend {
             .map_err(|e| PluginError::input(format!("the camera to render: {e}")))?;
         let pose = scene::checked_pose(world_from_camera, "the view to render")?;
         if let (Some(Ok(gpu)), Some(gpu_scene)) = (self.gpu.as_ref(), self.gpu_scene.as_ref()) {
-            match gpu::Gpu::unsupported(scene, Some(camera)) {
-                None => {
-                    let candidates = cpu::candidate_views(scene, &self.options, &pose);
-                    self.last_executor = format!("gpu ({})", gpu.adapter_name);
-                    return gpu.render(gpu_scene, &self.options, camera, &pose, &candidates);
-                }
-                Some(reason) if self.options.executor == Executor::Gpu => {
-                    return Err(PluginError::input(format!(
-                        "executor = \"gpu\" cannot render this view: {reason}"
-                    )));
-                }
-                Some(reason) => self.last_executor = format!("cpu ({reason})"),
-            }
+            let candidates = cpu::candidate_views(scene, &self.options, &pose);
+            self.last_executor = format!("gpu ({})", gpu.adapter_name);
+            return gpu.render(gpu_scene, &self.options, camera, &pose, &candidates);
         } else {
             self.last_executor = match (&self.options.executor, &self.gpu) {
                 (Executor::Cpu, _) => "cpu (executor = \"cpu\")".into(),

@@ -32,8 +32,8 @@ pub enum Footprint {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Executor {
-    /// The GPU when an adapter is found and the cameras are ideal pinholes of one size,
-    /// else the CPU. `REMAR_REQUIRE_GPU=1` makes a missing adapter an error.
+    /// The GPU when an adapter is found and the input views share one size, else the CPU.
+    /// `REMAR_REQUIRE_GPU=1` makes a missing adapter an error.
     Auto,
     /// The CPU reference (rayon).
     Cpu,

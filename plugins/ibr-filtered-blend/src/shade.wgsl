@@ -1,6 +1,8 @@
 // Filtered blending per pixel: the same steps as cpu.rs (view choice after unstructured
 // lumigraph rendering, depth-map visibility, the filter footprint of the projected depth
-// uncertainty, weighted blend). Ideal pinhole cameras only; every input view the same size.
+// uncertainty, weighted blend). Every input view the same size; lens distortion as core's
+// camera models (radial-tangential, FOV): the virtual view's rays come from a table the CPU
+// fills, input views are projected with their distortion.
 
 struct Frame {
     world_from_camera: mat4x4<f32>,
@@ -20,12 +22,22 @@ struct Frame {
 };
 
 struct View {
-    // K [R | t], rows
+    // K [R | t] of the ideal pinhole, rows
     p0: vec4<f32>,
     p1: vec4<f32>,
     p2: vec4<f32>,
     // centre (xyz), fx
     centre: vec4<f32>,
+    // [R | t] (camera_from_world), rows
+    rt0: vec4<f32>,
+    rt1: vec4<f32>,
+    rt2: vec4<f32>,
+    // fx, fy, cx, cy
+    intrinsics: vec4<f32>,
+    // k1, k2, p1, p2
+    radial_tangential: vec4<f32>,
+    // k3, omega, model (0 ideal, 1 radial-tangential, 2 FOV), unused
+    more: vec4<f32>,
 };
 
 @group(0) @binding(0) var<uniform> frame: Frame;
@@ -39,6 +51,8 @@ struct View {
 @group(0) @binding(8) var trilinear: sampler;
 @group(0) @binding(9) var<storage, read_write> colour_out: array<u32>;
 @group(0) @binding(10) var<storage, read_write> depth_out: array<f32>;
+// Per output pixel, the undistorted normalised ray (x/z, y/z); NaN where there is none.
+@group(0) @binding(11) var rays: texture_2d<f32>;
 
 const MAX_CHOSEN: u32 = 9u;
 const PI: f32 = 3.14159265358979;
@@ -46,6 +60,38 @@ const PI: f32 = 3.14159265358979;
 fn project(v: View, p: vec3<f32>) -> vec3<f32> {
     let h = vec4<f32>(p, 1.0);
     return vec3<f32>(dot(v.p0, h), dot(v.p1, h), dot(v.p2, h));
+}
+
+// The distorted pixel of a world point, and its depth; z ≤ 0 where it is behind the view.
+fn project_distorted(v: View, p: vec3<f32>) -> vec3<f32> {
+    let h = vec4<f32>(p, 1.0);
+    let q = vec3<f32>(dot(v.rt0, h), dot(v.rt1, h), dot(v.rt2, h));
+    if (q.z <= 1e-12) {
+        return vec3<f32>(0.0, 0.0, -1.0);
+    }
+    let n = q.xy / q.z;
+    var d = n;
+    let model = u32(v.more.z);
+    if (model == 1u) {
+        let k = v.radial_tangential;
+        let r2 = dot(n, n);
+        let radial = 1.0 + r2 * (k.x + r2 * (k.y + r2 * v.more.x));
+        d = vec2<f32>(
+            n.x * radial + 2.0 * k.z * n.x * n.y + k.w * (r2 + 2.0 * n.x * n.x),
+            n.y * radial + k.z * (r2 + 2.0 * n.y * n.y) + 2.0 * k.w * n.x * n.y,
+        );
+    } else if (model == 2u) {
+        let omega = v.more.y;
+        let t2 = 2.0 * tan(omega / 2.0);
+        let r_u = length(n);
+        var factor = t2 / omega;
+        if (r_u >= 1e-8) {
+            factor = atan(t2 * r_u) / (omega * r_u);
+        }
+        d = n * factor;
+    }
+    let i = v.intrinsics;
+    return vec3<f32>(i.x * d.x + i.z, i.y * d.y + i.w, q.z);
 }
 
 fn penalty(point: vec3<f32>, virtual_centre: vec3<f32>, view_centre: vec3<f32>) -> f32 {
@@ -78,13 +124,25 @@ fn shade(@builtin(global_invocation_id) id: vec3<u32>) {
     let out_index = id.y * width + id.x;
     colour_out[out_index] = 0u;
     depth_out[out_index] = 0.0;
-    let depth = textureLoad(surface_depth, vec2<i32>(id.xy), 0).r;
+    let n = textureLoad(rays, vec2<i32>(id.xy), 0).rg;
+    if (n.x != n.x) {
+        return;
+    }
+    let k = frame.intrinsics;
+    let ideal_here = vec2<f32>(k.x * n.x + k.z, k.y * n.y + k.w);
+    if (ideal_here.x < -0.5 || ideal_here.y < -0.5) {
+        return;
+    }
+    let surface_texel = vec2<u32>(ideal_here + vec2<f32>(0.5));
+    if (surface_texel.x >= width || surface_texel.y >= height) {
+        return;
+    }
+    let depth = textureLoad(surface_depth, vec2<i32>(surface_texel), 0).r;
     if (depth <= 0.0) {
         return;
     }
-    let triangle = textureLoad(surface_id, vec2<i32>(id.xy), 0).r;
-    let k = frame.intrinsics;
-    let ray = vec3<f32>((f32(id.x) - k.z) / k.x, (f32(id.y) - k.w) / k.y, 1.0);
+    let triangle = textureLoad(surface_id, vec2<i32>(surface_texel), 0).r;
+    let ray = vec3<f32>(n, 1.0);
     let in_camera = ray * depth;
     let range = length(in_camera);
     let world = (frame.world_from_camera * vec4<f32>(in_camera, 1.0)).xyz;
@@ -112,17 +170,31 @@ fn shade(@builtin(global_invocation_id) id: vec3<u32>) {
             continue;
         }
         let ideal = q.xy / z;
-        if (ideal.x < -0.5 || ideal.y < -0.5 || ideal.x >= view_w - 0.5 || ideal.y >= view_h - 0.5) {
+        if (ideal.x < -0.5 || ideal.y < -0.5) {
             continue;
         }
-        let texel = vec2<i32>(ideal + vec2<f32>(0.5));
-        let seen = textureLoad(view_depths, texel, i32(index), 0).r;
+        let texel = vec2<u32>(ideal + vec2<f32>(0.5));
+        if (texel.x >= frame.size.z || texel.y >= frame.size.w) {
+            continue;
+        }
+        let seen = textureLoad(view_depths, vec2<i32>(texel), i32(index), 0).r;
         if (seen <= 0.0 || abs(z - seen) > frame.more.y * seen) {
+            continue;
+        }
+        var pixel = ideal;
+        if (u32(v.more.z) != 0u) {
+            let distorted = project_distorted(v, world);
+            if (distorted.z <= 0.0) {
+                continue;
+            }
+            pixel = distorted.xy;
+        }
+        if (pixel.x < -0.5 || pixel.y < -0.5 || pixel.x >= view_w - 0.5 || pixel.y >= view_h - 0.5) {
             continue;
         }
         var fade = 1.0;
         if (frame.more.z > 0.0) {
-            let inside = min(min(ideal.x + 0.5, ideal.y + 0.5), min(view_w - 0.5 - ideal.x, view_h - 0.5 - ideal.y));
+            let inside = min(min(pixel.x + 0.5, pixel.y + 0.5), min(view_w - 0.5 - pixel.x, view_h - 0.5 - pixel.y));
             fade = clamp(inside / frame.more.z, 0.0, 1.0);
         }
         let p = penalty(world, centre, v.centre.xyz);
@@ -149,7 +221,7 @@ fn shade(@builtin(global_invocation_id) id: vec3<u32>) {
         chosen_view[at] = index;
         chosen_penalty[at] = p;
         chosen_fade[at] = fade;
-        chosen_pixel[at] = ideal;
+        chosen_pixel[at] = pixel;
         chosen_depth[at] = z;
         count = min(count + 1u, keep);
     }
@@ -191,13 +263,13 @@ fn shade(@builtin(global_invocation_id) id: vec3<u32>) {
         if (frame.counts.z != 2u) {
             colour = sample_at(chosen_view[i], pixel, minification);
         } else {
-            let near_q = project(v, world - direction * uncertainty);
-            let far_q = project(v, world + direction * uncertainty);
-            if (near_q.z <= 1e-12 || far_q.z <= 1e-12) {
+            let near_q = project_distorted(v, world - direction * uncertainty);
+            let far_q = project_distorted(v, world + direction * uncertainty);
+            if (near_q.z <= 0.0 || far_q.z <= 0.0) {
                 colour = sample_at(chosen_view[i], pixel, minification);
             } else {
-                let near = near_q.xy / near_q.z;
-                let far = far_q.xy / far_q.z;
+                let near = near_q.xy;
+                let far = far_q.xy;
                 let len = length(far - near);
                 let texel = exp2(minification);
                 var taps = 1u;
