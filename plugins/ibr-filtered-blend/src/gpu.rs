@@ -54,6 +54,63 @@ fn internal(what: &str) -> impl Fn(String) -> PluginError + '_ {
     move |e| PluginError::internal(format!("GPU executor: {what}: {e}"))
 }
 
+/// A 2D texture (array when `layers` > 1) with `levels` mip levels.
+fn texture(
+    device: &wgpu::Device,
+    label: &str,
+    [width, height, layers, levels]: [u32; 4],
+    format: wgpu::TextureFormat,
+    usage: wgpu::TextureUsages,
+) -> wgpu::Texture {
+    device.create_texture(&wgpu::TextureDescriptor {
+        label: Some(label),
+        size: wgpu::Extent3d {
+            width,
+            height,
+            depth_or_array_layers: layers,
+        },
+        mip_level_count: levels,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format,
+        usage,
+        view_formats: &[],
+    })
+}
+
+/// Writes one `width`×`height` image of `bytes_per_texel` texels into a layer and level.
+fn write_layer(
+    queue: &wgpu::Queue,
+    texture: &wgpu::Texture,
+    (layer, level): (u32, u32),
+    [width, height, bytes_per_texel]: [u32; 3],
+    data: &[u8],
+) {
+    queue.write_texture(
+        wgpu::TexelCopyTextureInfo {
+            texture,
+            mip_level: level,
+            origin: wgpu::Origin3d {
+                x: 0,
+                y: 0,
+                z: layer,
+            },
+            aspect: wgpu::TextureAspect::All,
+        },
+        data,
+        wgpu::TexelCopyBufferLayout {
+            offset: 0,
+            bytes_per_row: Some(bytes_per_texel * width),
+            rows_per_image: Some(height),
+        },
+        wgpu::Extent3d {
+            width,
+            height,
+            depth_or_array_layers: 1,
+        },
+    );
+}
+
 impl Gpu {
     /// Opens the first adapter wgpu finds (`WGPU_BACKEND` and `WGPU_ADAPTER_NAME` choose).
     pub fn new() -> Result<Gpu, Unavailable> {
@@ -267,38 +324,19 @@ impl Gpu {
                 }
             }
         }
-        let texture = self.device.create_texture(&wgpu::TextureDescriptor {
-            label: Some("rays"),
-            size: wgpu::Extent3d {
-                width: w,
-                height: h,
-                depth_or_array_layers: 1,
-            },
-            mip_level_count: 1,
-            sample_count: 1,
-            dimension: wgpu::TextureDimension::D2,
-            format: wgpu::TextureFormat::Rg32Float,
-            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-            view_formats: &[],
-        });
-        self.queue.write_texture(
-            wgpu::TexelCopyTextureInfo {
-                texture: &texture,
-                mip_level: 0,
-                origin: wgpu::Origin3d::ZERO,
-                aspect: wgpu::TextureAspect::All,
-            },
+        let texture = texture(
+            &self.device,
+            "rays",
+            [w, h, 1, 1],
+            wgpu::TextureFormat::Rg32Float,
+            wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+        );
+        write_layer(
+            &self.queue,
+            &texture,
+            (0, 0),
+            [w, h, 8],
             bytemuck::cast_slice(&table),
-            wgpu::TexelCopyBufferLayout {
-                offset: 0,
-                bytes_per_row: Some(8 * w),
-                rows_per_image: Some(h),
-            },
-            wgpu::Extent3d {
-                width: w,
-                height: h,
-                depth_or_array_layers: 1,
-            },
         );
         let view = texture.create_view(&Default::default());
         *cached = Some((*camera, view.clone()));
@@ -375,84 +413,33 @@ impl Gpu {
         let (w, h) = (first.camera.width, first.camera.height);
         let layers = scene.views.len() as u32;
         let mip_levels = first.mip.level_count() as u32;
-        let extent = wgpu::Extent3d {
-            width: w,
-            height: h,
-            depth_or_array_layers: layers,
-        };
-        let depths = self.device.create_texture(&wgpu::TextureDescriptor {
-            label: Some("view depths"),
-            size: extent,
-            mip_level_count: 1,
-            sample_count: 1,
-            dimension: wgpu::TextureDimension::D2,
-            format: wgpu::TextureFormat::R32Float,
-            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-            view_formats: &[],
-        });
-        let images = self.device.create_texture(&wgpu::TextureDescriptor {
-            label: Some("view images"),
-            size: extent,
-            mip_level_count: mip_levels,
-            sample_count: 1,
-            dimension: wgpu::TextureDimension::D2,
-            format: wgpu::TextureFormat::Rgba8Unorm,
-            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-            view_formats: &[],
-        });
+        let upload = wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST;
+        let depths = texture(
+            &self.device,
+            "view depths",
+            [w, h, layers, 1],
+            wgpu::TextureFormat::R32Float,
+            upload,
+        );
+        let images = texture(
+            &self.device,
+            "view images",
+            [w, h, layers, mip_levels],
+            wgpu::TextureFormat::Rgba8Unorm,
+            upload,
+        );
         for (layer, view) in scene.views.iter().enumerate() {
-            self.queue.write_texture(
-                wgpu::TexelCopyTextureInfo {
-                    texture: &depths,
-                    mip_level: 0,
-                    origin: wgpu::Origin3d {
-                        x: 0,
-                        y: 0,
-                        z: layer as u32,
-                    },
-                    aspect: wgpu::TextureAspect::All,
-                },
-                bytemuck::cast_slice(view.depth.data()),
-                wgpu::TexelCopyBufferLayout {
-                    offset: 0,
-                    bytes_per_row: Some(4 * w),
-                    rows_per_image: Some(h),
-                },
-                wgpu::Extent3d {
-                    width: w,
-                    height: h,
-                    depth_or_array_layers: 1,
-                },
-            );
+            let layer = layer as u32;
+            let depth_bytes = bytemuck::cast_slice(view.depth.data());
+            write_layer(&self.queue, &depths, (layer, 0), [w, h, 4], depth_bytes);
             for (level, image) in view.mip.levels().iter().enumerate() {
                 let rgba: Vec<u8> = image
                     .data()
                     .iter()
                     .flat_map(|p| [p[0], p[1], p[2], 255])
                     .collect();
-                self.queue.write_texture(
-                    wgpu::TexelCopyTextureInfo {
-                        texture: &images,
-                        mip_level: level as u32,
-                        origin: wgpu::Origin3d {
-                            x: 0,
-                            y: 0,
-                            z: layer as u32,
-                        },
-                        aspect: wgpu::TextureAspect::All,
-                    },
-                    &rgba,
-                    wgpu::TexelCopyBufferLayout {
-                        offset: 0,
-                        bytes_per_row: Some(4 * image.width()),
-                        rows_per_image: Some(image.height()),
-                    },
-                    wgpu::Extent3d {
-                        width: image.width(),
-                        height: image.height(),
-                        depth_or_array_layers: 1,
-                    },
-                );
+                let size = [image.width(), image.height(), 4];
+                write_layer(&self.queue, &images, (layer, level as u32), size, &rgba);
             }
         }
         let array = |texture: &wgpu::Texture| {
@@ -497,21 +484,7 @@ impl Gpu {
                 usage: wgpu::BufferUsages::UNIFORM,
             });
         let target = |format, usage| {
-            self.device
-                .create_texture(&wgpu::TextureDescriptor {
-                    label: None,
-                    size: wgpu::Extent3d {
-                        width: w,
-                        height: h,
-                        depth_or_array_layers: 1,
-                    },
-                    mip_level_count: 1,
-                    sample_count: 1,
-                    dimension: wgpu::TextureDimension::D2,
-                    format,
-                    usage,
-                    view_formats: &[],
-                })
+            texture(&self.device, "frame target", [w, h, 1, 1], format, usage)
                 .create_view(&Default::default())
         };
         let attachment =
