@@ -106,11 +106,11 @@ struct SurfacePoint {
 
 impl VirtualView<'_> {
     fn surface_point(&self, pixel: &Point2<f64>) -> Option<SurfacePoint> {
-        let ideal = if self.camera.has_distortion() {
-            self.camera.undistort_pixel(pixel)?
-        } else {
-            *pixel
-        };
+        // One inversion of the lens model gives both the ray and where the ideal pinhole
+        // (the depth buffer's camera) sees it.
+        let n = self.camera.pixel_to_normalised(pixel)?;
+        let (fx, fy, cx, cy) = self.camera.intrinsics();
+        let ideal = Point2::new(fx * n.x + cx, fy * n.y + cy);
         if ideal.x < -0.5 || ideal.y < -0.5 {
             return None;
         }
@@ -125,8 +125,7 @@ impl VirtualView<'_> {
             .get(triangle as usize)
             .copied()
             .unwrap_or(0.0);
-        let ray = self.camera.unproject(pixel)?;
-        let in_camera = ray * depth;
+        let in_camera = Vector3::new(n.x, n.y, 1.0) * depth;
         let range = in_camera.norm();
         let world = self.world_from_camera * Point3::from(in_camera);
         Some(SurfacePoint {
@@ -294,29 +293,26 @@ fn sample_view(
         return view.mip.sample(x, y, minification);
     };
     let length = (far - near).norm();
-    match options.footprint {
-        Footprint::Isotropic => {
-            let level = minification.max((2.0 * length).max(1.0).log2());
-            view.mip.sample(x, y, level)
-        }
+    let taps = match options.footprint {
+        Footprint::Isotropic => 1,
         Footprint::Anisotropic => {
             let texel = minification.exp2();
-            let taps = ((2.0 * length / texel).ceil() as usize).clamp(1, options.max_taps);
-            if taps == 1 {
-                let level = minification.max((2.0 * length).max(1.0).log2());
-                return view.mip.sample(x, y, level);
-            }
-            let level = minification.max((2.0 * length / taps as f64).max(1.0).log2());
-            let mut sum = [0.0f32; 3];
-            for j in 0..taps {
-                let t = (j as f64 + 0.5) / taps as f64;
-                let at = near + (far - near) * t;
-                let s = view.mip.sample(at.x, at.y, level);
-                for c in 0..3 {
-                    sum[c] += s[c];
-                }
-            }
-            sum.map(|v| v / taps as f32)
+            ((2.0 * length / texel).ceil() as usize).clamp(1, options.max_taps)
+        }
+    };
+    // One sample where the whole segment fits in half a texel, else taps along it.
+    let level = minification.max((2.0 * length / taps as f64).max(1.0).log2());
+    if taps == 1 {
+        return view.mip.sample(x, y, level);
+    }
+    let mut sum = [0.0f32; 3];
+    for j in 0..taps {
+        let t = (j as f64 + 0.5) / taps as f64;
+        let at = near + (far - near) * t;
+        let s = view.mip.sample(at.x, at.y, level);
+        for c in 0..3 {
+            sum[c] += s[c];
         }
     }
+    sum.map(|v| v / taps as f32)
 }
