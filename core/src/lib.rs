@@ -4,6 +4,7 @@ pub mod abi;
 pub mod camera;
 pub mod dataset;
 pub mod delaunay;
+pub mod element_texture;
 pub mod error;
 pub mod features;
 pub mod filters;
@@ -15,8 +16,10 @@ pub mod map;
 pub mod maxflow;
 pub mod mesh;
 pub mod metrics;
+pub mod motion;
 pub mod rng;
 pub mod roles;
+pub mod shapes;
 pub mod spatial;
 pub mod synthetic;
 

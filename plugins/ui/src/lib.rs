@@ -1,0 +1,121 @@
+//! Display plugin `overlay`: draws the control elements, moving as their motion says, over a
+//! video frame by the frame's tracked pose and camera model (the AR view the person on site
+//! sees), or over a view of the model rendered by the IBR stage (the offline manual). Each
+//! element is its textured shape with an outline; where the model's depth shows it behind
+//! geometry it is hidden or drawn faint.
+mod draw;
+mod options;
+
+use remar_core::{
+    abi::Describe,
+    element_texture,
+    instructions::Instructions,
+    roles::{DisplayBackend, Plugin},
+    Camera, DepthImage, PluginError, RgbImage, Se3,
+};
+
+pub use options::{Occluded, Options};
+
+pub struct Overlay {
+    options: Options,
+    elements: Vec<draw::Prepared>,
+    rays: draw::Rays,
+}
+
+impl Describe for Overlay {
+    const ID: &'static str = "overlay";
+    const VERSION: &'static str = env!("CARGO_PKG_VERSION");
+}
+
+impl Plugin for Overlay {
+    type Config = Options;
+
+    fn new(options: Options) -> Result<Self, PluginError> {
+        options.validate().map_err(PluginError::config)?;
+        Ok(Overlay {
+            options,
+            elements: Vec::new(),
+            rays: draw::Rays::default(),
+        })
+    }
+}
+
+impl DisplayBackend for Overlay {
+    fn set_instructions(&mut self, instructions: &Instructions) -> Result<(), PluginError> {
+        instructions
+            .validate("the instructions")
+            .map_err(|e| PluginError::input(e.to_string()))?;
+        let mut elements = Vec::with_capacity(instructions.elements.len());
+        for element in &instructions.elements {
+            let texels = element
+                .texture
+                .as_ref()
+                .map(|t| element_texture::decode(element, t))
+                .transpose()
+                .map_err(|e| PluginError::input(e.to_string()))?;
+            elements.push(draw::Prepared::new(element.clone(), texels));
+        }
+        self.elements = elements;
+        Ok(())
+    }
+
+    fn draw_over_frame(
+        &mut self,
+        image: &RgbImage,
+        camera: &Camera,
+        world_from_camera: &Se3,
+        time_s: f64,
+        depth: Option<&DepthImage>,
+    ) -> Result<RgbImage, PluginError> {
+        if (image.width(), image.height()) != (camera.width, camera.height) {
+            return Err(PluginError::input(format!(
+                "the frame is {}×{}, its camera {}×{}",
+                image.width(),
+                image.height(),
+                camera.width,
+                camera.height
+            )));
+        }
+        if let Some(depth) = depth {
+            if (depth.width(), depth.height()) != (camera.width, camera.height) {
+                return Err(PluginError::input(format!(
+                    "the depth image is {}×{}, the camera {}×{}",
+                    depth.width(),
+                    depth.height(),
+                    camera.width,
+                    camera.height
+                )));
+            }
+        }
+        camera
+            .validate()
+            .map_err(|e| PluginError::input(format!("the frame's camera: {e}")))?;
+        if !world_from_camera.is_valid() {
+            return Err(PluginError::input(format!(
+                "world_from_camera is not a finite rigid pose: {world_from_camera:?}"
+            )));
+        }
+        if !time_s.is_finite() {
+            return Err(PluginError::input(format!(
+                "time_s = {time_s} is not a finite number of seconds"
+            )));
+        }
+        let mut out = image.clone();
+        draw::draw(
+            &mut out,
+            &self.elements,
+            &self.options,
+            camera,
+            &mut self.rays,
+            &world_from_camera.to_isometry().inverse(),
+            time_s,
+            depth,
+        );
+        Ok(out)
+    }
+}
+
+remar_core::export_plugin!(Display, Overlay);
+
+#[cfg(test)]
+mod tests;
