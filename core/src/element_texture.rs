@@ -29,7 +29,7 @@ pub struct TextureOptions {
 impl Default for TextureOptions {
     fn default() -> Self {
         TextureOptions {
-            size_px: 128,
+            size_px: 64,
             red_gain: 1.5,
             other_gain: 0.6,
         }

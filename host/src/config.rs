@@ -71,7 +71,15 @@ struct RawPipeline {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawInstructions {
-    file: Spanned<PathBuf>,
+    /// Elements authored in the SLAM frame; without it, the dataset's reference elements.
+    file: Option<Spanned<PathBuf>>,
+    /// Give elements without a texture one cut from the model (needs the IBR stage).
+    texture: Option<bool>,
+    /// Texels along an element's longer side.
+    texture_px: Option<u32>,
+    /// Tint: factor on red, and on green and blue.
+    red_gain: Option<f64>,
+    other_gain: Option<f64>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -97,6 +105,8 @@ pub struct Config {
     pub dataset: DatasetSpec,
     pub stages: BTreeMap<Role, StageChoice>,
     pub instructions: Option<PathBuf>,
+    /// How elements get their textures from the model; `None` with `texture = false`.
+    pub element_textures: Option<remar_core::element_texture::TextureOptions>,
     /// The point filters run before reconstruction.
     pub filters: Vec<FilterSpec>,
     pub output_dir: PathBuf,
@@ -291,8 +301,13 @@ pub fn resolve(
         );
     }
 
-    let instructions = raw.instructions.map(|i| {
-        let path = i.file.get_ref();
+    let element_textures =
+        element_textures(raw.instructions.as_ref()).map_err(|message| ConfigError::Missing {
+            origin: origin.clone(),
+            message,
+        })?;
+    let instructions = raw.instructions.and_then(|i| i.file).map(|file| {
+        let path = file.get_ref();
         if path.is_absolute() {
             path.clone()
         } else {
@@ -317,10 +332,44 @@ pub fn resolve(
         dataset,
         stages,
         instructions,
+        element_textures,
         filters,
         output_dir,
         measure_update,
     })
+}
+
+/// The `[instructions]` texture keys, checked; defaults where they are left out.
+fn element_textures(
+    raw: Option<&RawInstructions>,
+) -> Result<Option<remar_core::element_texture::TextureOptions>, String> {
+    let mut options = remar_core::element_texture::TextureOptions::default();
+    let Some(raw) = raw else {
+        return Ok(Some(options));
+    };
+    if raw.texture == Some(false) {
+        return Ok(None);
+    }
+    if let Some(size) = raw.texture_px {
+        if !(8..=1024).contains(&size) {
+            return Err(format!(
+                "instructions.texture_px = {size} must lie in 8..=1024 texels"
+            ));
+        }
+        options.size_px = size;
+    }
+    for (key, value, slot) in [
+        ("red_gain", raw.red_gain, &mut options.red_gain),
+        ("other_gain", raw.other_gain, &mut options.other_gain),
+    ] {
+        if let Some(value) = value {
+            if !(value.is_finite() && (0.0..=8.0).contains(&value)) {
+                return Err(format!("instructions.{key} = {value} must lie in 0..=8"));
+            }
+            *slot = value;
+        }
+    }
+    Ok(Some(options))
 }
 
 /// Checks that `id` names a plugin of `role`; the message lists what was found instead.

@@ -3,6 +3,7 @@
 pub mod bench;
 pub mod compare;
 pub mod config;
+pub mod display;
 pub mod eval;
 pub mod held_out;
 pub mod loader;

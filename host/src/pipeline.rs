@@ -14,7 +14,7 @@ use remar_core::{
     formats::{self, colmap, ply, tum::StampedPose},
     instructions::Instructions,
     map::SceneMap,
-    mesh::Mesh,
+    mesh::{Mesh, TexturedMesh},
     metrics::{self, trajectory::Alignment},
     nalgebra::{self, Isometry3, Similarity3},
     roles::{Role, SlamCommand},
@@ -186,24 +186,6 @@ pub fn run(
             stages.slam = None;
         }
     }
-    if let (Some(display), Some(instructions)) = (stages.display.as_mut(), instructions.as_ref()) {
-        if let Err(e) = display.set_instructions(instructions) {
-            errors.push(stage_error(Role::Display, &e));
-            stages.display = None;
-        }
-    }
-    if stages.display.is_some() && instructions.is_none() {
-        skipped.push(StageNote {
-            stage: "display".into(),
-            message: "no [instructions] file in the config".into(),
-        });
-        stages.display = None;
-    }
-    let overlay_dir = out.join("overlay");
-    if stages.display.is_some() {
-        std::fs::create_dir_all(&overlay_dir).map_err(write_error(&overlay_dir))?;
-    }
-
     // The frame loop: every frame is read (a run with no SLAM checks the dataset), tracked
     // when a SLAM plugin is configured, and drawn over when a display plugin is.
     let bar = progress(options.quiet, info.frame_count, "frames");
@@ -216,7 +198,10 @@ pub fn run(
     let mut initialised_at = None;
     let mut relocalisations = 0usize;
     let mut slam_ms = 0.0;
-    let mut display_ms = 0.0;
+    // Per frame in reading order, its tracked pose: the overlay pass draws by it.
+    let mut tracked_poses: Vec<Option<remar_core::Se3>> = Vec::new();
+    // The frames again, for the overlay drawn once the model exists.
+    let mut kept_frames = crate::display::KeptFrames::new();
     let mut dataset_error = None;
     let had_slam = stages.slam.is_some();
     let mut held_out = HeldOut::new(info.frame_count);
@@ -229,6 +214,10 @@ pub fn run(
             }
         };
         frames_read += 1;
+        tracked_poses.push(None);
+        if stages.display.is_some() {
+            kept_frames.keep(frame.index, frame.timestamp, &frame.image);
+        }
         bar.inc(1);
         let Some(slam) = stages.slam.as_mut() else {
             continue;
@@ -269,6 +258,9 @@ pub fn run(
             continue;
         }
         initialised_at.get_or_insert(frame.index);
+        if let Some(slot) = tracked_poses.last_mut() {
+            *slot = Some(world_from_camera);
+        }
         if stages.ibr.is_some() {
             held_out.offer(
                 frames_read - 1,
@@ -287,29 +279,9 @@ pub fn run(
             evaluated_pairs.push((world_from_camera.to_isometry(), truth.to_isometry()));
             evaluated_times.push(frame.timestamp);
         }
-        if let Some(display) = stages.display.as_mut() {
-            let start = Instant::now();
-            match display.draw_over_frame(
-                &frame.image,
-                &camera,
-                &world_from_camera,
-                frame.timestamp - info.timestamps.first().copied().unwrap_or(0.0),
-                None,
-            ) {
-                Ok(image) => {
-                    let path = overlay_dir.join(format!("{:06}.png", frame.index));
-                    image.write_png(&path)?;
-                }
-                Err(e) => {
-                    errors.push(stage_error(Role::Display, &e));
-                    stages.display = None;
-                }
-            }
-            display_ms += elapsed_ms(start);
-        }
     }
     bar.finish_and_clear();
-    stages_ms.dataset = Some(elapsed_ms(loop_start) - slam_ms - display_ms);
+    stages_ms.dataset = Some(elapsed_ms(loop_start) - slam_ms);
     if let Some(message) = dataset_error {
         errors.push(StageNote {
             stage: "dataset".into(),
@@ -362,9 +334,6 @@ pub fn run(
             colmap::write_model(map, &out.join("map"))?;
         }
     }
-    if stages.display.is_some() || display_ms > 0.0 {
-        stages_ms.display = Some(display_ms);
-    }
 
     // The point filters feed the reconstruction; without one they have nothing to do.
     let mut filter_steps = Vec::new();
@@ -396,7 +365,7 @@ pub fn run(
         ),
         _ => None,
     };
-    let ibr_section = run_ibr(
+    let (ibr_section, baked_model) = run_ibr(
         &mut stages,
         snapshot.as_ref(),
         mesh.as_ref(),
@@ -445,26 +414,38 @@ pub fn run(
     let reprojection = snapshot
         .as_ref()
         .and_then(|m| metrics::reprojection::map_reprojection(m).ok());
-    // Control elements for the overlay figures: the config's file (authored in the SLAM
-    // frame), else the dataset's reference elements (in the ground truth's frame).
     let reference = info.truth.as_ref().map(|t| t.instructions.clone());
-    if instructions.is_none() {
-        if let Some(reference) = &reference {
-            let path = out.join("instructions.json");
-            formats::write_text(&path, &reference.to_json()).map_err(write_error(&path))?;
-        }
-    }
-    let overlay_section = match (&instructions, &reference) {
-        (Some(file), _) => overlay_figures(&camera, file, false, &evaluated_pairs, &alignment),
-        (None, Some(reference)) => {
-            overlay_figures(&camera, reference, true, &evaluated_pairs, &alignment)
-        }
-        (None, None) => None,
-    };
-    let instructions_bytes = instructions
-        .as_ref()
-        .or(reference.as_ref())
-        .map(|i| i.to_json().len() as u64);
+    let placed = run_display(
+        config,
+        &mut stages,
+        DisplayInputs {
+            file: instructions.as_ref(),
+            reference: reference.as_ref(),
+            alignment: &alignment,
+            camera: &camera,
+            tracked_poses: &tracked_poses,
+            mesh: mesh.as_ref(),
+            keyframes: snapshot.as_ref().map_or(&[][..], |s| &s.keyframes[..]),
+            baked_model: baked_model.as_ref(),
+            live: from_model
+                || (config.dataset.kind == DatasetKind::Camera && kept_frames.overflowed()),
+            kept_frames,
+        },
+        out,
+        options.quiet,
+        &mut stages_ms,
+        &mut errors,
+        &mut skipped,
+    )?;
+    let overlay_section = placed.as_ref().map(|(elements, done)| OverlaySection {
+        elements: elements.elements.len(),
+        reprojection_px: anchor_reprojection(&camera, elements, &evaluated_pairs, &alignment),
+        frames_drawn: done.frames_drawn,
+        draw_ms: done.draw_ms,
+        textured: done.textured,
+        model_views: done.model_views,
+    });
+    let instructions_bytes = placed.as_ref().map(|(i, _)| i.to_json().len() as u64);
     let duration_s = match (info.timestamps.first(), info.timestamps.last()) {
         (Some(first), Some(last)) if info.timestamps.len() > 1 => {
             (last - first) * info.timestamps.len() as f64 / (info.timestamps.len() - 1) as f64
@@ -547,6 +528,143 @@ pub fn run(
     })
 }
 
+/// What the display stage works from.
+struct DisplayInputs<'a> {
+    /// The config's elements, authored in the SLAM frame.
+    file: Option<&'a Instructions>,
+    /// The dataset's reference elements, in its ground-truth frame.
+    reference: Option<&'a Instructions>,
+    alignment: &'a Alignment3,
+    camera: &'a remar_core::Camera,
+    tracked_poses: &'a [Option<remar_core::Se3>],
+    mesh: Option<&'a Mesh>,
+    keyframes: &'a [remar_core::Keyframe],
+    baked_model: Option<&'a TexturedMesh>,
+    /// The frames cannot be read a second time (a live camera, or no frames at all).
+    live: bool,
+    kept_frames: crate::display::KeptFrames,
+}
+
+/// What the display stage did, for the report.
+#[derive(Default)]
+struct DisplayDone {
+    frames_drawn: usize,
+    draw_ms: Option<metrics::Summary>,
+    textured: usize,
+    model_views: usize,
+}
+
+/// The elements placed in the SLAM frame (the config's, else the dataset's reference carried
+/// by the trajectory's Sim(3)), textured from the model, written as `instructions.json`,
+/// drawn by the display plugin over the sequence and the model, and put into `model.glb`.
+#[allow(clippy::too_many_arguments)]
+fn run_display(
+    config: &Config,
+    stages: &mut Stages,
+    inputs: DisplayInputs,
+    out: &Path,
+    quiet: bool,
+    stages_ms: &mut StagesMs,
+    errors: &mut Vec<StageNote>,
+    skipped: &mut Vec<StageNote>,
+) -> anyhow::Result<Option<(Instructions, DisplayDone)>> {
+    let note = |stage: &str, message: String| StageNote {
+        stage: stage.into(),
+        message,
+    };
+    let mut placed = match (inputs.file, inputs.reference, inputs.alignment) {
+        (Some(file), _, _) => Some(file.clone()),
+        (None, Some(reference), Ok((truth_from_estimate, _))) => Some(
+            crate::display::into_slam_frame(reference, &truth_from_estimate.inverse()),
+        ),
+        (None, Some(_), Err(e)) => {
+            skipped.push(note(
+                "display",
+                format!("the dataset's reference elements cannot be carried into the SLAM frame without the trajectory's Sim(3): {e}"),
+            ));
+            None
+        }
+        (None, None, _) => None,
+    };
+    let mut done = DisplayDone::default();
+    let start = Instant::now();
+    if let (Some(elements), Some(options), Some(ibr)) = (
+        placed.as_mut(),
+        config.element_textures.as_ref(),
+        stages.ibr.as_mut(),
+    ) {
+        match crate::display::texture_elements(ibr, elements, options) {
+            Ok(count) => done.textured = count,
+            Err(message) => errors.push(note("texture", message)),
+        }
+    }
+    if let Some(elements) = &placed {
+        let path = out.join("instructions.json");
+        formats::write_text(&path, &elements.to_json()).map_err(write_error(&path))?;
+    }
+    let empty = Instructions::new(Vec::new());
+    if let Some(model) = inputs.baked_model {
+        let path = out.join("model.glb");
+        let elements = placed.as_ref().unwrap_or(&empty);
+        remar_core::formats::glb::write(&path, model, &elements.elements)?;
+    }
+    let Some(display) = stages.display.as_mut() else {
+        return Ok(placed.map(|p| (p, done)));
+    };
+    let Some(elements) = placed.as_ref() else {
+        skipped.push(note(
+            "display",
+            "no elements to show: no [instructions] file, and the dataset has no reference elements".into(),
+        ));
+        return Ok(None);
+    };
+    if let Err(e) = display.set_instructions(elements) {
+        errors.push(note(Role::Display.key(), e.to_string()));
+        stages.display = None;
+        return Ok(placed.map(|p| (p, done)));
+    }
+    if inputs.live {
+        skipped.push(note(
+            "display",
+            "the overlay is drawn on a second reading of the frames, which this dataset does not allow".into(),
+        ));
+    } else {
+        let mut frames: Box<dyn Iterator<Item = _>> = match inputs.kept_frames.into_frames() {
+            Some(kept) => Box::new(kept.into_iter().map(Ok)),
+            None => Box::new(crate::display::read_again(dataset::open(
+                &config.dataset,
+                &config.base_dir,
+            )?)),
+        };
+        let bar = progress(quiet, Some(inputs.tracked_poses.len()), "overlay");
+        let pass = crate::display::overlay_pass(
+            display,
+            &mut frames,
+            inputs.camera,
+            inputs.tracked_poses,
+            inputs.mesh,
+            out,
+            &bar,
+        )?;
+        bar.finish_and_clear();
+        match pass {
+            Ok(pass) => {
+                done.frames_drawn = pass.frames_drawn;
+                done.draw_ms = pass.draw_ms;
+            }
+            Err(message) => errors.push(note("display", message)),
+        }
+    }
+    if let Some(ibr) = stages.ibr.as_mut() {
+        match crate::display::model_views(display, ibr, inputs.keyframes, elements, out)? {
+            Ok(count) => done.model_views = count,
+            Err(e) => errors.push(note("display", format!("drawing on the model: {e}"))),
+        }
+    }
+    stages_ms.display = Some(elapsed_ms(start));
+    Ok(placed.map(|p| (p, done)))
+}
+
 /// The trajectory's `truth_from_estimate` and the position error of each frame after it.
 type Alignment3 = Result<(Similarity3<f64>, Vec<f64>), metrics::MetricError>;
 
@@ -585,29 +703,21 @@ fn write_trajectory_plots(
     Ok(())
 }
 
-/// Pixel distance between each element's anchor drawn with the tracked pose and with the
-/// ground-truth pose, over the tracked frames with ground truth. Elements in the ground
-/// truth's frame are first carried into the SLAM frame by the trajectory's Sim(3).
-fn overlay_figures(
+/// Pixel distance between each element's anchor (in the SLAM frame) drawn with the tracked
+/// pose and with the ground-truth pose carried into the SLAM frame by the trajectory's
+/// Sim(3), over the tracked frames with ground truth.
+fn anchor_reprojection(
     camera: &remar_core::Camera,
     instructions: &Instructions,
-    in_truth_frame: bool,
     pairs: &[(Isometry3<f64>, Isometry3<f64>)],
     alignment: &Alignment3,
-) -> Option<OverlaySection> {
+) -> Option<metrics::Summary> {
     let (truth_from_estimate, _) = alignment.as_ref().ok()?;
     let estimate_from_truth = truth_from_estimate.inverse();
     let anchors: Vec<[f64; 3]> = instructions
         .elements
         .iter()
-        .map(|e| {
-            let p = nalgebra::Point3::from(e.anchor.position);
-            if in_truth_frame {
-                (estimate_from_truth * p).coords.into()
-            } else {
-                e.anchor.position
-            }
-        })
+        .map(|e| e.anchor.position)
         .collect();
     let mut errors = Vec::new();
     for (world_from_camera, truth_world_from_camera) in pairs {
@@ -620,10 +730,7 @@ fn overlay_figures(
             &reference,
         ));
     }
-    Some(OverlaySection {
-        elements: instructions.elements.len(),
-        reprojection_px: metrics::Summary::of(&errors),
-    })
+    metrics::Summary::of(&errors)
 }
 
 /// Which points of the true surface (truth frame) some keyframe saw: in its image, in front,
@@ -866,20 +973,20 @@ fn run_ibr(
     stages_ms: &mut StagesMs,
     errors: &mut Vec<StageNote>,
     skipped: &mut Vec<StageNote>,
-) -> anyhow::Result<Option<IbrSection>> {
+) -> anyhow::Result<(Option<IbrSection>, Option<TexturedMesh>)> {
     let Some(ibr) = stages.ibr.as_mut() else {
         skipped.push(StageNote {
             stage: "ibr".into(),
             message: "no IBR plugin configured".into(),
         });
-        return Ok(None);
+        return Ok((None, None));
     };
     let (Some(map), Some(mesh)) = (snapshot, mesh) else {
         skipped.push(StageNote {
             stage: "ibr".into(),
             message: "no mesh: the reconstruction stage did not run or failed".into(),
         });
-        return Ok(None);
+        return Ok((None, None));
     };
     let start = Instant::now();
     let views_dir = out.join("views");
@@ -891,13 +998,14 @@ fn run_ibr(
     stages_ms.ibr = Some(elapsed_ms(start));
     match result {
         Ok(mut section) => {
-            // The textured model, where the plugin can bake one.
+            // The textured model, where the plugin can bake one; written with the elements
+            // once they are placed.
             let start = Instant::now();
+            let mut baked = None;
             match ibr.bake() {
                 Ok(model) => {
-                    let path = out.join("model.glb");
-                    remar_core::formats::glb::write(&path, &model)?;
                     section.bake_ms = Some(elapsed_ms(start));
+                    baked = Some(model);
                 }
                 Err(e) if e.kind == remar_core::ErrorKind::Unsupported => skipped.push(StageNote {
                     stage: "bake".into(),
@@ -908,14 +1016,15 @@ fn run_ibr(
                     message: e.to_string(),
                 }),
             }
-            Ok(Some(section))
+            Ok((Some(section), baked))
         }
         Err(e) => {
             errors.push(StageNote {
                 stage: "ibr".into(),
                 message: e.to_string(),
             });
-            Ok(None)
+            stages.ibr = None;
+            Ok((None, None))
         }
     }
 }

@@ -105,11 +105,18 @@ pub struct IbrSection {
     pub bake_ms: Option<f64>,
 }
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Default, Serialize)]
 pub struct OverlaySection {
     pub elements: usize,
     /// Anchors drawn with the tracked pose against the ground-truth pose (pixels).
     pub reprojection_px: Option<Summary>,
+    /// Frames the display drew over, and its time per frame (ms).
+    pub frames_drawn: usize,
+    pub draw_ms: Option<Summary>,
+    /// Elements given a texture cut from the model in this run.
+    pub textured: usize,
+    /// Animated views of the elements on the model (`model-views/`).
+    pub model_views: usize,
 }
 
 /// What the session sends: the model (M), the instructions (G), and the video they replace.
@@ -243,6 +250,21 @@ impl Report {
             md += &format!("\n## Overlay\n\n{} elements", o.elements);
             if let Some(r) = o.reprojection_px {
                 md += &format!("; anchor reprojection against ground truth: median {:.2} px, p95 {:.2} px, max {:.2} px", r.median, r.p95, r.max);
+            }
+            if o.frames_drawn > 0 {
+                md += &format!(
+                    "; drawn over {} frames (`overlay/`, preview `overlay-preview.png`)",
+                    o.frames_drawn
+                );
+                if let Some(d) = o.draw_ms {
+                    md += &format!(" at median {:.2} ms, p95 {:.2} ms a frame", d.median, d.p95);
+                }
+            }
+            if o.textured > 0 {
+                md += &format!("; {} textured from the model", o.textured);
+            }
+            if o.model_views > 0 {
+                md += &format!("; {} views on the model (`model-views/`)", o.model_views);
             }
             md += "\n";
         }

@@ -161,11 +161,20 @@ fn same_seed_same_images_and_same_report_numbers() {
         for key in ["render_ms", "bake_ms"] {
             report["ibr"].as_object_mut().unwrap().remove(key);
         }
+        report["overlay"].as_object_mut().unwrap().remove("draw_ms");
         report
     };
     let (ra, rb) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     assert_eq!(run(ra.path()), run(rb.path()));
-    for file in ["trajectory.tum", "points.ply", "model.glb"] {
+    for file in [
+        "trajectory.tum",
+        "points.ply",
+        "model.glb",
+        "instructions.json",
+        "overlay/000020.png",
+        "overlay-preview.png",
+        "model-views/keyframe-0.png",
+    ] {
         assert_eq!(
             std::fs::read(ra.path().join(file)).unwrap(),
             std::fs::read(rb.path().join(file)).unwrap(),

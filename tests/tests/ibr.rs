@@ -424,7 +424,7 @@ fn baked_model_is_valid_gltf_and_looks_like_the_frames() {
     let bake_s = start.elapsed().as_secs_f64();
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("model.glb");
-    remar_core::formats::glb::write(&path, &model).unwrap();
+    remar_core::formats::glb::write(&path, &model, &[]).unwrap();
     let bytes = std::fs::metadata(&path).unwrap().len();
     let report = validate_glb(&path);
     eprintln!(

@@ -1,5 +1,6 @@
 //! File formats: TUM trajectories, PLY point clouds and meshes, glTF binary models, COLMAP
 //! models, and the atomic write every output goes through.
+pub mod apng;
 pub mod colmap;
 pub mod glb;
 pub mod ply;

@@ -322,6 +322,108 @@ pub fn render_depth_and_ids(
     (depth, ids)
 }
 
+/// Depth images of a mesh as a real camera sees it, its lens distortion included: the
+/// mesh is drawn by an ideal pinhole wide enough to hold the whole undistorted image, and
+/// each pixel of the camera looks its depth up there (a table made once per camera).
+pub struct LensDepth {
+    camera: crate::camera::Camera,
+    pinhole: Pinhole,
+    /// Per camera pixel, its index in the pinhole image ([`NO_TRIANGLE`] where the lens
+    /// model cannot be inverted); empty for a camera without distortion.
+    lookup: Vec<u32>,
+}
+
+impl LensDepth {
+    pub fn new(camera: &crate::camera::Camera) -> LensDepth {
+        let pinhole = Pinhole::of(camera);
+        if !camera.has_distortion() {
+            return LensDepth {
+                camera: *camera,
+                pinhole,
+                lookup: Vec::new(),
+            };
+        }
+        let (w, h) = (camera.width as usize, camera.height as usize);
+        let undistorted: Vec<Option<nalgebra::Point2<f64>>> = (0..w * h)
+            .into_par_iter()
+            .map(|i| camera.undistort_pixel(&nalgebra::Point2::new((i % w) as f64, (i / w) as f64)))
+            .collect();
+        let (mut low, mut high) = ([0.0f64; 2], [(w - 1) as f64, (h - 1) as f64]);
+        for p in undistorted.iter().flatten() {
+            low = [low[0].min(p.x), low[1].min(p.y)];
+            high = [high[0].max(p.x), high[1].max(p.y)];
+        }
+        // A strongly distorting lens can send its corners far out; twice the size is enough
+        // for what the camera sees of a model.
+        let x0 = low[0].floor().max(-(w as f64) / 2.0);
+        let y0 = low[1].floor().max(-(h as f64) / 2.0);
+        let x1 = high[0].ceil().min(1.5 * w as f64);
+        let y1 = high[1].ceil().min(1.5 * h as f64);
+        let padded = Pinhole {
+            width: (x1 - x0) as u32 + 1,
+            height: (y1 - y0) as u32 + 1,
+            cx: pinhole.cx - x0,
+            cy: pinhole.cy - y0,
+            ..pinhole
+        };
+        let lookup = undistorted
+            .iter()
+            .map(|p| match p {
+                Some(p) => {
+                    let (x, y) = ((p.x - x0).round(), (p.y - y0).round());
+                    if x >= 0.0
+                        && y >= 0.0
+                        && x < f64::from(padded.width)
+                        && y < f64::from(padded.height)
+                    {
+                        y as u32 * padded.width + x as u32
+                    } else {
+                        NO_TRIANGLE
+                    }
+                }
+                None => NO_TRIANGLE,
+            })
+            .collect();
+        LensDepth {
+            camera: *camera,
+            pinhole: padded,
+            lookup,
+        }
+    }
+
+    /// The camera this table was made for.
+    pub fn camera(&self) -> &crate::camera::Camera {
+        &self.camera
+    }
+
+    /// Depth along the optical axis at each camera pixel (0 where the mesh is not seen).
+    pub fn render(
+        &self,
+        positions: &[[f32; 3]],
+        triangles: &[[u32; 3]],
+        camera_from_world: &Isometry3<f64>,
+    ) -> DepthImage {
+        let (depth, _) =
+            render_depth_and_ids(positions, triangles, &self.pinhole, camera_from_world);
+        if self.lookup.is_empty() {
+            return depth;
+        }
+        let values = self
+            .lookup
+            .iter()
+            .map(|&i| {
+                if i == NO_TRIANGLE {
+                    0.0
+                } else {
+                    depth.data()[i as usize]
+                }
+            })
+            .collect();
+        DepthImage::from_vec(self.camera.width, self.camera.height, values)
+            .unwrap_or_else(|_| DepthImage::filled(self.camera.width, self.camera.height, 0.0))
+    }
+}
+
 /// Visits the pixels of rows `first..end` where the triangle is nearer than `inverse_depth`
 /// holds, updating it; `visit` gets the pixel's index in the band, 1/z and the screen-space
 /// barycentric weights.
@@ -427,6 +529,38 @@ mod tests {
         cx: 19.5,
         cy: 14.5,
     };
+
+    #[test]
+    fn lens_depth_follows_the_distorted_rays() {
+        // A plane tilted about y: depth changes across the image, so a pixel looked up in
+        // the wrong place shows.
+        let positions: Vec<[f32; 3]> = vec![
+            [-7.0, -7.0, 0.4],
+            [7.0, -7.0, 4.6],
+            [7.0, 7.0, 4.6],
+            [-7.0, 7.0, 0.4],
+        ];
+        let triangles = vec![[0u32, 1, 2], [0, 2, 3]];
+        let mut pinhole = crate::camera::Pinhole::ideal(30.0, 30.0, 19.5, 14.5);
+        pinhole.k1 = -0.35;
+        pinhole.k2 = 0.1;
+        let camera = crate::camera::Camera::pinhole(40, 30, pinhole);
+        let lens = LensDepth::new(&camera);
+        let depth = lens.render(&positions, &triangles, &Isometry3::identity());
+        for (x, y) in [(0u32, 0u32), (39, 29), (5, 25), (20, 15)] {
+            let ray = camera
+                .unproject(&nalgebra::Point2::new(f64::from(x), f64::from(y)))
+                .unwrap();
+            // Plane z = 2.5 + 0.3 x: along the ray (x = r.x z), z = 2.5 / (1 − 0.3 r.x).
+            let expected = 2.5 / (1.0 - 0.3 * ray.x);
+            let found = f64::from(*depth.get(x, y).unwrap());
+            // Nearest-pixel lookup in the pinhole image: within a pixel's change of depth.
+            assert!(
+                (found - expected).abs() < 0.02 * expected,
+                "({x}, {y}): {found} against {expected}"
+            );
+        }
+    }
 
     #[test]
     fn depth_and_ids_name_the_nearer_triangle() {
