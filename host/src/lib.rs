@@ -6,6 +6,7 @@ pub mod config;
 pub mod display;
 pub mod eval;
 pub mod held_out;
+pub mod instruct;
 pub mod loader;
 pub mod pipeline;
 pub mod plots;

@@ -60,6 +60,9 @@ enum Command {
     },
     /// Print the JSON Schema of the instructions file.
     Schema,
+    /// Place, list and remove control elements in a run's instructions.json.
+    #[command(subcommand)]
+    Instruct(Instruct),
     /// Metrics on files.
     #[command(subcommand)]
     Eval(Eval),
@@ -79,6 +82,70 @@ enum Command {
         #[arg(long, default_value = "runs/compare")]
         out: PathBuf,
     },
+}
+
+#[derive(Subcommand)]
+enum Instruct {
+    /// Place an element where a keyframe pixel's ray meets the run's mesh.
+    Add(Box<AddArgs>),
+    /// List the elements of a run.
+    List {
+        #[arg(long)]
+        run: PathBuf,
+    },
+    /// Remove an element from a run.
+    Remove {
+        #[arg(long)]
+        run: PathBuf,
+        id: String,
+    },
+}
+
+#[derive(clap::Args)]
+struct AddArgs {
+    /// The run folder (with map/ and mesh.ply); its instructions.json is updated.
+    #[arg(long)]
+    run: PathBuf,
+    /// circle, octagon, rectangle or polygon (with --points).
+    #[arg(long)]
+    shape: String,
+    /// Polygon outline in the unit square: "x,y;x,y;x,y…".
+    #[arg(long)]
+    points: Option<String>,
+    /// keyframe:ID:u,v — pixel (u, v) of keyframe ID (as in map/images/keyframe-ID.png).
+    #[arg(long)]
+    at: String,
+    #[arg(long)]
+    id: Option<String>,
+    #[arg(long)]
+    label: Option<String>,
+    /// Width[,height] in map units (default: 8 % of the distance from the keyframe).
+    #[arg(long, value_name = "W[,H]")]
+    size: Option<String>,
+    /// centre, top, bottom, left or right: what rotations turn about.
+    #[arg(long, default_value = "centre")]
+    pivot: String,
+    /// Turn by this many degrees (a continuous motion).
+    #[arg(long, value_name = "DEG", allow_hyphen_values = true)]
+    rotate: Option<f64>,
+    /// Axis of the turn in the element's frame: x, y or z (z: in the surface plane).
+    #[arg(long)]
+    axis: Option<String>,
+    /// Move by dx,dy,dz (map units, element frame) (a continuous motion).
+    #[arg(long, value_name = "DX,DY,DZ", allow_hyphen_values = true)]
+    translate: Option<String>,
+    /// Seconds from start to end of a continuous motion.
+    #[arg(long)]
+    duration: Option<f64>,
+    /// ping-pong, loop, or once[:HOLD_S].
+    #[arg(long)]
+    repeat: Option<String>,
+    /// Step motion: "dx,dy,dz@hold_s;…".
+    #[arg(long, allow_hyphen_values = true)]
+    steps: Option<String>,
+    /// With --steps: grow to this scale and back at each step.
+    #[arg(long)]
+    pulse: Option<f64>,
 }
 
 #[derive(Subcommand)]
@@ -275,6 +342,7 @@ fn execute(cli: Cli) -> anyhow::Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
+        Command::Instruct(action) => instruct(action),
         Command::Schema => {
             print!("{}", remar_core::instructions::generated_schema());
             Ok(ExitCode::SUCCESS)
@@ -343,6 +411,82 @@ fn execute(cli: Cli) -> anyhow::Result<ExitCode> {
             })
         }
     }
+}
+
+fn instruct(action: Instruct) -> anyhow::Result<ExitCode> {
+    use remar::instruct;
+    match action {
+        Instruct::Add(args) => {
+            let AddArgs {
+                run,
+                shape,
+                points,
+                at,
+                id,
+                label,
+                size,
+                pivot,
+                rotate,
+                axis,
+                translate,
+                duration,
+                repeat,
+                steps,
+                pulse,
+            } = *args;
+            let size = size
+                .map(|text| {
+                    let v: Vec<f64> = text
+                        .split(',')
+                        .map(|c| c.trim().parse::<f64>())
+                        .collect::<Result<_, _>>()
+                        .map_err(|_| anyhow::anyhow!("--size {text:?}: expected W or W,H"))?;
+                    match v[..] {
+                        [w] => Ok([w, w]),
+                        [w, h] => Ok([w, h]),
+                        _ => Err(anyhow::anyhow!("--size {text:?}: expected W or W,H")),
+                    }
+                })
+                .transpose()?;
+            let options = instruct::AddOptions {
+                id,
+                label,
+                shape: instruct::parse_shape(&shape, points.as_deref())?,
+                at: instruct::parse_at(&at)?,
+                size,
+                pivot: instruct::parse_pivot(&pivot)?,
+                motion: instruct::parse_motion(&instruct::MotionFlags {
+                    rotate_deg: rotate,
+                    axis,
+                    translate,
+                    duration_s: duration,
+                    repeat,
+                    steps,
+                    pulse,
+                })?,
+            };
+            let element = instruct::add(&run, &options)?;
+            let p = element.anchor.position;
+            println!(
+                "added {} at ({:.4}, {:.4}, {:.4}), normal ({:.3}, {:.3}, {:.3}), {:.4} × {:.4}",
+                element.id,
+                p[0],
+                p[1],
+                p[2],
+                element.anchor.normal[0],
+                element.anchor.normal[1],
+                element.anchor.normal[2],
+                element.width,
+                element.height
+            );
+        }
+        Instruct::List { run } => print!("{}", instruct::list(&run)?),
+        Instruct::Remove { run, id } => {
+            instruct::remove(&run, &id)?;
+            println!("removed {id}");
+        }
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn plugins(registry: &Registry, defaults: Option<&str>) -> anyhow::Result<ExitCode> {

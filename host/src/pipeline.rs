@@ -415,13 +415,14 @@ pub fn run(
         .as_ref()
         .and_then(|m| metrics::reprojection::map_reprojection(m).ok());
     let reference = info.truth.as_ref().map(|t| t.instructions.clone());
+    let overlay_alignment = overlay_alignment(&evaluated_pairs, reference.as_ref(), &alignment);
     let placed = run_display(
         config,
         &mut stages,
         DisplayInputs {
             file: instructions.as_ref(),
             reference: reference.as_ref(),
-            alignment: &alignment,
+            alignment: &overlay_alignment,
             camera: &camera,
             tracked_poses: &tracked_poses,
             mesh: mesh.as_ref(),
@@ -439,7 +440,12 @@ pub fn run(
     )?;
     let overlay_section = placed.as_ref().map(|(elements, done)| OverlaySection {
         elements: elements.elements.len(),
-        reprojection_px: anchor_reprojection(&camera, elements, &evaluated_pairs, &alignment),
+        reprojection_px: anchor_reprojection(
+            &camera,
+            elements,
+            &evaluated_pairs,
+            &overlay_alignment,
+        ),
         frames_drawn: done.frames_drawn,
         draw_ms: done.draw_ms,
         textured: done.textured,
@@ -701,6 +707,34 @@ fn write_trajectory_plots(
     formats::write_text(&out.join("trajectory-error.svg"), &error)
         .map_err(write_error(&out.join("trajectory-error.svg")))?;
     Ok(())
+}
+
+/// The Sim(3) that carries elements between the truth and the SLAM frame: fitted to the
+/// cameras' centres and to where they look at the depth of the reference elements (their
+/// median depth in the true cameras), since the position-only fit of the trajectory figures
+/// can leave a degree or more of rotation free, which moves content at scene depth by pixels.
+fn overlay_alignment(
+    pairs: &[(Isometry3<f64>, Isometry3<f64>)],
+    reference: Option<&Instructions>,
+    alignment: &Alignment3,
+) -> Alignment3 {
+    let (_, position_errors) = alignment.as_ref().map_err(Clone::clone)?;
+    let mut depths: Vec<f64> = pairs
+        .iter()
+        .flat_map(|(_, truth)| {
+            let camera_from_truth = truth.inverse();
+            reference
+                .map_or(&[][..], |r| &r.elements[..])
+                .iter()
+                .map(move |e| (camera_from_truth * nalgebra::Point3::from(e.anchor.position)).z)
+        })
+        .filter(|z| *z > 0.0)
+        .collect();
+    depths.sort_by(f64::total_cmp);
+    let depth_m = depths.get(depths.len() / 2).copied().unwrap_or(1.0);
+    let (estimated, truth): (Vec<_>, Vec<_>) = pairs.iter().copied().unzip();
+    let fitted = metrics::trajectory::align_poses(&estimated, &truth, depth_m)?;
+    Ok((fitted, position_errors.clone()))
 }
 
 /// Pixel distance between each element's anchor (in the SLAM frame) drawn with the tracked

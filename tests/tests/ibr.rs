@@ -377,44 +377,6 @@ fn middlebury_temple_leave_one_out() {
     );
 }
 
-/// The Khronos validator (npm `gltf-validator`), installed under target/ on first use.
-fn gltf_validator() -> std::path::PathBuf {
-    let prefix = Path::new(support::WORKSPACE)
-        .join("target")
-        .join("gltf-validator");
-    let module = prefix.join("node_modules");
-    if !module.join("gltf-validator").is_dir() {
-        let status = std::process::Command::new("npm")
-            .args(["install", "--no-audit", "--no-fund", "--prefix"])
-            .arg(&prefix)
-            .arg("gltf-validator@2.0.0-dev.3.10")
-            .status()
-            .expect("the glTF test needs node and npm on the PATH");
-        assert!(
-            status.success(),
-            "npm install gltf-validator into {} failed",
-            prefix.display()
-        );
-    }
-    module
-}
-
-fn validate_glb(path: &Path) -> serde_json::Value {
-    let script = Path::new(support::WORKSPACE).join("tests/js/validate-gltf.mjs");
-    let output = std::process::Command::new("node")
-        .arg(&script)
-        .arg(gltf_validator())
-        .arg(path)
-        .output()
-        .expect("the glTF test needs node on the PATH");
-    assert!(
-        output.status.success(),
-        "{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
-    serde_json::from_slice(&output.stdout).unwrap()
-}
-
 #[test]
 fn baked_model_is_valid_gltf_and_looks_like_the_frames() {
     let fixture = fixture();
@@ -426,7 +388,7 @@ fn baked_model_is_valid_gltf_and_looks_like_the_frames() {
     let path = dir.path().join("model.glb");
     remar_core::formats::glb::write(&path, &model, &[]).unwrap();
     let bytes = std::fs::metadata(&path).unwrap().len();
-    let report = validate_glb(&path);
+    let report = support::validate_glb(&path);
     eprintln!(
         "baked in {bake_s:.2} s: {} triangles, {}×{} atlas, {bytes} bytes; validator: {}",
         model.mesh.triangles.len(),

@@ -39,6 +39,16 @@ fn synthetic_default_initialises_early_tracks_every_later_frame_and_meets_the_at
         "rotation RMSE {}°",
         trajectory.rot_rmse_deg
     );
+    // The scene's elements, carried into the SLAM frame by the run's Sim(3), drawn with the
+    // tracked poses against the true ones.
+    let overlay = report.overlay.expect("the reference elements are placed");
+    let reprojection = overlay.reprojection_px.expect("anchors compared");
+    assert!(
+        reprojection.median <= 2.0 && reprojection.p95 <= 5.0,
+        "anchor reprojection median {} px, p95 {} px",
+        reprojection.median,
+        reprojection.p95
+    );
 }
 
 /// The plugin driven directly over a short synthetic sequence: the snapshot as JSON.

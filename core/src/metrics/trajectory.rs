@@ -221,6 +221,32 @@ pub fn aligned_position_errors(
     Ok((truth_from_estimate, errors))
 }
 
+/// `truth_from_estimate` fitted to where the cameras are *and* where they look: Umeyama on
+/// each camera centre and the point `depth_m` (truth units) along its optical axis. A
+/// trajectory that is nearly a line leaves the rotation of the position-only fit about that
+/// line free; content at scene depth (an overlay's anchors) sees every degree of it.
+pub fn align_poses(
+    estimated: &[Isometry3<f64>],
+    truth: &[Isometry3<f64>],
+    depth_m: f64,
+) -> Result<Similarity3<f64>, MetricError> {
+    let positions_e: Vec<Vector3<f64>> = estimated.iter().map(|p| p.translation.vector).collect();
+    let positions_t: Vec<Vector3<f64>> = truth.iter().map(|p| p.translation.vector).collect();
+    let first = umeyama(&positions_e, &positions_t, true)?;
+    let depth_e = depth_m / first.scaling();
+    let ahead = |poses: &[Isometry3<f64>], depth: f64| -> Vec<Vector3<f64>> {
+        poses
+            .iter()
+            .map(|p| p.translation.vector + p.rotation * Vector3::z() * depth)
+            .collect()
+    };
+    let mut from = positions_e.clone();
+    from.extend(ahead(estimated, depth_e));
+    let mut to = positions_t.clone();
+    to.extend(ahead(truth, depth_m));
+    umeyama(&from, &to, true)
+}
+
 /// Applies a similarity to every pose (the world moves; cameras keep their own units).
 pub fn transform_trajectory(
     target_from_world: &Similarity3<f64>,
@@ -247,6 +273,52 @@ mod tests {
                 )
             })
             .collect()
+    }
+
+    #[test]
+    fn pose_alignment_fixes_the_rotation_a_straight_path_leaves_free() {
+        // A camera sliding along x, looking along +y at a wall 1 m away.
+        let look = UnitQuaternion::from_euler_angles(-std::f64::consts::FRAC_PI_2, 0.0, 0.0);
+        let truth: Vec<Isometry3<f64>> = (0..60)
+            .map(|i| {
+                let x = i as f64 * 0.01;
+                Isometry3::from_parts(Vector3::new(x, 0.0, 0.0).into(), look)
+            })
+            .collect();
+        let truth_from_estimate = similarity();
+        let estimate_from_truth = truth_from_estimate.inverse();
+        let mut rng = Pcg32::new(5, 1);
+        // Positions with 1 mm of noise (in truth units), orientations exact.
+        let estimated: Vec<Isometry3<f64>> = truth
+            .iter()
+            .map(|p| {
+                let mut e = crate::geometry::transform_pose(&estimate_from_truth, p);
+                let noise = Vector3::new(
+                    rng.range(-1.0, 1.0),
+                    rng.range(-1.0, 1.0),
+                    rng.range(-1.0, 1.0),
+                );
+                e.translation.vector += noise * 0.001 / truth_from_estimate.scaling();
+                e
+            })
+            .collect();
+        let positions_e: Vec<Vector3<f64>> =
+            estimated.iter().map(|p| p.translation.vector).collect();
+        let positions_t: Vec<Vector3<f64>> = truth.iter().map(|p| p.translation.vector).collect();
+        let by_positions = umeyama(&positions_e, &positions_t, true).unwrap();
+        let by_poses = align_poses(&estimated, &truth, 1.0).unwrap();
+        let error = |s: &Similarity3<f64>| {
+            s.isometry
+                .rotation
+                .angle_to(&truth_from_estimate.isometry.rotation)
+                .to_degrees()
+        };
+        assert!(error(&by_poses) < 0.1, "{}°", error(&by_poses));
+        assert!(
+            error(&by_positions) > 1.0,
+            "the straight path should leave it free: {}°",
+            error(&by_positions)
+        );
     }
 
     fn similarity() -> Similarity3<f64> {

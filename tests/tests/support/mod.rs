@@ -218,3 +218,39 @@ pub fn run_slam_in_process(
     .expect("the pipeline runs")
     .report
 }
+
+/// The Khronos validator (npm `gltf-validator`), installed under target/ on first use.
+pub fn gltf_validator() -> std::path::PathBuf {
+    let prefix = Path::new(WORKSPACE).join("target").join("gltf-validator");
+    let module = prefix.join("node_modules");
+    if !module.join("gltf-validator").is_dir() {
+        let status = std::process::Command::new("npm")
+            .args(["install", "--no-audit", "--no-fund", "--prefix"])
+            .arg(&prefix)
+            .arg("gltf-validator@2.0.0-dev.3.10")
+            .status()
+            .expect("the glTF test needs node and npm on the PATH");
+        assert!(
+            status.success(),
+            "npm install gltf-validator into {} failed",
+            prefix.display()
+        );
+    }
+    module
+}
+
+pub fn validate_glb(path: &Path) -> serde_json::Value {
+    let script = Path::new(WORKSPACE).join("tests/js/validate-gltf.mjs");
+    let output = std::process::Command::new("node")
+        .arg(&script)
+        .arg(gltf_validator())
+        .arg(path)
+        .output()
+        .expect("the glTF test needs node on the PATH");
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    serde_json::from_slice(&output.stdout).unwrap()
+}
