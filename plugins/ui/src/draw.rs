@@ -162,32 +162,47 @@ pub fn draw(
         .filter_map(|p| place(p, camera, camera_from_world, time_s, margin))
         .collect();
     placed.sort_by(|a, b| b.origin.z.total_cmp(&a.origin.z));
+    let Some(first_row) = placed.iter().map(|p| p.bounds[1]).min() else {
+        return;
+    };
+    let end_row = placed
+        .iter()
+        .map(|p| p.bounds[3])
+        .max()
+        .unwrap_or(first_row);
     let width = camera.width as usize;
     let (fx, fy, _, _) = camera.intrinsics();
     let focal = fx.min(fy);
     let rays = &*rays;
-    for element in &placed {
-        let [x0, y0, x1, y1] = element.bounds;
-        let rows = out.data_mut()[y0 as usize * width..y1 as usize * width].par_chunks_mut(width);
-        rows.enumerate().for_each(|(row, pixels)| {
-            let y = y0 + row as u32;
-            for x in x0..x1 {
-                let Some(ray) = rays.ray(camera, x, y) else {
-                    continue;
-                };
-                let model_depth = depth
-                    .and_then(|d| d.get(x, y))
-                    .map_or(0.0, |d| f64::from(*d));
-                if let Some((colour, alpha)) = shade(element, options, &ray, focal, model_depth) {
-                    let pixel = &mut pixels[x as usize];
-                    for c in 0..3 {
-                        let mixed = f64::from(pixel[c]) * (1.0 - alpha) + colour[c] * alpha;
-                        pixel[c] = mixed.round().clamp(0.0, 255.0) as u8;
+    // One parallel pass over the rows any element covers; in each row the elements are
+    // drawn far to near.
+    let rows = &mut out.data_mut()[first_row as usize * width..end_row as usize * width];
+    rows.par_chunks_mut(width)
+        .enumerate()
+        .for_each(|(row, pixels)| {
+            let y = first_row + row as u32;
+            for element in placed
+                .iter()
+                .filter(|p| (p.bounds[1]..p.bounds[3]).contains(&y))
+            {
+                for x in element.bounds[0]..element.bounds[2] {
+                    let Some(ray) = rays.ray(camera, x, y) else {
+                        continue;
+                    };
+                    let model_depth = depth
+                        .and_then(|d| d.get(x, y))
+                        .map_or(0.0, |d| f64::from(*d));
+                    if let Some((colour, alpha)) = shade(element, options, &ray, focal, model_depth)
+                    {
+                        let pixel = &mut pixels[x as usize];
+                        for c in 0..3 {
+                            let mixed = f64::from(pixel[c]) * (1.0 - alpha) + colour[c] * alpha;
+                            pixel[c] = mixed.round().clamp(0.0, 255.0) as u8;
+                        }
                     }
                 }
             }
         });
-    }
 }
 
 /// Colour and opacity the element gives the pixel whose ray is `ray`, or none.
