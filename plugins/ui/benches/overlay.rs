@@ -1,6 +1,7 @@
 //! Overlay time of 10 moving, textured elements on a 640×480 frame (the target is
 //! ≤ 2 ms on the CPU path): the synthetic scene's elements and five more, drawn along its
-//! trajectory with the model's depth, median and p95 over 200 frames.
+//! trajectory with the model's depth, median and p95 over 200 frames; the CPU path, or
+//! the GPU path with `-- gpu`.
 use std::time::Instant;
 
 use remar_core::{
@@ -10,7 +11,7 @@ use remar_core::{
     synthetic::{raster, SyntheticOptions, SyntheticSequence},
     DepthImage, GrayImage, RgbImage,
 };
-use remar_plugin_ui::{Options, Overlay};
+use remar_plugin_ui::{Executor, Options, Overlay};
 
 fn main() -> Result<(), String> {
     let sequence = SyntheticSequence::new(SyntheticOptions::default())?;
@@ -37,7 +38,17 @@ fn main() -> Result<(), String> {
         element.texture = element_texture::cut(element, &view, &options).ok();
     }
     let instructions = Instructions::new(elements);
-    let mut overlay = Overlay::new(Options::default()).map_err(|e| e.to_string())?;
+    // `cargo bench -p remar-plugin-ui -- gpu` times the GPU path instead.
+    let executor = if std::env::args().any(|a| a == "gpu") {
+        Executor::Gpu
+    } else {
+        Executor::Cpu
+    };
+    let mut overlay = Overlay::new(Options {
+        executor,
+        ..Options::default()
+    })
+    .map_err(|e| e.to_string())?;
     overlay
         .set_instructions(&instructions)
         .map_err(|e| e.to_string())?;
@@ -64,10 +75,11 @@ fn main() -> Result<(), String> {
     times.sort_by(f64::total_cmp);
     let at = |q: f64| times[((times.len() - 1) as f64 * q).round() as usize];
     println!(
-        "overlay of {} elements on {}×{}: median {:.2} ms, p95 {:.2} ms, max {:.2} ms ({} frames)",
+        "overlay of {} elements on {}×{}, {}: median {:.2} ms, p95 {:.2} ms, max {:.2} ms ({} frames)",
         instructions.elements.len(),
         camera.width,
         camera.height,
+        overlay.last_executor(),
         at(0.5),
         at(0.95),
         at(1.0),

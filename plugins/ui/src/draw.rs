@@ -16,9 +16,9 @@ use crate::options::{Occluded, Options};
 /// An element ready to draw: its shape as a region and an outline, its texture decoded.
 pub struct Prepared {
     pub element: ControlElement,
-    region: Region,
+    pub(crate) region: Region,
     outline: Vec<[f64; 2]>,
-    texels: Option<Texels>,
+    pub(crate) texels: Option<Texels>,
 }
 
 impl Prepared {
@@ -38,11 +38,11 @@ impl Prepared {
 #[derive(Default)]
 pub struct Rays {
     camera: Option<Camera>,
-    table: Vec<[f32; 2]>,
+    pub(crate) table: Vec<[f32; 2]>,
 }
 
 impl Rays {
-    fn prepare(&mut self, camera: &Camera) {
+    pub(crate) fn prepare(&mut self, camera: &Camera) {
         if self.camera.as_ref() == Some(camera) {
             return;
         }
@@ -79,18 +79,20 @@ impl Rays {
 }
 
 /// One element in the camera frame at the time drawn.
-struct Placed<'a> {
-    prepared: &'a Prepared,
-    origin: Vector3<f64>,
-    x_axis: Vector3<f64>,
-    y_axis: Vector3<f64>,
-    normal: Vector3<f64>,
-    scale: f64,
+pub(crate) struct Placed<'a> {
+    pub(crate) index: usize,
+    pub(crate) prepared: &'a Prepared,
+    pub(crate) origin: Vector3<f64>,
+    pub(crate) x_axis: Vector3<f64>,
+    pub(crate) y_axis: Vector3<f64>,
+    pub(crate) normal: Vector3<f64>,
+    pub(crate) scale: f64,
     /// Pixel box to visit: x0, y0, x1, y1 (exclusive).
-    bounds: [u32; 4],
+    pub(crate) bounds: [u32; 4],
 }
 
 fn place<'a>(
+    index: usize,
     prepared: &'a Prepared,
     camera: &Camera,
     camera_from_world: &Isometry3<f64>,
@@ -133,6 +135,7 @@ fn place<'a>(
         return None;
     }
     Some(Placed {
+        index,
         prepared,
         origin: camera_from_moved.isometry.translation.vector,
         x_axis: rotation * Vector3::x(),
@@ -143,25 +146,35 @@ fn place<'a>(
     })
 }
 
-/// Draws the elements at `time_s` into `out`, far ones first so near ones cover them.
-#[allow(clippy::too_many_arguments)]
-pub fn draw(
-    out: &mut RgbImage,
-    elements: &[Prepared],
+/// The elements at `time_s` in the camera frame, with the pixels each may cover, far ones
+/// first so that near ones are drawn over them.
+pub(crate) fn place_all<'a>(
+    elements: &'a [Prepared],
     options: &Options,
     camera: &Camera,
-    rays: &mut Rays,
     camera_from_world: &Isometry3<f64>,
     time_s: f64,
-    depth: Option<&DepthImage>,
-) {
-    rays.prepare(camera);
+) -> Vec<Placed<'a>> {
     let margin = options.outline_px + 2.0;
     let mut placed: Vec<Placed> = elements
         .iter()
-        .filter_map(|p| place(p, camera, camera_from_world, time_s, margin))
+        .enumerate()
+        .filter_map(|(i, p)| place(i, p, camera, camera_from_world, time_s, margin))
         .collect();
     placed.sort_by(|a, b| b.origin.z.total_cmp(&a.origin.z));
+    placed
+}
+
+/// Draws the placed elements into `out` on the CPU.
+pub(crate) fn draw(
+    out: &mut RgbImage,
+    placed: &[Placed],
+    options: &Options,
+    camera: &Camera,
+    rays: &mut Rays,
+    depth: Option<&DepthImage>,
+) {
+    rays.prepare(camera);
     let Some(first_row) = placed.iter().map(|p| p.bounds[1]).min() else {
         return;
     };

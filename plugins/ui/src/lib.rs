@@ -4,6 +4,7 @@
 //! element is its textured shape with an outline; where the model's depth shows it behind
 //! geometry it is hidden or drawn faint.
 mod draw;
+mod gpu;
 mod options;
 
 use remar_core::{
@@ -14,12 +15,27 @@ use remar_core::{
     Camera, DepthImage, PluginError, RgbImage, Se3,
 };
 
-pub use options::{Occluded, Options};
+pub use options::{Executor, Occluded, Options};
 
 pub struct Overlay {
     options: Options,
     elements: Vec<draw::Prepared>,
     rays: draw::Rays,
+    /// Opened on the first frame unless the CPU is asked for.
+    gpu: Option<Result<gpu::Gpu, gpu::Unavailable>>,
+    last_executor: String,
+}
+
+/// `REMAR_REQUIRE_GPU=1`: a missing adapter is an error, not a fall-back to the CPU.
+fn gpu_required() -> bool {
+    std::env::var("REMAR_REQUIRE_GPU").is_ok_and(|v| v == "1")
+}
+
+impl Overlay {
+    /// `gpu (ADAPTER)` or `cpu (why)` for the last frame drawn.
+    pub fn last_executor(&self) -> &str {
+        &self.last_executor
+    }
 }
 
 impl Describe for Overlay {
@@ -36,6 +52,8 @@ impl Plugin for Overlay {
             options,
             elements: Vec::new(),
             rays: draw::Rays::default(),
+            gpu: None,
+            last_executor: String::new(),
         })
     }
 }
@@ -56,6 +74,9 @@ impl DisplayBackend for Overlay {
             elements.push(draw::Prepared::new(element.clone(), texels));
         }
         self.elements = elements;
+        if let Some(Ok(gpu)) = self.gpu.as_mut() {
+            gpu.set_elements();
+        }
         Ok(())
     }
 
@@ -101,14 +122,53 @@ impl DisplayBackend for Overlay {
             )));
         }
         let mut out = image.clone();
-        draw::draw(
-            &mut out,
+        let placed = draw::place_all(
             &self.elements,
             &self.options,
             camera,
-            &mut self.rays,
             &world_from_camera.to_isometry().inverse(),
             time_s,
+        );
+        if self.options.executor != Executor::Cpu {
+            let gpu = self.gpu.get_or_insert_with(gpu::Gpu::new);
+            match gpu {
+                Ok(gpu) if gpu.software && self.options.executor == Executor::Auto => {
+                    self.last_executor = format!(
+                        "cpu ({} is a software rasteriser, slower than the CPU path)",
+                        gpu.adapter_name
+                    );
+                }
+                Ok(gpu) => {
+                    self.last_executor = format!("gpu ({})", gpu.adapter_name);
+                    gpu.draw(
+                        &mut out,
+                        &self.elements,
+                        &placed,
+                        &self.options,
+                        camera,
+                        &mut self.rays,
+                        depth,
+                    )?;
+                    return Ok(out);
+                }
+                Err(gpu::Unavailable(reason))
+                    if self.options.executor == Executor::Gpu || gpu_required() =>
+                {
+                    return Err(PluginError::internal(format!(
+                        "the GPU path is required (executor = \"gpu\" or REMAR_REQUIRE_GPU=1) but {reason}"
+                    )));
+                }
+                Err(gpu::Unavailable(reason)) => self.last_executor = format!("cpu ({reason})"),
+            }
+        } else {
+            self.last_executor = "cpu (executor = \"cpu\")".into();
+        }
+        draw::draw(
+            &mut out,
+            &placed,
+            &self.options,
+            camera,
+            &mut self.rays,
             depth,
         );
         Ok(out)

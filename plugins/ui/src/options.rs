@@ -11,9 +11,22 @@ pub enum Occluded {
     Faint,
 }
 
+/// Which path draws.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Executor {
+    /// The GPU where wgpu finds a hardware adapter, else the CPU (a software rasteriser
+    /// such as Mesa's lavapipe is slower than the CPU path).
+    Auto,
+    Cpu,
+    /// The GPU or an error.
+    Gpu,
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Options {
+    pub executor: Executor,
     /// Width of the outline, in pixels.
     pub outline_px: f64,
     /// Colour of the outline, sRGB.
@@ -35,6 +48,7 @@ pub struct Options {
 impl Default for Options {
     fn default() -> Self {
         Options {
+            executor: Executor::Auto,
             outline_px: 2.0,
             outline_colour: [255, 40, 40],
             fill_colour: [255, 90, 90],

@@ -33,7 +33,15 @@ fn element(shape: Shape, motion: Motion) -> ControlElement {
     }
 }
 
+/// The CPU path unless the options name another.
 fn overlay(options: Options, elements: Vec<ControlElement>) -> Overlay {
+    let options = Options {
+        executor: match options.executor {
+            Executor::Auto => Executor::Cpu,
+            other => other,
+        },
+        ..options
+    };
     let mut overlay = Overlay::new(options).unwrap();
     overlay
         .set_instructions(&Instructions::new(elements))
@@ -294,4 +302,132 @@ fn far_elements_are_drawn_first() {
         assert_eq!(image.get(62, 60), Some(&options.outline_colour));
     }
     let _ = Point3::<f64>::origin();
+}
+
+/// The synthetic scene's elements, textured, over its frames with the model's depth, drawn
+/// by both paths: a pinhole and TUM freiburg1's lens, over a cycle of their motions.
+#[test]
+fn the_gpu_path_matches_the_cpu_path() {
+    use remar_core::synthetic::{raster, SyntheticOptions, SyntheticSequence};
+    let sequence = SyntheticSequence::new(SyntheticOptions {
+        frames: 90,
+        ..SyntheticOptions::default()
+    })
+    .unwrap();
+    let mut elements = sequence.scene.instructions.elements.clone();
+    for (i, element) in elements.iter_mut().enumerate() {
+        let (camera, _, _) = element_texture::texture_camera(element, 32);
+        let (w, h) = (camera.width, camera.height);
+        // A texture with structure, so sampling differences would show.
+        let image = RgbImage::from_vec(
+            w,
+            h,
+            (0..w * h)
+                .map(|p| [(p % w * 7) as u8, (p / w * 5) as u8, (40 * i) as u8])
+                .collect(),
+        )
+        .unwrap();
+        let view = RenderedView {
+            image,
+            coverage: GrayImage::filled(w, h, 255),
+            depth: DepthImage::filled(w, h, 1.0),
+        };
+        let options = TextureOptions {
+            size_px: 32,
+            ..TextureOptions::default()
+        };
+        element.texture = Some(element_texture::cut(element, &view, &options).unwrap());
+    }
+    // And a concave polygon, drawn by the general distance.
+    let mut polygon = elements[2].clone();
+    polygon.id = "arrow".into();
+    polygon.shape = Shape::Polygon(vec![
+        [-0.5, -0.2],
+        [0.1, -0.2],
+        [0.1, -0.5],
+        [0.5, 0.0],
+        [0.1, 0.5],
+        [0.1, 0.2],
+        [-0.5, 0.2],
+    ]);
+    polygon.anchor.position[0] += 0.2;
+    polygon.width = 0.08;
+    polygon.texture = None;
+    elements.push(polygon);
+    let lens = {
+        let mut camera = sequence.camera;
+        if let remar_core::CameraModel::Pinhole(p) = &mut camera.model {
+            (p.k1, p.k2, p.p1, p.p2, p.k3) = (0.262383, -0.953104, -0.005358, 0.002628, 1.163314);
+        }
+        camera
+    };
+    for occluded in [Occluded::Faint, Occluded::Hide] {
+        for camera in [sequence.camera, lens] {
+            let options = |executor| Options {
+                executor,
+                occluded,
+                ..Options::default()
+            };
+            let mut cpu = overlay(options(Executor::Cpu), elements.clone());
+            let mut gpu = overlay(options(Executor::Gpu), elements.clone());
+            let pinhole = raster::Pinhole::of(&sequence.camera);
+            let (mut sum, mut count, mut large, mut drawn) = (0.0, 0usize, 0usize, 0usize);
+            for index in (0..90).step_by(9) {
+                let frame = sequence.render(index).image;
+                let world_from_camera = sequence.world_from_camera[index];
+                let (depth, _) = raster::render_depth_and_ids(
+                    &sequence.scene.mesh.positions,
+                    &sequence.scene.mesh.triangles,
+                    &pinhole,
+                    &world_from_camera.inverse(),
+                );
+                let pose = Se3::from_isometry(&world_from_camera);
+                let t = sequence.timestamp(index);
+                let a = cpu
+                    .draw_over_frame(&frame, &camera, &pose, t, Some(&depth))
+                    .unwrap();
+                let b = gpu.draw_over_frame(&frame, &camera, &pose, t, Some(&depth)).unwrap_or_else(|e| {
+                    panic!("{e} (without a GPU, install Mesa's lavapipe: apt-get install mesa-vulkan-drivers)")
+                });
+                assert!(
+                    gpu.last_executor().starts_with("gpu"),
+                    "{}",
+                    gpu.last_executor()
+                );
+                for ((p, q), r) in a.data().iter().zip(b.data()).zip(frame.data()) {
+                    if p == r && q == r {
+                        continue;
+                    }
+                    drawn += 1;
+                    for c in 0..3 {
+                        let d = (f64::from(p[c]) - f64::from(q[c])).abs();
+                        sum += d;
+                        count += 1;
+                        large += usize::from(d > 8.0);
+                    }
+                }
+            }
+            // Over the pixels either path drew on.
+            let mad = sum / count as f64;
+            eprintln!(
+                "{occluded:?}, lens {}: {drawn} pixels drawn, mean absolute difference {mad:.4}, {large} values differ by more than 8",
+                camera.has_distortion()
+            );
+            // f32 on the GPU against f64 on the CPU: edges and rounding differ by a level
+            // here and there, whole pixels hardly ever.
+            assert!(
+                drawn > 10_000,
+                "{drawn} pixels drawn: the case tests nothing"
+            );
+            assert!(
+                mad < 0.05,
+                "{occluded:?}, {:?}: mean absolute difference {mad}",
+                camera.has_distortion()
+            );
+            assert!(
+                large * 2000 < drawn,
+                "{large} channel values differ by more than 8 levels over {drawn} drawn pixels"
+            );
+        }
+    }
 }
