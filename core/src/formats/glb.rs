@@ -1,5 +1,5 @@
 //! glTF 2.0 binary (`.glb`) of a textured mesh: one triangle primitive with positions,
-//! texture coordinates and indices, and its texture as an embedded PNG under an unlit
+//! texture coordinates and indices, and its texture as an embedded JPEG under an unlit
 //! material (the colours are photographs; lighting them again would shade twice); and the
 //! control elements on it as animated nodes (DESIGN §6).
 use std::{io::Write, path::Path};
@@ -32,17 +32,22 @@ fn pad(bytes: &mut Vec<u8>, with: u8) {
     }
 }
 
-fn png_bytes(mesh: &TexturedMesh) -> Result<Vec<u8>, GlbError> {
+/// JPEG quality of the model's texture: the atlas is photographs, where JPEG at 90 keeps
+/// what the eye sees at a fraction of PNG's size (the element textures, which need alpha,
+/// stay PNG).
+pub const ATLAS_JPEG_QUALITY: u8 = 90;
+
+fn atlas_jpeg(mesh: &TexturedMesh) -> Result<Vec<u8>, GlbError> {
     let (w, h) = (mesh.texture.width(), mesh.texture.height());
     let raw: Vec<u8> = mesh.texture.data().iter().flatten().copied().collect();
     let buffer = ::image::RgbImage::from_raw(w, h, raw).ok_or_else(|| {
         GlbError::Texture(format!("a {w}×{h} texture with the wrong pixel count"))
     })?;
-    let mut out = std::io::Cursor::new(Vec::new());
-    buffer
-        .write_to(&mut out, ::image::ImageFormat::Png)
+    let mut out = Vec::new();
+    ::image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, ATLAS_JPEG_QUALITY)
+        .encode_image(&buffer)
         .map_err(|e| GlbError::Texture(e.to_string()))?;
-    Ok(out.into_inner())
+    Ok(out)
 }
 
 /// The binary chunk and the JSON arrays that point into it, grown element by element.
@@ -168,7 +173,7 @@ pub fn encode_with_elements(
     let positions = b.floats(&geometry.positions, Some(34962), true);
     let uvs = b.floats(&mesh.uvs, Some(34962), false);
     let indices = b.indices(&geometry.triangles);
-    let model_image = b.view(&png_bytes(mesh)?, None);
+    let model_image = b.view(&atlas_jpeg(mesh)?, None);
     let mut nodes = vec![json!({"mesh": 0, "name": "model"})];
     let mut meshes = vec![json!({"primitives": [{
         "attributes": {"POSITION": positions, "TEXCOORD_0": uvs},
@@ -176,7 +181,7 @@ pub fn encode_with_elements(
     }]})];
     let mut materials = vec![unlit_material(Some(0), [1.0; 4], false)];
     let mut textures = vec![json!({"sampler": 0, "source": 0})];
-    let mut images = vec![json!({"bufferView": model_image, "mimeType": "image/png"})];
+    let mut images = vec![json!({"bufferView": model_image, "mimeType": "image/jpeg"})];
     let mut scene_nodes = vec![0];
     let (mut channels, mut samplers) = (Vec::new(), Vec::new());
     let length_s = animation_length_s(elements);
@@ -399,10 +404,51 @@ mod tests {
         assert_eq!(&bytes[bin_header + 4..bin_header + 8], b"BIN\0");
         assert_eq!(document["buffers"][0]["byteLength"], bin_length);
         assert_eq!(document["accessors"][0]["max"], json!([1.0, 1.0, 0.0]));
-        // The embedded image is a PNG.
+        // The embedded image is a JPEG.
         let view = &document["bufferViews"][3];
         let start = bin_header + 8 + view["byteOffset"].as_u64().unwrap() as usize;
-        assert_eq!(&bytes[start + 1..start + 4], b"PNG");
+        assert_eq!(&bytes[start..start + 3], &[0xff, 0xd8, 0xff]);
+        assert_eq!(document["images"][0]["mimeType"], "image/jpeg");
+    }
+
+    #[test]
+    fn the_jpeg_atlas_keeps_a_photograph_close() {
+        let mut model = square();
+        let (w, h) = (128u32, 96u32);
+        // Smooth shading with fine texture, like a photographed surface.
+        model.texture = RgbImage::from_vec(
+            w,
+            h,
+            (0..w * h)
+                .map(|i| {
+                    let (x, y) = (f64::from(i % w), f64::from(i / w));
+                    let v = 120.0
+                        + 60.0 * (x / 9.0).sin() * (y / 7.0).cos()
+                        + 20.0 * ((x * y) / 50.0).sin();
+                    [v as u8, (v * 0.8) as u8, (255.0 - v) as u8]
+                })
+                .collect(),
+        )
+        .unwrap();
+        let jpeg = atlas_jpeg(&model).unwrap();
+        let decoded = ::image::load_from_memory(&jpeg).unwrap().to_rgb8();
+        let error: f64 = decoded
+            .pixels()
+            .zip(model.texture.data())
+            .map(|(a, b)| {
+                (0..3)
+                    .map(|c| (f64::from(a[c]) - f64::from(b[c])).powi(2))
+                    .sum::<f64>()
+            })
+            .sum::<f64>()
+            / f64::from(w * h * 3);
+        let psnr = 10.0 * (255.0f64.powi(2) / error).log10();
+        assert!(psnr > 35.0, "JPEG atlas PSNR {psnr:.1} dB");
+        assert!(
+            jpeg.len() < (w * h * 3) as usize / 4,
+            "{} bytes",
+            jpeg.len()
+        );
     }
 
     #[test]
