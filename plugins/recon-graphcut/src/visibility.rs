@@ -191,14 +191,22 @@ fn walk_line(
     for _ in 0..tets.len() {
         met(Met::Tet(current, entered_at));
         let tet = tets[current as usize];
+        let by_edges = entry.and_then(|f| exit_by_edges(&tet, points, f, p, target));
         // The segment leaves through a face the target lies beyond; when several, the one
         // whose triangle it passes through.
         let mut candidates = [0usize; 4];
         let mut count = 0;
-        for f in 0..4 {
-            if Some(f) != entry && orient_with(&tet, points, f, target) < 0.0 {
-                candidates[count] = f;
-                count += 1;
+        match by_edges {
+            // The segment ends here unless the target lies beyond the face it leaves by.
+            Some(exit) if orient_with(&tet, points, exit, target) >= 0.0 => return,
+            Some(_) => {}
+            None => {
+                for f in 0..4 {
+                    if Some(f) != entry && orient_with(&tet, points, f, target) < 0.0 {
+                        candidates[count] = f;
+                        count += 1;
+                    }
+                }
             }
         }
         let corners = |f: usize| {
@@ -208,10 +216,11 @@ fn walk_line(
             }
             corner
         };
-        let exit = match count {
-            0 => return,
-            1 => candidates[0],
-            _ => candidates[..count]
+        let exit = match (by_edges, count) {
+            (Some(exit), _) => exit,
+            (None, 0) => return,
+            (None, 1) => candidates[0],
+            (None, _) => candidates[..count]
                 .iter()
                 .copied()
                 .find(|&f| {
@@ -244,6 +253,58 @@ fn walk_line(
         entry = back;
         entered_at = left_at;
         current = next;
+    }
+}
+
+/// The face a line through `p` and `target` leaves `tet` by, having entered through face
+/// `entry`: of the three faces at the vertex opposite the entry, the one whose edges the
+/// line passes on the same side as the entry face's (orientations of the line against the
+/// edges to that vertex). `None` where the line meets an edge or a vertex (a zero
+/// orientation); the caller then tests the faces one by one.
+#[inline(always)]
+fn exit_by_edges(
+    tet: &Tet,
+    points: &[[f64; 3]],
+    entry: usize,
+    p: &[f64; 3],
+    target: &[f64; 3],
+) -> Option<usize> {
+    let mut others = [0usize; 3];
+    let mut n = 0;
+    for k in 0..4 {
+        if k != entry {
+            others[n] = k;
+            n += 1;
+        }
+    }
+    let vertex = |k: usize| &points[tet.vertices[k] as usize];
+    let [ia, ib, ic] = others;
+    let (a, b, c, d) = (vertex(ia), vertex(ib), vertex(ic), vertex(entry));
+    // The line passes the entry face's edges a→b, b→c, c→a on one side, σ.
+    let sigma = fast_orient(p, target, a, b);
+    if sigma == 0.0 {
+        return None;
+    }
+    let side = |x: &[f64; 3]| fast_orient(p, target, x, d) * sigma;
+    // Face opposite a (b, c, d): edges b→c (σ), c→d and d→b on the same side; likewise
+    // for the faces opposite b and c.
+    let xa = side(a);
+    if xa == 0.0 {
+        return None;
+    }
+    if xa > 0.0 {
+        // Not the face opposite c (it needs d→a on σ's side): opposite a or b.
+        let xc = side(c);
+        if xc == 0.0 {
+            return None;
+        }
+        Some(if xc < 0.0 { ib } else { ia })
+    } else {
+        let xb = side(b);
+        if xb == 0.0 {
+            return None;
+        }
+        Some(if xb > 0.0 { ic } else { ia })
     }
 }
 
