@@ -41,6 +41,8 @@ impl Overlay {
 impl Describe for Overlay {
     const ID: &'static str = "overlay";
     const VERSION: &'static str = env!("CARGO_PKG_VERSION");
+    /// A wgpu path beside the CPU one.
+    const CAPABILITIES: &'static [&'static str] = &["gpu"];
 }
 
 impl Plugin for Overlay {
