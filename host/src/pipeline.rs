@@ -428,8 +428,13 @@ pub fn run(
             mesh: mesh.as_ref(),
             keyframes: snapshot.as_ref().map_or(&[][..], |s| &s.keyframes[..]),
             baked_model: baked_model.as_ref(),
-            live: from_model
-                || (config.dataset.kind == DatasetKind::Camera && kept_frames.overflowed()),
+            no_second_reading: if from_model {
+                Some("the dataset is a COLMAP model, without frames")
+            } else if config.dataset.kind == DatasetKind::Camera && kept_frames.overflowed() {
+                Some("a live camera's frames outgrew the memory kept for them and cannot be read again")
+            } else {
+                None
+            },
             kept_frames,
         },
         out,
@@ -546,8 +551,8 @@ struct DisplayInputs<'a> {
     mesh: Option<&'a Mesh>,
     keyframes: &'a [remar_core::Keyframe],
     baked_model: Option<&'a TexturedMesh>,
-    /// The frames cannot be read a second time (a live camera, or no frames at all).
-    live: bool,
+    /// Why the frames cannot be had a second time, where they cannot.
+    no_second_reading: Option<&'static str>,
     kept_frames: crate::display::KeptFrames,
 }
 
@@ -629,10 +634,10 @@ fn run_display(
         stages.display = None;
         return Ok(placed.map(|p| (p, done)));
     }
-    if inputs.live {
+    if let Some(reason) = inputs.no_second_reading {
         skipped.push(note(
             "display",
-            "the overlay is drawn on a second reading of the frames, which this dataset does not allow".into(),
+            format!("no overlay over the frames: {reason}"),
         ));
     } else {
         let mut frames: Box<dyn Iterator<Item = _>> = match inputs.kept_frames.into_frames() {
