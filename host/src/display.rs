@@ -186,6 +186,8 @@ pub fn overlay_pass(
     let mut first_timestamp = None;
     let mut draw_ms = Vec::new();
     let mut preview = Vec::new();
+    let mut written = Vec::new();
+    let mut span_s: Option<(f64, f64)> = None;
     for (here, frame) in frames.enumerate() {
         let frame = match frame {
             Ok(frame) => frame,
@@ -217,7 +219,11 @@ pub fn overlay_pass(
             Ok(image) => image,
             Err(e) => return Ok(Err(format!("frame {}: {e}", frame.index))),
         };
-        image.write_png(&overlay_dir.join(format!("{:06}.png", frame.index)))?;
+        let path = overlay_dir.join(format!("{:06}.png", frame.index));
+        image.write_png(&path)?;
+        written.push(path);
+        let (first, _) = span_s.unwrap_or((frame.timestamp, frame.timestamp));
+        span_s = Some((first, frame.timestamp));
         if here.is_multiple_of(PREVIEW_STEP) && preview.len() < PREVIEW_FRAMES {
             preview.push(apng::half_size(&image));
         }
@@ -225,10 +231,43 @@ pub fn overlay_pass(
     if !preview.is_empty() {
         apng::write(&out.join("overlay-preview.png"), &preview, PREVIEW_FPS)?;
     }
+    #[cfg(feature = "opencv")]
+    if let (Some((first, last)), true) = (span_s, written.len() > 1) {
+        let fps = (written.len() - 1) as f64 / (last - first).max(1e-3);
+        write_overlay_video(&out.join("overlay.mp4"), &written, fps)?;
+    }
+    #[cfg(not(feature = "opencv"))]
+    let _ = (written, span_s);
     Ok(Ok(OverlayPass {
         frames_drawn: draw_ms.len(),
         draw_ms: Summary::of(&draw_ms),
     }))
+}
+
+/// The overlay frames (PNG files, in order) as an MP4 video at `fps` (feature `opencv`):
+/// read back one at a time, so the sequence need not fit in memory twice.
+#[cfg(feature = "opencv")]
+pub fn write_overlay_video(
+    path: &Path,
+    frames: &[std::path::PathBuf],
+    fps: f64,
+) -> anyhow::Result<()> {
+    let mut failed = None;
+    let images = frames.iter().map_while(|p| match RgbImage::read(p) {
+        Ok(image) => Some(image),
+        Err(e) => {
+            failed = Some(e);
+            None
+        }
+    });
+    let written = remar_core::formats::video::write_video(path, images, fps);
+    if let Some(e) = failed {
+        anyhow::bail!(
+            "reading the overlay frames back for {}: {e}",
+            path.display()
+        );
+    }
+    Ok(written?)
 }
 
 /// The elements on the model, seen from a few keyframes spread over the map: one animated

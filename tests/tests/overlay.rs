@@ -340,3 +340,36 @@ fn bad_instructions_files_are_refused_naming_the_element_and_field() {
         );
     }
 }
+
+/// With the `opencv` feature the overlay frames also become `overlay.mp4`.
+#[cfg(feature = "opencv")]
+#[test]
+fn overlay_frames_make_an_mp4() {
+    use remar_core::dataset::{self, CameraSpec, DatasetKind, DatasetSpec};
+    let dir = tempfile::tempdir().unwrap();
+    let frames: Vec<PathBuf> = (0..10u8)
+        .map(|i| {
+            let path = dir.path().join(format!("{i:06}.png"));
+            RgbImage::filled(64, 48, [25 * i, 25 * i, 25 * i])
+                .write_png(&path)
+                .unwrap();
+            path
+        })
+        .collect();
+    let video = dir.path().join("overlay.mp4");
+    remar::display::write_overlay_video(&video, &frames, 10.0).unwrap();
+    let mut spec = DatasetSpec::new(DatasetKind::Video, &video);
+    spec.camera = Some(CameraSpec::from_camera(&remar_core::Camera::pinhole(
+        64,
+        48,
+        remar_core::Pinhole::ideal(50.0, 50.0, 31.5, 23.5),
+    )));
+    let data = dataset::open(&spec, Path::new("")).unwrap();
+    let read: Vec<_> = data.map(|f| f.unwrap()).collect();
+    assert_eq!(read.len(), 10);
+    // Grey level 25·i, within what a lossy codec keeps.
+    let [r, _, _] = read[6].image.data()[64 * 24 + 32];
+    assert!((i32::from(r) - 150).abs() < 12, "{r}");
+    let missing = remar::display::write_overlay_video(&video, &[dir.path().join("nope.png")], 10.0);
+    assert!(missing.unwrap_err().to_string().contains("nope.png"));
+}

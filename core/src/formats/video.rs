@@ -19,9 +19,9 @@ pub enum VideoError {
 
 /// Writes the frames (all of one size) at `fps`; the container follows the extension
 /// (`.avi` → MJPEG, `.mp4` → MPEG-4 part 2).
-pub fn write_video<'a>(
+pub fn write_video<F: std::borrow::Borrow<RgbImage>>(
     path: &Path,
-    frames: impl IntoIterator<Item = &'a RgbImage>,
+    frames: impl IntoIterator<Item = F>,
     fps: f64,
 ) -> Result<(), VideoError> {
     let shown = path.display().to_string();
@@ -38,6 +38,7 @@ pub fn write_video<'a>(
     let fourcc = VideoWriter::fourcc(codec[0], codec[1], codec[2], codec[3]).map_err(cv)?;
     let mut writer: Option<(VideoWriter, (u32, u32))> = None;
     for frame in frames {
+        let frame = frame.borrow();
         let size = (frame.width(), frame.height());
         if writer.is_none() {
             let w = VideoWriter::new(
