@@ -443,18 +443,18 @@ pub fn run(
         &mut errors,
         &mut skipped,
     )?;
-    let overlay_section = placed.as_ref().map(|(elements, done)| OverlaySection {
-        elements: elements.elements.len(),
-        reprojection_px: anchor_reprojection(
-            &camera,
-            elements,
-            &evaluated_pairs,
-            &overlay_alignment,
-        ),
-        frames_drawn: done.frames_drawn,
-        draw_ms: done.draw_ms,
-        textured: done.textured,
-        model_views: done.model_views,
+    let overlay_section = placed.as_ref().map(|(elements, done)| {
+        let (reprojection_px, jitter_px) =
+            anchor_reprojection(&camera, elements, &evaluated_pairs, &overlay_alignment);
+        OverlaySection {
+            elements: elements.elements.len(),
+            reprojection_px,
+            jitter_px,
+            frames_drawn: done.frames_drawn,
+            draw_ms: done.draw_ms,
+            textured: done.textured,
+            model_views: done.model_views,
+        }
     });
     let instructions_bytes = placed.as_ref().map(|(i, _)| i.to_json().len() as u64);
     let duration_s = match (info.timestamps.first(), info.timestamps.last()) {
@@ -750,26 +750,32 @@ fn anchor_reprojection(
     instructions: &Instructions,
     pairs: &[(Isometry3<f64>, Isometry3<f64>)],
     alignment: &Alignment3,
-) -> Option<metrics::Summary> {
-    let (truth_from_estimate, _) = alignment.as_ref().ok()?;
+) -> (Option<metrics::Summary>, Option<metrics::Summary>) {
+    let Ok((truth_from_estimate, _)) = alignment.as_ref() else {
+        return (None, None);
+    };
     let estimate_from_truth = truth_from_estimate.inverse();
     let anchors: Vec<[f64; 3]> = instructions
         .elements
         .iter()
         .map(|e| e.anchor.position)
         .collect();
-    let mut errors = Vec::new();
-    for (world_from_camera, truth_world_from_camera) in pairs {
-        let reference =
-            remar_core::geometry::transform_pose(&estimate_from_truth, truth_world_from_camera);
-        errors.extend(metrics::reprojection::anchor_reprojection(
-            camera,
-            &anchors,
-            world_from_camera,
-            &reference,
-        ));
-    }
-    metrics::Summary::of(&errors)
+    let offsets: Vec<_> = pairs
+        .iter()
+        .map(|(world_from_camera, truth_world_from_camera)| {
+            let reference =
+                remar_core::geometry::transform_pose(&estimate_from_truth, truth_world_from_camera);
+            metrics::reprojection::anchor_offsets(camera, &anchors, world_from_camera, &reference)
+        })
+        .collect();
+    let errors: Vec<f64> = offsets
+        .iter()
+        .flatten()
+        .flatten()
+        .map(|o| o.norm())
+        .collect();
+    let jitter = metrics::reprojection::anchor_jitter(&offsets);
+    (metrics::Summary::of(&errors), metrics::Summary::of(&jitter))
 }
 
 /// Which points of the true surface (truth frame) some keyframe saw: in its image, in front,

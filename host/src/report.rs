@@ -110,6 +110,8 @@ pub struct OverlaySection {
     pub elements: usize,
     /// Anchors drawn with the tracked pose against the ground-truth pose (pixels).
     pub reprojection_px: Option<Summary>,
+    /// How far that error moves from one evaluated frame to the next (pixels).
+    pub jitter_px: Option<Summary>,
     /// Frames the display drew over, and its time per frame (ms).
     pub frames_drawn: usize,
     pub draw_ms: Option<Summary>,
@@ -250,6 +252,12 @@ impl Report {
             md += &format!("\n## Overlay\n\n{} elements", o.elements);
             if let Some(r) = o.reprojection_px {
                 md += &format!("; anchor reprojection against ground truth: median {:.2} px, p95 {:.2} px, max {:.2} px", r.median, r.p95, r.max);
+            }
+            if let Some(j) = o.jitter_px {
+                md += &format!(
+                    "; frame-to-frame jitter median {:.2} px, p95 {:.2} px",
+                    j.median, j.p95
+                );
             }
             if o.frames_drawn > 0 {
                 md += &format!(

@@ -88,6 +88,8 @@ fn the_overlay_draws_moving_elements_over_every_tracked_frame_and_on_the_model()
     // The oracle's poses are the truth: anchors land where the truth puts them.
     let p95 = overlay["reprojection_px"]["p95"].as_f64().unwrap();
     assert!(p95 <= 0.5, "{overlay}");
+    let jitter = overlay["jitter_px"]["p95"].as_f64().unwrap();
+    assert!(jitter <= 0.5, "{overlay}");
 
     // Each element's centre, where its motion has it then, is drawn over: the overlay frame
     // differs from the camera's frame there.

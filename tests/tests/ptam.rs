@@ -43,6 +43,11 @@ fn synthetic_default_initialises_early_tracks_every_later_frame_and_meets_the_at
     // tracked poses against the true ones.
     let overlay = report.overlay.expect("the reference elements are placed");
     let reprojection = overlay.reprojection_px.expect("anchors compared");
+    let jitter = overlay.jitter_px.expect("consecutive frames compared");
+    eprintln!(
+        "overlay: reprojection median {:.2} px, p95 {:.2} px; jitter median {:.2} px, p95 {:.2} px",
+        reprojection.median, reprojection.p95, jitter.median, jitter.p95
+    );
     assert!(
         reprojection.median <= 2.0 && reprojection.p95 <= 5.0,
         "anchor reprojection median {} px, p95 {} px",

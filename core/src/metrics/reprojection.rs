@@ -50,10 +50,72 @@ pub fn anchor_reprojection(
         .collect()
 }
 
+/// Per anchor, where it is drawn with `world_from_camera` minus where `reference` puts it
+/// (pixels); `None` for an anchor behind either camera.
+pub fn anchor_offsets(
+    camera: &Camera,
+    anchors_in_world: &[[f64; 3]],
+    world_from_camera: &Isometry3<f64>,
+    reference_world_from_camera: &Isometry3<f64>,
+) -> Vec<Option<nalgebra::Vector2<f64>>> {
+    let (a, b) = (
+        world_from_camera.inverse(),
+        reference_world_from_camera.inverse(),
+    );
+    anchors_in_world
+        .iter()
+        .map(|p| {
+            let point = Point3::from(*p);
+            Some(camera.project(&(a * point).coords)? - camera.project(&(b * point).coords)?)
+        })
+        .collect()
+}
+
+/// Frame-to-frame jitter of the overlay: per anchor and pair of consecutive frames, how far
+/// its offset from the reference moved (pixels); a steady error does not count, a shaking
+/// one does.
+pub fn anchor_jitter(offsets_by_frame: &[Vec<Option<nalgebra::Vector2<f64>>>]) -> Vec<f64> {
+    offsets_by_frame
+        .windows(2)
+        .flat_map(|pair| {
+            pair[0]
+                .iter()
+                .zip(&pair[1])
+                .filter_map(|(a, b)| Some((b.as_ref()? - a.as_ref()?).norm()))
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::camera::Pinhole;
+
+    #[test]
+    fn a_steady_offset_has_no_jitter_a_shaking_one_has() {
+        let camera = Camera::pinhole(640, 480, Pinhole::ideal(500.0, 500.0, 319.5, 239.5));
+        let anchors = [[0.0, 0.0, 2.0]];
+        let offsets = |shifts: &[f64]| -> Vec<_> {
+            shifts
+                .iter()
+                .map(|&x| {
+                    anchor_offsets(
+                        &camera,
+                        &anchors,
+                        &Isometry3::translation(x, 0.0, 0.0),
+                        &Isometry3::identity(),
+                    )
+                })
+                .collect()
+        };
+        let steady = anchor_jitter(&offsets(&[0.01, 0.01, 0.01]));
+        assert!(steady.iter().all(|j| j.abs() < 1e-9), "{steady:?}");
+        let shaking = anchor_jitter(&offsets(&[0.01, -0.01, 0.01]));
+        assert!(
+            shaking.iter().all(|j| (j - 5.0).abs() < 1e-9),
+            "{shaking:?}"
+        );
+    }
 
     #[test]
     fn shifted_pose_moves_anchors_by_focal_times_shift_over_depth() {
