@@ -743,8 +743,8 @@ fn overlay_alignment(
 }
 
 /// Pixel distance between each element's anchor (in the SLAM frame) drawn with the tracked
-/// pose and with the ground-truth pose carried into the SLAM frame by the trajectory's
-/// Sim(3), over the tracked frames with ground truth.
+/// pose and with the ground-truth pose carried into the SLAM frame by `alignment`, over the
+/// tracked frames with ground truth; and how much that offset moves from frame to frame.
 fn anchor_reprojection(
     camera: &remar_core::Camera,
     instructions: &Instructions,
