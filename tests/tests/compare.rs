@@ -130,7 +130,7 @@ fn shards_split_the_matrix_and_merge_back() {
 }
 
 #[test]
-fn rows_carry_the_mesh_and_ibr_figures() {
+fn rows_carry_the_mesh_ibr_and_overlay_figures() {
     let work = tempfile::tempdir().unwrap();
     let file = work.path().join("compare.toml");
     std::fs::write(
@@ -156,10 +156,19 @@ fn rows_carry_the_mesh_and_ibr_figures() {
     assert!(row["ibr_psnr_db"].as_f64().unwrap() > 28.0, "{row}");
     assert!(row["ibr_coverage"].as_f64().unwrap() > 0.5, "{row}");
     assert!(row["mesh_completeness"].as_f64().unwrap() > 0.5, "{row}");
+    // The oracle's poses are the truth: the scene's elements land where the truth puts them.
+    assert!(
+        row["overlay_reprojection_p95_px"].as_f64().unwrap() < 0.5,
+        "{row}"
+    );
+    assert!(
+        row["overlay_jitter_p95_px"].as_f64().unwrap() < 0.5,
+        "{row}"
+    );
     let csv = std::fs::read_to_string(out.join("compare.csv")).unwrap();
     assert!(csv
         .lines()
         .next()
         .unwrap()
-        .contains("ibr_psnr_db,ibr_ssim,ibr_coverage"));
+        .contains("ibr_psnr_db,ibr_ssim,ibr_coverage,overlay_reprojection_median_px"));
 }
