@@ -178,7 +178,24 @@ impl Initialiser {
                 seed: options.seed,
             },
         );
+        let share = |pose: &two_view::TwoViewPose| {
+            let inliers = match pose.model {
+                two_view::Model::Homography => pose.homography_inliers,
+                two_view::Model::Essential => pose.essential_inliers,
+            };
+            inliers as f64 / q1.len().max(1) as f64
+        };
         match estimate {
+            Some(pose) if share(&pose) < options.init_min_inlier_share => {
+                self.last_attempt = Some(format!(
+                    "the {:?} model explains {:.0} % of {} trails, under init_min_inlier_share = {}",
+                    pose.model,
+                    100.0 * share(&pose),
+                    q1.len(),
+                    options.init_min_inlier_share
+                ));
+                Step::Waiting
+            }
             Some(mut pose) if pose.median_parallax_deg >= options.init_min_parallax_deg => {
                 // Back from the kept list to trail indices.
                 for (i, _) in pose.points.iter_mut() {

@@ -21,6 +21,9 @@ pub struct Options {
     pub init_min_disparity_px: f64,
     /// …and accepts it when the median angle between the two rays of a point reaches this.
     pub init_min_parallax_deg: f64,
+    /// …and when the chosen model explains at least this share of the trails (a weak fit,
+    /// as from a nearly pure rotation, makes a map that is lost within frames).
+    pub init_min_inlier_share: f64,
     /// Length (map units) given to the baseline of the first two keyframes; PTAM's 0.1.
     pub init_baseline: f64,
     /// Trails are searched this far (pixels) from where they were in the previous frame.
@@ -74,6 +77,7 @@ impl Default for Options {
             initialisation: Initialisation::Auto,
             init_min_disparity_px: 10.0,
             init_min_parallax_deg: 1.5,
+            init_min_inlier_share: 0.5,
             init_baseline: 0.1,
             init_trail_radius_px: 20.0,
             init_min_trails: 40,
@@ -127,6 +131,7 @@ impl Options {
             ("quality_good", self.quality_good),
             ("quality_lost", self.quality_lost),
             ("velocity_decay", self.velocity_decay),
+            ("init_min_inlier_share", self.init_min_inlier_share),
         ] {
             if !(0.0..=1.0).contains(&value) {
                 return Err(PluginError::config(format!(
