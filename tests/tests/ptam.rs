@@ -189,3 +189,40 @@ fn a_blank_frame_is_lost_and_tracking_resumes_by_relocalising() {
     );
     assert!(back <= 80, "relocalised only at frame {back}");
 }
+
+/// On the first 60 frames of fr1_rpy (a nearly pure rotation), an early two-view fit
+/// explains about a third of the trails: initialising from it makes a map lost within ten
+/// frames. `init_min_inlier_share` refuses it and waits for a fit that holds.
+#[test]
+fn a_weak_two_view_fit_does_not_initialise() {
+    let path = support::shared_dataset("tum_fr1_rpy_330_529");
+    let config = |share: f64| {
+        format!(
+            "[dataset]\nkind = \"tum\"\npath = {:?}\nrange = [0, 60]\n[slam.ptam]\ninit_min_inlier_share = {share}\n",
+            path.display().to_string()
+        )
+    };
+    let weak = run(&config(0.0)).slam.unwrap();
+    let guarded = run(&config(0.5)).slam.unwrap();
+    let weak_start = weak
+        .initialised_at_frame
+        .expect("the unguarded run initialises");
+    assert!(weak_start < 20, "unguarded: initialised at {weak_start}");
+    assert!(
+        guarded.initialised_at_frame.is_none_or(|f| f > 30),
+        "guarded: initialised at {:?}",
+        guarded.initialised_at_frame
+    );
+    // The unguarded map is lost soon after it is made; the guarded one keeps tracking.
+    assert!(
+        weak.frames_tracked < 20,
+        "unguarded: {} frames tracked",
+        weak.frames_tracked
+    );
+    assert!(
+        guarded.frames_tracked > weak.frames_tracked,
+        "guarded {} against unguarded {} frames tracked",
+        guarded.frames_tracked,
+        weak.frames_tracked
+    );
+}
