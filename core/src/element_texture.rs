@@ -150,21 +150,33 @@ pub fn cut(
     })
 }
 
-fn sample_rgb(image: &crate::RgbImage, x: f64, y: f64) -> [f64; 3] {
-    let (w, h) = (image.width() as i64, image.height() as i64);
+/// Bilinear interpolation of `N` channels at texel coordinates (x, y) of a `width` ×
+/// `height` grid whose texel (i, j) is `texel(i, j)`; edges clamped.
+fn bilinear<const N: usize>(
+    (width, height): (u32, u32),
+    x: f64,
+    y: f64,
+    texel: impl Fn(i64, i64) -> [u8; N],
+) -> [f64; N] {
+    let (w, h) = (i64::from(width), i64::from(height));
     let x = x.clamp(0.0, (w - 1) as f64);
     let y = y.clamp(0.0, (h - 1) as f64);
     let (x0, y0) = (x.floor() as i64, y.floor() as i64);
     let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
     let (fx, fy) = (x - x0 as f64, y - y0 as f64);
-    let at = |x: i64, y: i64| image.get(x as u32, y as u32).copied().unwrap_or([0; 3]);
-    let mut out = [0.0; 3];
-    for (c, value) in out.iter_mut().enumerate() {
-        let top = f64::from(at(x0, y0)[c]) * (1.0 - fx) + f64::from(at(x1, y0)[c]) * fx;
-        let bottom = f64::from(at(x0, y1)[c]) * (1.0 - fx) + f64::from(at(x1, y1)[c]) * fx;
-        *value = top * (1.0 - fy) + bottom * fy;
-    }
-    out
+    let corners = [texel(x0, y0), texel(x1, y0), texel(x0, y1), texel(x1, y1)];
+    std::array::from_fn(|c| {
+        let [a, b, d, e] = corners.map(|t| f64::from(t[c]));
+        let top = a * (1.0 - fx) + b * fx;
+        let bottom = d * (1.0 - fx) + e * fx;
+        top * (1.0 - fy) + bottom * fy
+    })
+}
+
+fn sample_rgb(image: &crate::RgbImage, x: f64, y: f64) -> [f64; 3] {
+    bilinear((image.width(), image.height()), x, y, |x, y| {
+        image.get(x as u32, y as u32).copied().unwrap_or([0; 3])
+    })
 }
 
 /// The PNG bytes of a stored texture.
@@ -191,20 +203,13 @@ pub struct Texels {
 impl Texels {
     /// Bilinear RGBA at texture coordinates `u, v` in 0..1 (edges clamped).
     pub fn sample(&self, u: f64, v: f64) -> [f64; 4] {
-        let (w, h) = (self.width as i64, self.height as i64);
-        let x = (u * w as f64 - 0.5).clamp(0.0, (w - 1) as f64);
-        let y = (v * h as f64 - 0.5).clamp(0.0, (h - 1) as f64);
-        let (x0, y0) = (x.floor() as i64, y.floor() as i64);
-        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
-        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
-        let at = |x: i64, y: i64| self.rgba[(y * w + x) as usize];
-        let mut out = [0.0; 4];
-        for (c, value) in out.iter_mut().enumerate() {
-            let top = f64::from(at(x0, y0)[c]) * (1.0 - fx) + f64::from(at(x1, y0)[c]) * fx;
-            let bottom = f64::from(at(x0, y1)[c]) * (1.0 - fx) + f64::from(at(x1, y1)[c]) * fx;
-            *value = top * (1.0 - fy) + bottom * fy;
-        }
-        out
+        let (w, h) = (f64::from(self.width), f64::from(self.height));
+        bilinear(
+            (self.width, self.height),
+            u * w - 0.5,
+            v * h - 0.5,
+            |x, y| self.rgba[(y * i64::from(self.width) + x) as usize],
+        )
     }
 }
 
