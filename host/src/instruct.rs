@@ -21,6 +21,13 @@ pub struct Placement {
     pub pixel: [f64; 2],
 }
 
+/// Comma-separated numbers, or `None` where one is not a number.
+fn numbers(text: &str) -> Option<Vec<f64>> {
+    text.split(',')
+        .map(|c| c.trim().parse::<f64>().ok())
+        .collect()
+}
+
 /// Parses `keyframe:ID:u,v`.
 pub fn parse_at(text: &str) -> anyhow::Result<Placement> {
     let fail =
@@ -33,13 +40,7 @@ pub fn parse_at(text: &str) -> anyhow::Result<Placement> {
         .next()
         .and_then(|id| id.parse().ok())
         .ok_or_else(fail)?;
-    let pixel: Vec<f64> = parts
-        .next()
-        .ok_or_else(fail)?
-        .split(',')
-        .map(|v| v.trim().parse::<f64>())
-        .collect::<Result<_, _>>()
-        .map_err(|_| fail())?;
+    let pixel = parts.next().and_then(numbers).ok_or_else(fail)?;
     if parts.next().is_some() || pixel.len() != 2 || !pixel.iter().all(|v| v.is_finite()) {
         return Err(fail());
     }
@@ -73,16 +74,9 @@ pub fn parse_shape(name: &str, points: Option<&str>) -> anyhow::Result<Shape> {
                 .context("--shape polygon needs --points \"x,y;x,y;x,y…\" in (−0.5..0.5)²")?;
             let outline: Vec<[f64; 2]> = text
                 .split(';')
-                .map(|pair| {
-                    let v: Vec<f64> = pair
-                        .split(',')
-                        .map(|c| c.trim().parse::<f64>())
-                        .collect::<Result<_, _>>()
-                        .map_err(|_| anyhow::anyhow!("--points: {pair:?} is not x,y"))?;
-                    match v[..] {
-                        [x, y] => Ok([x, y]),
-                        _ => Err(anyhow::anyhow!("--points: {pair:?} is not x,y")),
-                    }
+                .map(|pair| match numbers(pair).as_deref() {
+                    Some(&[x, y]) => Ok([x, y]),
+                    _ => Err(anyhow::anyhow!("--points: {pair:?} is not x,y")),
                 })
                 .collect::<anyhow::Result<_>>()?;
             Shape::Polygon(outline)
@@ -118,14 +112,19 @@ pub struct MotionFlags {
 }
 
 fn parse_vector(flag: &str, text: &str) -> anyhow::Result<[f64; 3]> {
-    let v: Vec<f64> = text
-        .split(',')
-        .map(|c| c.trim().parse::<f64>())
-        .collect::<Result<_, _>>()
-        .map_err(|_| anyhow::anyhow!("{flag} {text:?}: expected x,y,z"))?;
+    let v = numbers(text).with_context(|| format!("{flag} {text:?}: expected x,y,z"))?;
     match v[..] {
         [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok([x, y, z]),
         _ => bail!("{flag} {text:?}: expected three finite numbers x,y,z"),
+    }
+}
+
+/// Parses `--size W` (a square) or `W,H`.
+pub fn parse_size(text: &str) -> anyhow::Result<[f64; 2]> {
+    match numbers(text).as_deref() {
+        Some(&[w]) => Ok([w, w]),
+        Some(&[w, h]) => Ok([w, h]),
+        _ => bail!("--size {text:?}: expected W or W,H"),
     }
 }
 

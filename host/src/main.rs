@@ -434,20 +434,7 @@ fn instruct(action: Instruct) -> anyhow::Result<ExitCode> {
                 steps,
                 pulse,
             } = *args;
-            let size = size
-                .map(|text| {
-                    let v: Vec<f64> = text
-                        .split(',')
-                        .map(|c| c.trim().parse::<f64>())
-                        .collect::<Result<_, _>>()
-                        .map_err(|_| anyhow::anyhow!("--size {text:?}: expected W or W,H"))?;
-                    match v[..] {
-                        [w] => Ok([w, w]),
-                        [w, h] => Ok([w, h]),
-                        _ => Err(anyhow::anyhow!("--size {text:?}: expected W or W,H")),
-                    }
-                })
-                .transpose()?;
+            let size = size.as_deref().map(instruct::parse_size).transpose()?;
             let options = instruct::AddOptions {
                 id,
                 label,
