@@ -12,6 +12,7 @@ pub mod formats;
 pub mod geometry;
 pub mod image;
 pub mod instructions;
+pub mod lie;
 pub mod map;
 pub mod maxflow;
 pub mod mesh;

@@ -1,53 +1,11 @@
-//! Small-motion updates on SE(3): the exponential and logarithm of a twist
-//! `[translation; rotation]`, and the Jacobian of a projected point with respect to one.
+//! The Jacobian of a projected point with respect to a small motion of the camera; the
+//! exponential and logarithm of SE(3) live in `remar_core::lie`.
+pub use remar_core::lie::{exp, log};
 use remar_core::{
-    nalgebra::{
-        Isometry3, Matrix2x3, Matrix2x6, Matrix3, Matrix3x6, Point2, Translation3, UnitQuaternion,
-        Vector3, Vector6,
-    },
+    lie::hat,
+    nalgebra::{Isometry3, Matrix2x3, Matrix2x6, Matrix3, Matrix3x6, Point2, Vector3},
     Camera,
 };
-
-fn hat(w: &Vector3<f64>) -> Matrix3<f64> {
-    Matrix3::new(0.0, -w.z, w.y, w.z, 0.0, -w.x, -w.y, w.x, 0.0)
-}
-
-/// `exp` of a twist; updates are applied on the left: `exp(δ) * camera_from_world`.
-pub fn exp(twist: &Vector6<f64>) -> Isometry3<f64> {
-    let v = twist.fixed_rows::<3>(0).into_owned();
-    let w = twist.fixed_rows::<3>(3).into_owned();
-    let theta = w.norm();
-    let omega = hat(&w);
-    let (a, b) = if theta < 1e-8 {
-        (0.5, 1.0 / 6.0)
-    } else {
-        (
-            (1.0 - theta.cos()) / (theta * theta),
-            (theta - theta.sin()) / (theta * theta * theta),
-        )
-    };
-    let left_jacobian = Matrix3::identity() + omega * a + omega * omega * b;
-    Isometry3::from_parts(
-        Translation3::from(left_jacobian * v),
-        UnitQuaternion::from_scaled_axis(w),
-    )
-}
-
-/// `log` of a rigid motion, the inverse of [`exp`].
-pub fn log(motion: &Isometry3<f64>) -> Vector6<f64> {
-    let w = motion.rotation.scaled_axis();
-    let theta = w.norm();
-    let omega = hat(&w);
-    let inverse_left_jacobian = if theta < 1e-8 {
-        Matrix3::identity() - omega * 0.5
-    } else {
-        let half = 0.5 * theta;
-        let coefficient = (1.0 - half * half.cos() / half.sin()) / (theta * theta);
-        Matrix3::identity() - omega * 0.5 + omega * omega * coefficient
-    };
-    let v = inverse_left_jacobian * motion.translation.vector;
-    Vector6::new(v.x, v.y, v.z, w.x, w.y, w.z)
-}
 
 /// A point seen through `camera` from `camera_from_world`: its pixel, the Jacobian of the
 /// pixel with respect to a left twist of the pose, and with respect to the world point.
@@ -85,13 +43,7 @@ pub fn project(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use remar_core::camera::Pinhole;
-
-    #[test]
-    fn log_inverts_exp() {
-        let twist = Vector6::new(0.1, -0.2, 0.3, 0.4, -0.1, 0.25);
-        assert!((log(&exp(&twist)) - twist).norm() < 1e-10);
-    }
+    use remar_core::{camera::Pinhole, nalgebra::Vector6};
 
     #[test]
     fn pose_jacobian_matches_finite_differences() {

@@ -1,0 +1,364 @@
+//! Direct image alignment: a keyframe's semi-dense points warped into another image and
+//! the pose found that minimises the variance-normalised photometric error with Huber
+//! weights, coarse to fine (Levenberg-Marquardt on a left perturbation). On SE(3) it
+//! tracks frames; on Sim(3), with the depth residual added, it aligns keyframe to
+//! keyframe so that scale drift shows.
+use remar_core::{
+    lie::Sim3,
+    nalgebra::{SMatrix, SVector, Vector3},
+};
+
+use crate::{
+    frame::{DirectFrame, Level},
+    keyframe::{LevelDepth, RefPoint},
+    options::Options,
+};
+
+type Matrix7 = SMatrix<f64, 7, 7>;
+type Vector7 = SVector<f64, 7>;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    /// Rotation and translation: frames against their keyframe.
+    Rigid,
+    /// Rotation, translation and scale, with the depth residual: keyframe to keyframe.
+    Similarity,
+}
+
+#[derive(Clone, Debug)]
+pub struct Alignment {
+    pub target_from_source: Sim3,
+    /// Gauss-Newton Hessian at the solution on the finest level (information of the
+    /// estimate, in the chart `[t; w; ln s]`).
+    pub hessian: Matrix7,
+    /// Share of the points inside the target image whose residual fits (inside Huber).
+    pub good_share: f64,
+    /// Share of the source points that land inside the target image.
+    pub usage: f64,
+    /// Mean absolute photometric residual of the fitting points (grey levels).
+    pub residual: f64,
+}
+
+/// The normal equations' upper triangle, row by row, added to per residual: a 7×7 outer
+/// product per point would be most of the tracker's time.
+#[derive(Clone, Copy)]
+struct Normal {
+    upper: [f64; 28],
+}
+
+impl Default for Normal {
+    fn default() -> Self {
+        Normal { upper: [0.0; 28] }
+    }
+}
+
+impl Normal {
+    #[inline]
+    fn add(&mut self, j: &[f64; 7], w: f64) {
+        let mut k = 0;
+        for (r, jr) in j.iter().enumerate() {
+            let jr = jr * w;
+            for jc in &j[r..] {
+                self.upper[k] += jr * jc;
+                k += 1;
+            }
+        }
+    }
+
+    fn matrix(&self) -> Matrix7 {
+        let mut m = Matrix7::zeros();
+        let mut k = 0;
+        for r in 0..7 {
+            for c in r..7 {
+                m[(r, c)] = self.upper[k];
+                m[(c, r)] = self.upper[k];
+                k += 1;
+            }
+        }
+        m
+    }
+}
+
+#[derive(Default)]
+struct Accumulated {
+    normal: Normal,
+    gradient: Vector7,
+    error: f64,
+    count: usize,
+    good: usize,
+    inside: usize,
+    residual_sum: f64,
+}
+
+fn huber_weight(normalised: f64, k: f64) -> f64 {
+    let a = normalised.abs();
+    if a <= k {
+        1.0
+    } else {
+        k / a
+    }
+}
+
+/// `a · ∂Y/∂δ` for a left perturbation `δ = [v; w; σ]` of the similarity: `[a, Y × a, a·Y]`.
+#[inline]
+fn chain(a: &Vector3<f64>, y: &Vector3<f64>) -> [f64; 7] {
+    let r = y.cross(a);
+    [a.x, a.y, a.z, r.x, r.y, r.z, a.dot(y)]
+}
+
+fn accumulate(
+    points: &[RefPoint],
+    target: &Level,
+    target_depth: Option<&LevelDepth>,
+    pose: &Sim3,
+    options: &Options,
+) -> Accumulated {
+    let mut acc = Accumulated::default();
+    let k = target.intrinsics;
+    let noise = 2.0 * options.image_noise_var;
+    let rotation = pose.rotation.to_rotation_matrix();
+    let scale = pose.scale;
+    for point in points {
+        let y = rotation * point.position * scale + pose.translation;
+        if y.z <= 1e-6 {
+            continue;
+        }
+        let (u, v) = (k.fx * y.x / y.z + k.cx, k.fy * y.y / y.z + k.cy);
+        let Some([intensity, gx, gy]) = target.sample(u, v) else {
+            continue;
+        };
+        acc.inside += 1;
+        let inv_z = 1.0 / y.z;
+        let (gx, gy) = (f64::from(gx), f64::from(gy));
+        // ∂I/∂Y through the projection.
+        let d_intensity = Vector3::new(
+            gx * k.fx * inv_z,
+            gy * k.fy * inv_z,
+            -(gx * k.fx * y.x + gy * k.fy * y.y) * inv_z * inv_z,
+        );
+        let residual = f64::from(intensity - point.intensity);
+        // ∂Y/∂d for the source inverse depth d: −(Y − t)/d.
+        let d_y_d_idepth = -(y - pose.translation) / f64::from(point.idepth);
+        let d_residual_d_idepth = d_intensity.dot(&d_y_d_idepth);
+        let var = noise + d_residual_d_idepth * d_residual_d_idepth * f64::from(point.var);
+        let normalised = residual / var.sqrt();
+        let weight = huber_weight(normalised, options.huber);
+        if normalised.abs() <= options.huber {
+            acc.good += 1;
+            acc.residual_sum += residual.abs();
+        }
+        let j = chain(&d_intensity, &y);
+        let w = weight / var;
+        acc.normal.add(&j, w);
+        for (g, jk) in acc.gradient.iter_mut().zip(j) {
+            *g += jk * w * residual;
+        }
+        acc.error += weight * normalised * normalised;
+        acc.count += 1;
+        let Some(depth) = target_depth else {
+            continue;
+        };
+        let (ix, iy) = (u.round() as usize, v.round() as usize);
+        let index = iy * depth.width + ix;
+        let target_idepth = depth.idepth.get(index).copied().unwrap_or(0.0);
+        if target_idepth <= 0.0 {
+            continue;
+        }
+        let depth_residual = inv_z - f64::from(target_idepth);
+        let d_inv_z_d_y = Vector3::new(0.0, 0.0, -inv_z * inv_z);
+        let d_inv_z_d_idepth = d_inv_z_d_y.dot(&d_y_d_idepth);
+        let depth_var = f64::from(depth.var[index])
+            + d_inv_z_d_idepth * d_inv_z_d_idepth * f64::from(point.var);
+        let depth_normalised = depth_residual / depth_var.sqrt();
+        let depth_weight = huber_weight(depth_normalised, options.huber);
+        let jd = chain(&d_inv_z_d_y, &y);
+        let wd = depth_weight / depth_var;
+        acc.normal.add(&jd, wd);
+        for (g, jk) in acc.gradient.iter_mut().zip(jd) {
+            *g += jk * wd * depth_residual;
+        }
+        acc.error += depth_weight * depth_normalised * depth_normalised;
+        acc.count += 1;
+    }
+    acc
+}
+
+fn mean_error(acc: &Accumulated) -> f64 {
+    if acc.count == 0 {
+        f64::INFINITY
+    } else {
+        acc.error / acc.count as f64
+    }
+}
+
+/// Aligns `source` points (per level) into `target`, starting from `initial`
+/// (`target_from_source`). `target_depth` is needed for [`Mode::Similarity`].
+pub fn align(
+    source: &[LevelDepth],
+    target: &DirectFrame,
+    target_depth: Option<&[LevelDepth]>,
+    initial: Sim3,
+    mode: Mode,
+    finest: usize,
+    options: &Options,
+) -> Option<Alignment> {
+    let dof = match mode {
+        Mode::Rigid => 6,
+        Mode::Similarity => 7,
+    };
+    let coarsest = options
+        .track_coarsest_level
+        .min(source.len().saturating_sub(1))
+        .min(target.levels.len().saturating_sub(1));
+    let mut pose = initial;
+    let mut last = None;
+    for level in (finest..=coarsest).rev() {
+        let points = &source[level].points;
+        if points.len() < 10 {
+            continue;
+        }
+        let image = &target.levels[level];
+        let depth = match mode {
+            Mode::Rigid => None,
+            Mode::Similarity => target_depth.and_then(|d| d.get(level)),
+        };
+        let mut acc = accumulate(points, image, depth, &pose, options);
+        let mut error = mean_error(&acc);
+        let mut lambda = 0.0f64;
+        for _ in 0..options.track_iterations {
+            if acc.count < 6 {
+                break;
+            }
+            let mut h = acc.normal.matrix();
+            for d in 0..7 {
+                h[(d, d)] *= 1.0 + lambda;
+            }
+            if dof == 6 {
+                // No scale: its row and column leave the system.
+                for d in 0..7 {
+                    h[(6, d)] = 0.0;
+                    h[(d, 6)] = 0.0;
+                }
+                h[(6, 6)] = 1.0;
+            }
+            let mut g = acc.gradient;
+            if dof == 6 {
+                g[6] = 0.0;
+            }
+            let Some(step) = h.cholesky().map(|c| c.solve(&(-g))) else {
+                break;
+            };
+            let delta: [f64; 7] = std::array::from_fn(|i| step[i]);
+            let candidate = Sim3::from_chart(&delta) * pose;
+            let next = accumulate(points, image, depth, &candidate, options);
+            let next_error = mean_error(&next);
+            if next_error < error {
+                let improvement = next_error / error;
+                pose = candidate;
+                acc = next;
+                error = next_error;
+                lambda = if lambda <= 0.0 { 0.0 } else { lambda * 0.5 };
+                if improvement > options.track_convergence || step.norm() < 1e-8 {
+                    break;
+                }
+            } else {
+                lambda = if lambda <= 0.0 { 0.2 } else { lambda * 2.0 };
+                if step.norm() < 1e-8 {
+                    break;
+                }
+            }
+        }
+        last = Some((acc, points.len()));
+    }
+    let (acc, total) = last?;
+    if acc.inside == 0 || !pose.is_finite() {
+        return None;
+    }
+    Some(Alignment {
+        target_from_source: pose,
+        hessian: acc.normal.matrix(),
+        good_share: acc.good as f64 / acc.inside as f64,
+        usage: acc.inside as f64 / total as f64,
+        residual: if acc.good > 0 {
+            acc.residual_sum / acc.good as f64
+        } else {
+            f64::INFINITY
+        },
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{
+        depth::{DepthMap, DepthPixel},
+        keyframe::Keyframe,
+    };
+    use remar_core::{
+        nalgebra::Isometry3,
+        synthetic::{SyntheticOptions, SyntheticSequence},
+    };
+
+    /// A keyframe with the true inverse depth (σ 1 %) on its gradient pixels.
+    fn true_keyframe(sequence: &SyntheticSequence, index: usize, options: &Options) -> Keyframe {
+        let frame = sequence.render(index);
+        let truth = frame.depth.clone().into_option().unwrap();
+        let direct = DirectFrame::new(index as u64, 0.0, frame.image, &sequence.camera);
+        let mut depth = DepthMap::random(direct.finest(), options);
+        for (p, &z) in depth.pixels.iter_mut().zip(truth.data()) {
+            if p.valid && z > 0.0 {
+                let d = 1.0 / z;
+                *p = DepthPixel {
+                    idepth: d,
+                    smoothed: d,
+                    var: (0.01 * d) * (0.01 * d),
+                    observations: 5,
+                    ..*p
+                };
+            } else {
+                *p = DepthPixel::default();
+            }
+        }
+        Keyframe::new(
+            direct,
+            depth,
+            Sim3::from_isometry(&sequence.world_from_camera[index]),
+            None,
+            0,
+        )
+    }
+
+    #[test]
+    fn tracking_against_true_depth_finds_the_true_motion() {
+        let sequence = SyntheticSequence::new(SyntheticOptions {
+            frames: 31,
+            ..Default::default()
+        })
+        .unwrap();
+        let options = Options::default();
+        let keyframe = true_keyframe(&sequence, 0, &options);
+        let mut frame_from_keyframe = Isometry3::identity();
+        for i in [3, 6, 9, 12, 15] {
+            let frame = DirectFrame::new(i as u64, 0.0, sequence.render(i).image, &sequence.camera);
+            let a = align(
+                &keyframe.levels,
+                &frame,
+                None,
+                Sim3::from_isometry(&frame_from_keyframe),
+                Mode::Rigid,
+                1,
+                &options,
+            )
+            .unwrap();
+            frame_from_keyframe = a.target_from_source.to_isometry();
+            let truth = sequence.world_from_camera[i].inverse() * sequence.world_from_camera[0];
+            let error = truth.inverse() * frame_from_keyframe;
+            let (dt, dr) = (
+                error.translation.vector.norm(),
+                error.rotation.angle().to_degrees(),
+            );
+            eprintln!("frame {i}: fits {:.2}, translation error {dt:.4} m, rotation error {dr:.3}°, true motion {:.3} m", a.good_share, truth.translation.vector.norm());
+            assert!(dt < 0.003 && dr < 0.1, "frame {i}: {dt} m, {dr}°");
+        }
+    }
+}

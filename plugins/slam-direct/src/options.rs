@@ -1,0 +1,263 @@
+//! The `[slam.direct]` table: LSD-SLAM's thresholds, with the paper's and its code's
+//! defaults where they have them. Inverse depths are in keyframe units (each keyframe's
+//! mean inverse depth is one); intensities in grey levels; distances on the image in pixels.
+use remar_core::PluginError;
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Options {
+    /// Pyramid levels tracking uses, coarsest first ends here (0 is full resolution).
+    pub track_finest_level: usize,
+    pub track_coarsest_level: usize,
+    /// Gauss-Newton iterations per level at most.
+    pub track_iterations: usize,
+    /// A level is done once a step lowers the error by less than this factor (1 − ε).
+    pub track_convergence: f64,
+    /// Start tracking from the last frame's pose moved on by the last frame-to-frame
+    /// motion; off, from the last pose itself (the paper's code).
+    pub constant_velocity: bool,
+    /// Huber threshold on the variance-normalised photometric residual.
+    pub huber: f64,
+    /// Image noise σ_I² (grey levels²) in the residual's variance `2σ_I² + (∂r/∂d)² V`.
+    pub image_noise_var: f64,
+    /// Tracking is lost when fewer than this share of the projected points fit (residual
+    /// inside the Huber threshold), and good above `quality_good`.
+    pub quality_lost: f64,
+    pub quality_good: f64,
+    /// Pixels with a smaller intensity gradient (grey levels per pixel) get no depth.
+    pub min_gradient: f64,
+    /// Stereo: the epipolar line's length (pixels per unit of inverse depth change…) and
+    /// the gradient along it must reach these (squared, as in the paper's code).
+    pub min_epipolar_length_sq: f64,
+    pub min_epipolar_gradient_sq: f64,
+    /// cos² of the angle between gradient and epipolar line at least this.
+    pub min_epipolar_angle_sq: f64,
+    /// The search along the line is cut to this many pixels.
+    pub max_search_px: f64,
+    /// Best SSD of the five samples (grey levels²) at most this, and the second best (away
+    /// from it) at least `min_match_uniqueness` times it.
+    pub max_match_ssd: f64,
+    pub min_match_uniqueness: f64,
+    /// Positioning error of the epipolar line (pixels²): the geometric disparity error is
+    /// this over ⟨g, l⟩² for the normalised gradient g and line direction l.
+    pub epipolar_position_var: f64,
+    /// Variance of a fresh random inverse depth (initialisation, filled holes).
+    pub init_var: f64,
+    /// Larger variances are dropped.
+    pub max_var: f64,
+    /// Predicted growth of a variance between frames (×).
+    pub var_growth: f64,
+    /// Validity counter: start, gain on agreement, loss on conflict, cap; the random
+    /// first keyframe starts at `init_validity`.
+    pub validity_start: f64,
+    pub init_validity: f64,
+    pub validity_gain: f64,
+    pub validity_loss: f64,
+    pub validity_max: f64,
+    /// Regularisation: a pixel whose 5×5 neighbourhood sums less validity than this is
+    /// removed as an outlier; an empty pixel with gradient whose neighbourhood sums at least
+    /// `create_min_validity_sum` is filled from it.
+    pub keep_min_validity_sum: f64,
+    pub create_min_validity_sum: f64,
+    /// Regularisation: weight of the distance between pixels (inverse depth² per pixel²).
+    pub regularisation_distance_var: f64,
+    /// Keyframe selection after the paper: a new keyframe when
+    /// `(dist_weight·|t|·d̄)² + (usage_weight·(1 − usage))² > 1`.
+    pub keyframe_distance_weight: f64,
+    pub keyframe_usage_weight: f64,
+    /// Initialised once this share of the first keyframe's depth pixels has been confirmed
+    /// by `init_min_observations` stereo matches each, with σ below `init_max_std`
+    /// (relative inverse depth).
+    pub init_min_converged_share: f64,
+    pub init_min_observations: u32,
+    pub init_max_std: f64,
+    /// The first keyframe's random depth is refined on the first pyramid level at most
+    /// this wide (pixels) until it converges, then at full resolution: coarse stereo
+    /// tolerates the poses that tracking against a random map gives (a deviation from the
+    /// paper, which starts at full resolution).
+    pub init_width_px: u32,
+    /// Then this many rounds of re-tracking the frames seen so far and redoing the first
+    /// keyframe's full-resolution depth from them.
+    pub init_bootstrap_rounds: usize,
+    /// Seed of the random inverse depths of the first keyframe.
+    pub seed: u64,
+    /// Pose graph: candidates for a loop constraint lie within this distance, relative to
+    /// the mean depth, and the mutual Sim(3) alignments must agree to `loop_max_error`
+    /// (norm of the chart of their composition).
+    pub loop_max_distance: f64,
+    pub loop_max_error: f64,
+    pub pose_graph_iterations: usize,
+    /// Snapshot: a depth pixel becomes a point when its σ is below this share of its
+    /// inverse depth; one pixel of every `snapshot_stride`² block is taken.
+    pub snapshot_max_rel_std: f64,
+    pub snapshot_stride: u32,
+    /// Frames kept beside each keyframe as observers (refining frames before and after).
+    pub observers_per_keyframe: usize,
+    /// An observer sees a point when their intensities differ by at most this (grey
+    /// levels) plus `observer_gradient_factor` times the point's gradient.
+    pub observer_max_difference: f64,
+    pub observer_gradient_factor: f64,
+    /// Run pose-graph optimisation in step with tracking, so runs repeat exactly; with
+    /// `false` it runs on its own thread and its result is taken when ready.
+    pub deterministic: bool,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            track_finest_level: 1,
+            track_coarsest_level: 4,
+            track_iterations: 20,
+            track_convergence: 0.999,
+            constant_velocity: false,
+            huber: 3.0,
+            image_noise_var: 16.0,
+            quality_lost: 0.5,
+            quality_good: 0.75,
+            min_gradient: 5.0,
+            min_epipolar_length_sq: 1.0,
+            min_epipolar_gradient_sq: 4.0,
+            min_epipolar_angle_sq: 0.09,
+            max_search_px: 30.0,
+            max_match_ssd: 1300.0,
+            min_match_uniqueness: 1.5,
+            epipolar_position_var: 1.0,
+            init_var: 0.125,
+            max_var: 0.25,
+            var_growth: 1.01,
+            validity_start: 5.0,
+            init_validity: 20.0,
+            validity_gain: 5.0,
+            validity_loss: 5.0,
+            validity_max: 250.0,
+            keep_min_validity_sum: 24.0,
+            create_min_validity_sum: 30.0,
+            regularisation_distance_var: 0.075 * 0.075,
+            keyframe_distance_weight: 4.0,
+            keyframe_usage_weight: 3.0,
+            init_min_converged_share: 0.5,
+            init_min_observations: 5,
+            init_max_std: 0.1,
+            init_width_px: 80,
+            init_bootstrap_rounds: 2,
+            seed: 1,
+            loop_max_distance: 0.5,
+            loop_max_error: 0.05,
+            pose_graph_iterations: 10,
+            snapshot_max_rel_std: 0.1,
+            snapshot_stride: 2,
+            observers_per_keyframe: 4,
+            observer_max_difference: 12.0,
+            observer_gradient_factor: 0.3,
+            deterministic: true,
+        }
+    }
+}
+
+impl Options {
+    /// The pyramid level initialisation works on for images `width` pixels wide.
+    pub fn init_level(&self, width: usize) -> usize {
+        let mut level = 0;
+        while level + 1 < crate::frame::PYRAMID_LEVELS
+            && (width >> level) > self.init_width_px as usize
+        {
+            level += 1;
+        }
+        level
+    }
+
+    pub fn validate(&self) -> Result<(), PluginError> {
+        let positive = [
+            ("huber", self.huber),
+            ("image_noise_var", self.image_noise_var),
+            ("min_gradient", self.min_gradient),
+            ("max_search_px", self.max_search_px),
+            ("max_match_ssd", self.max_match_ssd),
+            ("min_match_uniqueness", self.min_match_uniqueness),
+            ("epipolar_position_var", self.epipolar_position_var),
+            ("init_var", self.init_var),
+            ("max_var", self.max_var),
+            ("var_growth", self.var_growth),
+            ("validity_start", self.validity_start),
+            ("validity_max", self.validity_max),
+            ("init_validity", self.init_validity),
+            (
+                "regularisation_distance_var",
+                self.regularisation_distance_var,
+            ),
+            ("keyframe_distance_weight", self.keyframe_distance_weight),
+            ("keyframe_usage_weight", self.keyframe_usage_weight),
+            ("init_max_std", self.init_max_std),
+            ("loop_max_distance", self.loop_max_distance),
+            ("loop_max_error", self.loop_max_error),
+            ("snapshot_max_rel_std", self.snapshot_max_rel_std),
+            ("observer_max_difference", self.observer_max_difference),
+        ];
+        for (name, value) in positive {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(PluginError::config(format!(
+                    "{name} = {value} must be a positive number"
+                )));
+            }
+        }
+        for (name, value) in [
+            ("min_epipolar_length_sq", self.min_epipolar_length_sq),
+            ("min_epipolar_gradient_sq", self.min_epipolar_gradient_sq),
+            ("validity_gain", self.validity_gain),
+            ("validity_loss", self.validity_loss),
+            ("keep_min_validity_sum", self.keep_min_validity_sum),
+            ("create_min_validity_sum", self.create_min_validity_sum),
+            ("observer_gradient_factor", self.observer_gradient_factor),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(PluginError::config(format!(
+                    "{name} = {value} must be a number ≥ 0"
+                )));
+            }
+        }
+        for (name, value) in [
+            ("quality_lost", self.quality_lost),
+            ("quality_good", self.quality_good),
+            ("min_epipolar_angle_sq", self.min_epipolar_angle_sq),
+            ("init_min_converged_share", self.init_min_converged_share),
+            ("track_convergence", self.track_convergence),
+        ] {
+            if !(0.0..=1.0).contains(&value) {
+                return Err(PluginError::config(format!(
+                    "{name} = {value} must lie in [0, 1]"
+                )));
+            }
+        }
+        if self.quality_lost > self.quality_good {
+            return Err(PluginError::config(format!(
+                "quality_lost = {} must not exceed quality_good = {}",
+                self.quality_lost, self.quality_good
+            )));
+        }
+        if self.init_var > self.max_var {
+            return Err(PluginError::config(format!(
+                "init_var = {} must not exceed max_var = {}",
+                self.init_var, self.max_var
+            )));
+        }
+        if self.track_finest_level > self.track_coarsest_level || self.track_coarsest_level > 5 {
+            return Err(PluginError::config(format!(
+                "track_finest_level = {} and track_coarsest_level = {} must satisfy finest ≤ coarsest ≤ 5",
+                self.track_finest_level, self.track_coarsest_level
+            )));
+        }
+        if self.init_width_px < 32 {
+            return Err(PluginError::config(format!(
+                "init_width_px = {} must be at least 32",
+                self.init_width_px
+            )));
+        }
+        if self.track_iterations == 0 || self.snapshot_stride == 0 {
+            return Err(PluginError::config(
+                "track_iterations and snapshot_stride must be at least 1",
+            ));
+        }
+        Ok(())
+    }
+}

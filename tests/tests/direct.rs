@@ -1,0 +1,246 @@
+//! The `direct` SLAM plugin (LSD-SLAM after Engel et al.) on the synthetic default and the
+//! real sequences, run in-process. (One plugin crate per test binary: see oracle.rs.)
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+mod support;
+
+use remar_core::{
+    abi::slam_module,
+    map::Frame,
+    roles::{Plugin, SlamBackend, SlamCommand},
+    synthetic::{SyntheticOptions, SyntheticSequence},
+};
+use remar_plugin_slam_direct::{Direct, DirectOptions};
+
+fn run(config_text: &str) -> remar::report::Report {
+    support::run_slam_in_process(slam_module::<Direct>(), config_text)
+}
+
+/// The acceptance on the synthetic default: initialised within 60 frames, every
+/// later frame tracked, ATE ≤ 1 cm after Sim(3), and a merged cloud of ≥ 20,000 points
+/// seen by ≥ 3 cameras on median.
+#[test]
+fn synthetic_default_initialises_tracks_every_later_frame_and_meets_the_ate_target() {
+    let report = run("[dataset]\nkind = \"synthetic\"");
+    assert!(report.errors.is_empty(), "{:?}", report.errors);
+    let slam = report.slam.unwrap();
+    let initialised = slam.initialised_at_frame.expect("initialised") as usize;
+    assert!(initialised <= 60, "initialised at frame {initialised}");
+    assert_eq!(
+        slam.frames_tracked,
+        300 - initialised,
+        "every frame after initialisation is tracked"
+    );
+    assert!(slam.points >= 20_000, "{} points", slam.points);
+    let trajectory = report.trajectory.unwrap();
+    eprintln!(
+        "direct: initialised at {initialised}, ATE {:.4} m, rotation {:.3}°, {} points",
+        trajectory.ate_rmse_m, trajectory.rot_rmse_deg, slam.points
+    );
+    assert!(
+        trajectory.ate_rmse_m <= 0.01,
+        "ATE {} m",
+        trajectory.ate_rmse_m
+    );
+}
+
+fn short_sequence(frames: usize) -> SyntheticSequence {
+    SyntheticSequence::new(SyntheticOptions {
+        frames,
+        ..Default::default()
+    })
+    .unwrap()
+}
+
+fn drive(direct: &mut Direct, sequence: &SyntheticSequence, frames: usize) {
+    direct.start(&sequence.camera).unwrap();
+    for index in 0..frames {
+        let mut frame: Frame = sequence.render(index);
+        // A SLAM system under test gets neither ground truth nor depth.
+        frame.ground_truth = None.into();
+        frame.depth = None.into();
+        direct.track(&frame).unwrap();
+    }
+    direct.command(SlamCommand::Finish).unwrap();
+}
+
+/// The snapshot's points each have several observing cameras, every observation names a
+/// camera of the map, and the merged cloud keeps most points seen by three or more.
+#[test]
+fn the_merged_cloud_gives_points_several_observing_cameras() {
+    let sequence = short_sequence(60);
+    let mut direct = Direct::new(DirectOptions::default()).unwrap();
+    drive(&mut direct, &sequence, 60);
+    let map = direct.snapshot().unwrap();
+    map.validate().unwrap();
+    assert!(map.points.len() >= 5_000, "{} points", map.points.len());
+    let mut cameras: Vec<usize> = map.points.iter().map(|p| p.observations.len()).collect();
+    cameras.sort_unstable();
+    assert!(cameras[0] >= 2, "a point with one camera");
+    assert!(
+        cameras[cameras.len() / 2] >= 3,
+        "median {} cameras",
+        cameras[cameras.len() / 2]
+    );
+    // Points lie where the scene is: their depth in the true scale is positive and each
+    // observation projects near the recorded pixel.
+    for point in map.points.iter().take(2000) {
+        for observation in point.observations.iter() {
+            let keyframe = map.keyframe(observation.keyframe_id).unwrap();
+            let in_camera = keyframe
+                .world_from_camera
+                .inverse()
+                .transform_point(&point.position.into());
+            let pixel = keyframe.camera.project(&in_camera.coords).unwrap();
+            let off = (pixel.x - observation.pixel[0]).hypot(pixel.y - observation.pixel[1]);
+            assert!(
+                off < 3.0,
+                "point {} is {off} px off in {}",
+                point.id,
+                observation.keyframe_id
+            );
+        }
+    }
+}
+
+fn map_of_short_run(deterministic: bool) -> String {
+    let sequence = short_sequence(60);
+    let mut direct = Direct::new(DirectOptions {
+        deterministic,
+        ..Default::default()
+    })
+    .unwrap();
+    drive(&mut direct, &sequence, 60);
+    let map = direct.snapshot().unwrap();
+    let keyframes: Vec<_> = map
+        .keyframes
+        .iter()
+        .map(|k| (k.id, k.world_from_camera))
+        .collect();
+    let points: Vec<_> = map
+        .points
+        .iter()
+        .map(|p| {
+            (
+                p.id,
+                p.position,
+                p.inliers,
+                p.outliers,
+                p.observations.len(),
+            )
+        })
+        .collect();
+    format!("{keyframes:?}\n{points:?}")
+}
+
+#[test]
+fn deterministic_mode_repeats_the_map_exactly() {
+    assert_eq!(map_of_short_run(true), map_of_short_run(true));
+}
+
+#[test]
+fn background_optimisation_makes_a_map_too() {
+    assert!(map_of_short_run(false).len() > 1000);
+}
+
+#[test]
+fn a_camera_that_stands_still_never_initialises() {
+    let euroc = support::shared_dataset("euroc_v101_start");
+    let report = run(&format!("[dataset]\nkind = \"euroc\"\npath = {euroc:?}"));
+    let slam = report.slam.unwrap();
+    assert_eq!(slam.keyframes, 0);
+    assert_eq!(slam.points, 0);
+    assert_eq!(slam.frames_tracked, 0);
+    assert!(
+        report
+            .errors
+            .iter()
+            .any(|e| e.message.contains("direct could not initialise")),
+        "{:?}",
+        report.errors
+    );
+}
+
+#[test]
+fn bad_options_name_the_key() {
+    let error = Direct::new(DirectOptions {
+        quality_lost: 0.9,
+        quality_good: 0.5,
+        ..Default::default()
+    })
+    .err()
+    .unwrap();
+    assert!(
+        error.message().contains("quality_lost = 0.9"),
+        "{}",
+        error.message()
+    );
+    let error = Direct::new(DirectOptions {
+        huber: f64::NAN,
+        ..Default::default()
+    })
+    .err()
+    .unwrap();
+    assert!(error.message().contains("huber"), "{}", error.message());
+}
+
+#[test]
+fn a_blank_stretch_is_lost_and_tracking_resumes_by_relocalising() {
+    let sequence = short_sequence(120);
+    let mut direct = Direct::new(DirectOptions::default()).unwrap();
+    direct.start(&sequence.camera).unwrap();
+    let mut states = Vec::new();
+    for index in 0..120 {
+        let mut frame: Frame = sequence.render(index);
+        frame.ground_truth = None.into();
+        frame.depth = None.into();
+        if (80..85).contains(&index) {
+            frame.image = remar_core::image::RgbImage::filled(
+                frame.image.width(),
+                frame.image.height(),
+                [128, 128, 128],
+            );
+        }
+        states.push(direct.track(&frame).unwrap());
+    }
+    assert!(
+        states[75].state.is_tracked(),
+        "tracking before the blank frames"
+    );
+    assert!(
+        (80..85).all(|i| states[i].state == remar_core::roles::TrackingState::Lost),
+        "blank frames are lost"
+    );
+    let back = (85..120)
+        .find(|&i| states[i].state.is_tracked())
+        .expect("tracking resumes");
+    assert!(
+        states[back].relocalised,
+        "frame {back} resumes by relocalising"
+    );
+    assert!(back <= 90, "relocalised only at frame {back}");
+}
+
+/// fr1_rpy is a hand-held rotation: the run ends, and the report says how it went.
+#[test]
+fn tum_fr1_rpy_runs_to_the_end_with_an_honest_report() {
+    let path = support::shared_dataset("tum_fr1_rpy_330_529");
+    let report = run(&format!(
+        "[dataset]\nkind = \"tum\"\npath = {:?}\n",
+        path.display().to_string()
+    ));
+    let slam = report.slam.unwrap();
+    assert_eq!(slam.frames, 200);
+    eprintln!(
+        "direct on fr1_rpy: initialised at {:?}, {} of 200 tracked, {} keyframes, {} points, {} relocalisations; trajectory {:?}; errors {:?}",
+        slam.initialised_at_frame,
+        slam.frames_tracked,
+        slam.keyframes,
+        slam.points,
+        slam.relocalisations,
+        report.trajectory.as_ref().map(|t| (t.ate_rmse_m, t.ate_static_m, t.rot_rmse_deg)),
+        report.errors
+    );
+    if slam.frames_tracked >= 3 {
+        assert!(report.trajectory.is_some(), "tracked frames are evaluated");
+    }
+}
