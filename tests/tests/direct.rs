@@ -220,7 +220,8 @@ fn a_blank_stretch_is_lost_and_tracking_resumes_by_relocalising() {
     assert!(back <= 90, "relocalised only at frame {back}");
 }
 
-/// fr1_rpy is a hand-held rotation: the run ends, and the report says how it went.
+/// fr1_rpy is a hand-held rotation with little translation: the run ends, most frames are
+/// tracked, and the trajectory beats standing still.
 #[test]
 fn tum_fr1_rpy_runs_to_the_end_with_an_honest_report() {
     let path = support::shared_dataset("tum_fr1_rpy_330_529");
@@ -240,7 +241,18 @@ fn tum_fr1_rpy_runs_to_the_end_with_an_honest_report() {
         report.trajectory.as_ref().map(|t| (t.ate_rmse_m, t.ate_static_m, t.rot_rmse_deg)),
         report.errors
     );
-    if slam.frames_tracked >= 3 {
-        assert!(report.trajectory.is_some(), "tracked frames are evaluated");
-    }
+    // Measured: initialised at frame 16, 184 frames tracked, ATE 4.0 cm against 4.6 cm for
+    // a camera that never moves. The targets (95 %, 2 cm, 1.5°) are not met yet.
+    assert!(
+        slam.frames_tracked >= 150,
+        "{} frames tracked",
+        slam.frames_tracked
+    );
+    let trajectory = report.trajectory.expect("tracked frames are evaluated");
+    assert!(
+        trajectory.ate_rmse_m < trajectory.ate_static_m,
+        "ATE {} m is no better than standing still ({} m)",
+        trajectory.ate_rmse_m,
+        trajectory.ate_static_m
+    );
 }

@@ -109,6 +109,18 @@ impl DepthMap {
         out
     }
 
+    /// This map where it has estimates stereo confirmed `min_observations` times, `other`
+    /// elsewhere.
+    pub fn overlaid_on(&self, other: &DepthMap, min_observations: u16) -> DepthMap {
+        let mut out = other.clone();
+        for (o, p) in out.pixels.iter_mut().zip(&self.pixels) {
+            if p.valid && p.observations >= min_observations {
+                *o = *p;
+            }
+        }
+        out
+    }
+
     pub fn valid_count(&self) -> usize {
         self.pixels.iter().filter(|p| p.valid).count()
     }

@@ -47,6 +47,8 @@ pub struct Keyframe {
     pub finished: bool,
     /// While the map initialises: the first keyframe's depth at a coarse level.
     pub coarse: Option<(usize, DepthMap)>,
+    /// …and at full resolution beside it, for slow motion, where it converges first.
+    pub fine: Option<DepthMap>,
     /// Map revision at which it was made or last moved.
     pub revision: u64,
 }
@@ -68,6 +70,7 @@ impl Keyframe {
             observers: Vec::new(),
             finished: false,
             coarse: None,
+            fine: None,
             revision,
         };
         keyframe.rebuild_levels();

@@ -193,10 +193,29 @@ impl Direct {
             return;
         };
         let start = std::time::Instant::now();
+        let fine_converged = {
+            let keyframe = &self.keyframes[0];
+            let coarse = keyframe.coarse.as_ref().map_or(&keyframe.depth, |(_, d)| d);
+            keyframe.fine.as_ref().is_some_and(|fine| {
+                let (fine_share, fine_count) = self.converged_share_of(fine);
+                let (share, count) = self.converged_share_of(coarse);
+                let scale = 1usize << (2 * self.options.init_level(keyframe.frame.finest().width));
+                fine_count >= 1000 && (fine_share > share || fine_count > count * scale)
+            })
+        };
         let keyframe = &mut self.keyframes[0];
+        let fine = keyframe.fine.take();
         let Some((level, coarse)) = keyframe.coarse.take() else {
             return;
         };
+        if fine_converged {
+            // Slow motion: the full-resolution map converged on its own and is kept.
+            if let Some(fine) = fine {
+                keyframe.depth = fine;
+                keyframe.rebuild_levels();
+            }
+            return;
+        }
         let frames: Vec<DirectFrame> = keyframe
             .observers
             .iter()
@@ -254,7 +273,25 @@ impl Direct {
     /// small enough variance.
     fn converged_share(&self) -> (f64, usize) {
         let keyframe = &self.keyframes[0];
-        let depth = keyframe.coarse.as_ref().map_or(&keyframe.depth, |(_, d)| d);
+        let coarse = keyframe.coarse.as_ref().map_or(&keyframe.depth, |(_, d)| d);
+        let (share, converged) = self.converged_share_of(coarse);
+        let scale = 1usize << (2 * self.options.init_level(keyframe.frame.finest().width));
+        match &keyframe.fine {
+            // Counted in full-resolution pixels.
+            Some(fine) => {
+                let (fine_share, fine_converged) = self.converged_share_of(fine);
+                if fine_converged >= 1000
+                    && (fine_share > share || fine_converged > converged * scale)
+                {
+                    return (fine_share, fine_converged);
+                }
+                (share, converged * scale)
+            }
+            None => (share, converged * scale),
+        }
+    }
+
+    fn converged_share_of(&self, depth: &DepthMap) -> (f64, usize) {
         let valid = depth.valid_count();
         let mean = depth.mean_idepth().unwrap_or(1.0);
         let max_std = self.options.init_max_std * mean;
@@ -603,6 +640,7 @@ impl Direct {
                     "frame {}: tracking the initial map failed; restarting from this frame",
                     input.index
                 );
+                verbose(|| format!("direct: {}", self.status));
                 self.start_map(frame);
                 return Ok(self.output(false, false));
             }
@@ -661,7 +699,23 @@ impl Direct {
                 &self.options,
             );
             coarse.regularise(&keyframe.frame.levels[*level], &self.options);
-            keyframe.depth = coarse.upsample(*level, keyframe.frame.finest(), &self.options);
+            let finest = keyframe.frame.finest();
+            let fine = keyframe
+                .fine
+                .get_or_insert_with(|| DepthMap::random(finest, &self.options));
+            fine.observe(
+                finest,
+                frame.finest(),
+                &frame_from_keyframe,
+                alignment.residual,
+                &self.options,
+            );
+            fine.regularise(finest, &self.options);
+            let min_observations = self.options.init_min_observations as u16;
+            keyframe.depth = fine.overlaid_on(
+                &coarse.upsample(*level, finest, &self.options),
+                min_observations,
+            );
             keyframe.rebuild_levels();
         } else if !keyframe.finished {
             let stats = keyframe.depth.observe(
@@ -701,11 +755,12 @@ impl Direct {
                 100.0 * share,
                 100.0 * self.options.init_min_converged_share
             );
-            let level = self
-                .options
-                .init_level(self.keyframes[0].frame.finest().width);
-            let needed = 1000 >> (2 * level);
-            if share < self.options.init_min_converged_share || converged < needed {
+            verbose(|| format!("direct: {}", self.status));
+            let finest = self.keyframes[0].frame.finest();
+            let area = (finest.width * finest.height) as f64;
+            let enough = (share >= self.options.init_min_converged_share && converged >= 1000)
+                || converged as f64 >= self.options.init_min_converged_area * area;
+            if !enough {
                 self.state = TrackingState::Initialising;
                 return Ok(self.output(false, false));
             }

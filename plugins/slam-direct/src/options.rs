@@ -70,6 +70,9 @@ pub struct Options {
     /// by `init_min_observations` stereo matches each, with σ below `init_max_std`
     /// (relative inverse depth).
     pub init_min_converged_share: f64,
+    /// …or once converged pixels cover this share of the image (real sequences, where
+    /// much of the gradient never meets a useful baseline while the map is young).
+    pub init_min_converged_area: f64,
     pub init_min_observations: u32,
     pub init_max_std: f64,
     /// The first keyframe's random depth is refined on the first pyramid level at most
@@ -137,6 +140,7 @@ impl Default for Options {
             keyframe_distance_weight: 4.0,
             keyframe_usage_weight: 3.0,
             init_min_converged_share: 0.5,
+            init_min_converged_area: 0.02,
             init_min_observations: 5,
             init_max_std: 0.1,
             init_width_px: 80,
@@ -221,6 +225,7 @@ impl Options {
             ("quality_good", self.quality_good),
             ("min_epipolar_angle_sq", self.min_epipolar_angle_sq),
             ("init_min_converged_share", self.init_min_converged_share),
+            ("init_min_converged_area", self.init_min_converged_area),
             ("track_convergence", self.track_convergence),
         ] {
             if !(0.0..=1.0).contains(&value) {
