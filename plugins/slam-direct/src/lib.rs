@@ -9,6 +9,7 @@ pub mod depth;
 pub mod frame;
 pub mod graph;
 pub mod keyframe;
+pub mod map_io;
 pub mod options;
 pub mod snapshot;
 
@@ -76,7 +77,7 @@ pub struct Direct {
 impl Describe for Direct {
     const ID: &'static str = "direct";
     const VERSION: &'static str = env!("CARGO_PKG_VERSION");
-    const CAPABILITIES: &'static [&'static str] = &["relocalise"];
+    const CAPABILITIES: &'static [&'static str] = &["relocalise", "map-save"];
 }
 
 impl Plugin for Direct {
@@ -681,15 +682,17 @@ impl Direct {
         let start = std::time::Instant::now();
         let current = self.current;
         let keyframe = &mut self.keyframes[current];
-        keyframe.observers.push(Observer {
-            frame: DirectFrame {
-                index: frame.index,
-                timestamp: frame.timestamp,
-                colour: frame.colour.clone(),
-                levels: Vec::new(),
-            },
-            keyframe_from_frame: self.keyframe_from_frame,
-        });
+        if !keyframe.finished {
+            keyframe.observers.push(Observer {
+                frame: DirectFrame {
+                    index: frame.index,
+                    timestamp: frame.timestamp,
+                    colour: frame.colour.clone(),
+                    levels: Vec::new(),
+                },
+                keyframe_from_frame: self.keyframe_from_frame,
+            });
+        }
         if let Some((level, coarse)) = keyframe.coarse.as_mut() {
             coarse.observe(
                 &keyframe.frame.levels[*level],
@@ -842,6 +845,49 @@ impl SlamBackend for Direct {
                 }
             }
         }
+        Ok(())
+    }
+
+    fn save_map(&mut self, dir: &str) -> Result<(), PluginError> {
+        let camera = self.ideal()?;
+        if !self.initialised {
+            return Err(PluginError::input(format!(
+                "there is no map to save yet: {}",
+                self.status
+            )));
+        }
+        self.take_background_result(true);
+        map_io::save(
+            std::path::Path::new(dir),
+            &camera,
+            &self.keyframes,
+            &self.constraints,
+            self.options.observers_per_keyframe,
+        )
+    }
+
+    /// Replaces the map with a saved one; the next frames relocalise into it.
+    fn load_map(&mut self, dir: &str) -> Result<(), PluginError> {
+        let camera = self.ideal()?;
+        let (keyframes, constraints) = map_io::load(std::path::Path::new(dir), &camera)?;
+        if keyframes.is_empty() {
+            return Err(PluginError::input(format!(
+                "{dir}: the map has no keyframes"
+            )));
+        }
+        self.take_background_result(true);
+        let revision = self.bump();
+        self.keyframes = keyframes;
+        for keyframe in &mut self.keyframes {
+            keyframe.revision = revision;
+        }
+        self.constraints = constraints;
+        self.current = self.keyframes.len() - 1;
+        self.keyframe_from_frame = Isometry3::identity();
+        self.velocity = Isometry3::identity();
+        self.initialised = true;
+        self.state = TrackingState::Lost;
+        self.status = format!("map loaded from {dir}; relocalising");
         Ok(())
     }
 
