@@ -296,13 +296,28 @@ fn a_saved_map_loads_and_is_relocalised_into() {
         let mut frame: Frame = sequence.render(index);
         frame.ground_truth = None.into();
         frame.depth = None.into();
-        expected = reference.track(&frame).unwrap().world_from_camera.into_option();
+        expected = reference
+            .track(&frame)
+            .unwrap()
+            .world_from_camera
+            .into_option();
     }
     let expected = expected.expect("the first run tracks that frame");
     let gap = (tracked.position() - expected.position()).norm();
-    assert!(gap < 0.02, "relocalised {gap} map units from where the first run tracked it");
+    assert!(
+        gap < 0.02,
+        "relocalised {gap} map units from where the first run tracked it"
+    );
 
-    std::fs::write(dir.join("manifest.json"), "{ \"format\": \"something-else\" }").unwrap();
+    std::fs::write(
+        dir.join("manifest.json"),
+        "{ \"format\": \"something-else\" }",
+    )
+    .unwrap();
     let error = again.load_map(dir.to_str().unwrap()).unwrap_err();
-    assert!(error.message().contains("manifest.json"), "{}", error.message());
+    assert!(
+        error.message().contains("manifest.json"),
+        "{}",
+        error.message()
+    );
 }

@@ -105,8 +105,10 @@ fn main() -> Result<(), String> {
             let mut errors: Vec<f64> = ratios.iter().map(|r| (r / scale - 1.0).abs()).collect();
             errors.sort_by(f64::total_cmp);
             println!(
-                "keyframe {}: {} confirmed pixels, relative inverse-depth error median {:.4}, p90 {:.4}",
+                "keyframe {}: scale of its depth × truth {:.4}, of its pose {:.4}; {} confirmed pixels, relative inverse-depth error median {:.4}, p90 {:.4}",
                 keyframe.id(),
+                scale,
+                keyframe.world_from_keyframe.scale,
                 errors.len(),
                 errors[errors.len() / 2],
                 errors[errors.len() * 9 / 10]
@@ -160,19 +162,53 @@ fn main() -> Result<(), String> {
             for (i, e) in per_frame.iter().enumerate().step_by(5) {
                 println!("tracked frame {i}: position error {:.4} m", e);
             }
-            for i in 1..estimated.len().min(60) {
-                let est = estimated[i - 1].inverse() * estimated[i];
-                let tru = truth[i - 1].inverse() * truth[i];
-                let (te, tt) = (est.translation.vector, tru.translation.vector);
-                println!(
-                    "step {i}: rotation est {:.3}° true {:.3}° (error {:.3}°), translation direction error {:.1}°, length ratio {:.3}",
-                    est.rotation.angle().to_degrees(),
-                    tru.rotation.angle().to_degrees(),
-                    (est.rotation.inverse() * tru.rotation).angle().to_degrees(),
-                    te.angle(&tt).to_degrees(),
-                    te.norm() / tt.norm()
-                );
+        }
+        // The merged cloud against the true depth: each point carried into the true world
+        // by the trajectory's Sim(3), then compared along the ray of its first camera.
+        let (truth_from_estimate, _) = remar_core::metrics::trajectory::aligned_position_errors(
+            &estimated,
+            &truth,
+            Alignment::Sim3,
+        )
+        .map_err(|e| e.to_string())?;
+        let mut depth_errors = Vec::new();
+        let mut true_depths = std::collections::BTreeMap::new();
+        for point in map.points.iter().step_by(10) {
+            let Some(first) = point.observations.first() else {
+                continue;
+            };
+            let index = first.keyframe_id as usize;
+            let in_truth = truth_from_estimate * remar_core::nalgebra::Point3::from(point.position);
+            let camera_from_world = sequence.world_from_camera[index].inverse();
+            let in_camera = camera_from_world * in_truth;
+            let Some(pixel) = sequence.camera.project(&in_camera.coords) else {
+                continue;
+            };
+            let depth = match true_depths.entry(index) {
+                std::collections::btree_map::Entry::Occupied(e) => e.into_mut(),
+                std::collections::btree_map::Entry::Vacant(e) => {
+                    e.insert(sequence.render(index).depth.into_option().ok_or("depth")?)
+                }
+            };
+            let (x, y) = (pixel.x.round() as u32, pixel.y.round() as u32);
+            if let Some(&z) = depth.get(x, y) {
+                if z > 0.0 {
+                    depth_errors.push((in_camera.z - f64::from(z)).abs() / f64::from(z));
+                }
             }
+        }
+        depth_errors.sort_by(f64::total_cmp);
+        println!(
+            "trajectory alignment scale (truth from estimate): {:.4}",
+            truth_from_estimate.scaling()
+        );
+        if !depth_errors.is_empty() {
+            println!(
+                "merged cloud depth error against the truth: median {:.2} %, p90 {:.2} % of the depth ({} points sampled)",
+                100.0 * depth_errors[depth_errors.len() / 2],
+                100.0 * depth_errors[depth_errors.len() * 9 / 10],
+                depth_errors.len()
+            );
         }
         println!(
             "ATE (Sim(3)) {:.4} m (static {:.4} m), rotation {:.3}°",

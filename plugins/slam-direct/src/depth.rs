@@ -412,7 +412,7 @@ fn apply(pixel: &mut DepthPixel, outcome: Outcome, options: &Options, stats: &mu
             let diff = idepth - pixel.idepth;
             if diff * diff > var + prior_var {
                 stats.conflicts += 1;
-                pixel.var = prior_var * 1.1;
+                pixel.var = prior_var * options.conflict_var_growth as f32;
                 pixel.validity -= options.validity_loss as f32;
                 if pixel.validity <= 0.0 || f64::from(pixel.var) > options.max_var {
                     *pixel = DepthPixel::default();

@@ -48,6 +48,9 @@ pub struct Options {
     pub max_var: f64,
     /// Predicted growth of a variance between frames (×).
     pub var_growth: f64,
+    /// Growth of a variance when an observation conflicts with it (×; the paper's code
+    /// has 1.1).
+    pub conflict_var_growth: f64,
     /// Validity counter: start, gain on agreement, loss on conflict, cap; the random
     /// first keyframe starts at `init_validity`.
     pub validity_start: f64,
@@ -94,6 +97,8 @@ pub struct Options {
     /// Snapshot: a depth pixel becomes a point when its σ is below this share of its
     /// inverse depth; one pixel of every `snapshot_stride`² block is taken.
     pub snapshot_max_rel_std: f64,
+    /// …and when stereo confirmed it at least this many times.
+    pub snapshot_min_observations: u16,
     pub snapshot_stride: u32,
     /// Frames kept beside each keyframe as observers (refining frames before and after).
     pub observers_per_keyframe: usize,
@@ -129,6 +134,7 @@ impl Default for Options {
             init_var: 0.125,
             max_var: 0.25,
             var_growth: 1.01,
+            conflict_var_growth: 1.1,
             validity_start: 5.0,
             init_validity: 20.0,
             validity_gain: 5.0,
@@ -151,6 +157,7 @@ impl Default for Options {
             pose_graph_iterations: 10,
             snapshot_max_rel_std: 0.1,
             snapshot_stride: 2,
+            snapshot_min_observations: 1,
             observers_per_keyframe: 4,
             observer_max_difference: 12.0,
             observer_gradient_factor: 0.3,
@@ -183,6 +190,7 @@ impl Options {
             ("init_var", self.init_var),
             ("max_var", self.max_var),
             ("var_growth", self.var_growth),
+            ("conflict_var_growth", self.conflict_var_growth),
             ("validity_start", self.validity_start),
             ("validity_max", self.validity_max),
             ("init_validity", self.init_validity),

@@ -62,13 +62,23 @@ fn find(parent: &mut [usize], mut i: usize) -> usize {
     i
 }
 
-fn union(parent: &mut [usize], a: usize, b: usize) {
+/// Joins the clusters of `a` and `b` unless they already hold a candidate of the same
+/// keyframe: a point is seen once per camera, and chains of pairwise agreements must not
+/// grow one cluster over a whole surface.
+fn union(parent: &mut [usize], keyframes_of: &mut [Vec<u32>], a: usize, b: usize) {
     let (ra, rb) = (find(parent, a), find(parent, b));
-    if ra != rb {
-        // The older candidate (lower index) stays the root: stable point ids.
-        let (low, high) = if ra < rb { (ra, rb) } else { (rb, ra) };
-        parent[high] = low;
+    if ra == rb
+        || keyframes_of[ra]
+            .iter()
+            .any(|k| keyframes_of[rb].contains(k))
+    {
+        return;
     }
+    // The older candidate (lower index) stays the root: stable point ids.
+    let (low, high) = if ra < rb { (ra, rb) } else { (rb, ra) };
+    parent[high] = low;
+    let moved = std::mem::take(&mut keyframes_of[high]);
+    keyframes_of[low].extend(moved);
 }
 
 /// The candidates of one keyframe: per `stride`² block, its most certain estimate that
@@ -94,7 +104,10 @@ fn candidates_of(
             for y in by * stride..((by + 1) * stride).min(depth.height) {
                 for x in bx * stride..((bx + 1) * stride).min(depth.width) {
                     let p = depth.pixels[y * depth.width + x];
-                    if !p.valid || p.observations == 0 || p.smoothed <= 0.0 {
+                    if !p.valid
+                        || p.observations < options.snapshot_min_observations.max(1)
+                        || p.smoothed <= 0.0
+                    {
                         continue;
                     }
                     let relative = f64::from(p.var).sqrt() / f64::from(p.smoothed);
@@ -149,6 +162,8 @@ pub fn build(
         grids.push((grid, width));
     }
     let mut parent: Vec<usize> = (0..candidates.len()).collect();
+    let mut keyframes_of: Vec<Vec<u32>> =
+        candidates.iter().map(|c| vec![c.keyframe as u32]).collect();
     // Join agreeing candidates of overlapping keyframes; count conflicts.
     let mut conflicts = vec![0u32; candidates.len()];
     for b in 0..keyframes.len() {
@@ -197,8 +212,11 @@ pub fn build(
                 if cell != u32::MAX {
                     let other = &candidates[cell as usize];
                     let other_gap = predicted - other.idepth;
-                    if other_gap * other_gap <= 4.0 * (predicted_var + other.var) {
-                        union(&mut parent, cell as usize, c);
+                    let pixel_gap = (u - other.x as f64).hypot(v - other.y as f64);
+                    if pixel_gap <= 1.5
+                        && other_gap * other_gap <= 4.0 * (predicted_var + other.var)
+                    {
+                        union(&mut parent, &mut keyframes_of, cell as usize, c);
                     }
                 }
             }
