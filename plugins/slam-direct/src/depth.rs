@@ -160,7 +160,7 @@ impl DepthMap {
     ) -> StereoStats {
         let width = self.width;
         let height = self.height;
-        let geometry = EpipolarGeometry::new(keyframe, frame, frame_from_keyframe);
+        let geometry = EpipolarGeometry::new(frame_from_keyframe);
         let tracking_factor = 0.25 * (1.0 + residual);
         let geometric_var =
             (options.epipolar_position_var * tracking_factor * tracking_factor) as f32;
@@ -438,7 +438,7 @@ struct EpipolarGeometry {
 }
 
 impl EpipolarGeometry {
-    fn new(_keyframe: &Level, _frame: &Level, frame_from_keyframe: &Isometry3<f64>) -> Self {
+    fn new(frame_from_keyframe: &Isometry3<f64>) -> Self {
         EpipolarGeometry {
             frame_from_keyframe: *frame_from_keyframe,
             centre_in_keyframe: frame_from_keyframe.inverse().translation.vector,

@@ -97,7 +97,6 @@ fn candidates_of(
     grid.resize(gw * gh, u32::MAX);
     let level = keyframe.frame.finest();
     let world_from_keyframe = keyframe.world_from_keyframe;
-    let start = out.len();
     for by in 0..gh {
         for bx in 0..gw {
             let mut best: Option<(f64, usize, usize)> = None;
@@ -142,7 +141,6 @@ fn candidates_of(
             });
         }
     }
-    let _ = start;
     gw
 }
 
