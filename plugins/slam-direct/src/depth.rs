@@ -686,6 +686,19 @@ mod tests {
     use crate::frame::DirectFrame;
     use remar_core::synthetic::{SyntheticOptions, SyntheticSequence};
 
+    /// Sorted |d·z − 1| of the estimates confirmed three times, against true depth z.
+    fn relative_errors(map: &DepthMap, truth: &[f32]) -> Vec<f64> {
+        let mut errors: Vec<f64> = map
+            .pixels
+            .iter()
+            .zip(truth)
+            .filter(|(p, &z)| p.valid && p.observations >= 3 && z > 0.0)
+            .map(|(p, &z)| (f64::from(p.smoothed) * f64::from(z) - 1.0).abs())
+            .collect();
+        errors.sort_by(f64::total_cmp);
+        errors
+    }
+
     /// Stereo against true poses, from the random start, converges on the true inverse
     /// depth: the median relative error of the confirmed pixels is small.
     #[test]
@@ -720,14 +733,7 @@ mod tests {
             ));
             map.regularise(keyframe.finest(), &options);
         }
-        let mut errors: Vec<f64> = map
-            .pixels
-            .iter()
-            .zip(truth.data())
-            .filter(|(p, &z)| p.valid && p.observations >= 3 && z > 0.0)
-            .map(|(p, &z)| (f64::from(p.smoothed) * f64::from(z) - 1.0).abs())
-            .collect();
-        errors.sort_by(f64::total_cmp);
+        let errors = relative_errors(&map, truth.data());
         let median = errors[errors.len() / 2];
         eprintln!(
             "{} confirmed pixels, median relative error {median:.4}, p90 {:.4}; stats {:?}",
@@ -746,14 +752,7 @@ mod tests {
         let mut moved = map.propagate(keyframe.finest(), last.finest(), &new_from_old, &options);
         let propagated = moved.valid_count();
         moved.regularise(last.finest(), &options);
-        let mut errors: Vec<f64> = moved
-            .pixels
-            .iter()
-            .zip(last_truth.data())
-            .filter(|(p, &z)| p.valid && p.observations >= 3 && z > 0.0)
-            .map(|(p, &z)| (f64::from(p.smoothed) * f64::from(z) - 1.0).abs())
-            .collect();
-        errors.sort_by(f64::total_cmp);
+        let errors = relative_errors(&moved, last_truth.data());
         let median = errors[errors.len() / 2];
         eprintln!("propagated {propagated}, {} after regularisation, {} confirmed, median error {median:.4}", moved.valid_count(), errors.len());
         assert!(moved.valid_count() as f64 > 0.6 * map.valid_count() as f64);

@@ -142,10 +142,3 @@ impl Keyframe {
         self.world_from_keyframe.translation
     }
 }
-
-impl Keyframe {
-    /// The frame index of the `i`th kept observer.
-    pub fn observers_id(&self, i: usize, kept: usize) -> u64 {
-        crate::snapshot::kept_observers(self, kept)[i].frame.index
-    }
-}

@@ -194,16 +194,7 @@ impl Direct {
             return;
         };
         let start = std::time::Instant::now();
-        let fine_converged = {
-            let keyframe = &self.keyframes[0];
-            let coarse = keyframe.coarse.as_ref().map_or(&keyframe.depth, |(_, d)| d);
-            keyframe.fine.as_ref().is_some_and(|fine| {
-                let (fine_share, fine_count) = self.converged_share_of(fine);
-                let (share, count) = self.converged_share_of(coarse);
-                let scale = 1usize << (2 * self.options.init_level(keyframe.frame.finest().width));
-                fine_count >= 1000 && (fine_share > share || fine_count > count * scale)
-            })
-        };
+        let (_, _, fine_converged) = self.initial_maps();
         let keyframe = &mut self.keyframes[0];
         let fine = keyframe.fine.take();
         let Some((level, coarse)) = keyframe.coarse.take() else {
@@ -273,23 +264,25 @@ impl Direct {
     /// Share of the first keyframe's estimates confirmed by enough stereo matches with a
     /// small enough variance.
     fn converged_share(&self) -> (f64, usize) {
+        let (share, converged, _) = self.initial_maps();
+        (share, converged)
+    }
+
+    /// The converged share and count (full-resolution pixels) of whichever of the first
+    /// keyframe's two initial maps leads, and whether that is the full-resolution one.
+    fn initial_maps(&self) -> (f64, usize, bool) {
         let keyframe = &self.keyframes[0];
         let coarse = keyframe.coarse.as_ref().map_or(&keyframe.depth, |(_, d)| d);
         let (share, converged) = self.converged_share_of(coarse);
         let scale = 1usize << (2 * self.options.init_level(keyframe.frame.finest().width));
-        match &keyframe.fine {
-            // Counted in full-resolution pixels.
-            Some(fine) => {
-                let (fine_share, fine_converged) = self.converged_share_of(fine);
-                if fine_converged >= 1000
-                    && (fine_share > share || fine_converged > converged * scale)
-                {
-                    return (fine_share, fine_converged);
-                }
-                (share, converged * scale)
+        if let Some(fine) = &keyframe.fine {
+            let (fine_share, fine_converged) = self.converged_share_of(fine);
+            if fine_converged >= 1000 && (fine_share > share || fine_converged > converged * scale)
+            {
+                return (fine_share, fine_converged, true);
             }
-            None => (share, converged * scale),
         }
+        (share, converged * scale, false)
     }
 
     fn converged_share_of(&self, depth: &DepthMap) -> (f64, usize) {

@@ -223,17 +223,27 @@ pub fn build(
     for (c, n) in conflicts.into_iter().enumerate() {
         candidates[c].outliers = n;
     }
-    // The observers' grey images, once each.
-    let observer_grey: Vec<Vec<(usize, GrayImage, Sim3)>> = keyframes
+    // The observers with their grey images and poses, once each.
+    struct Seen<'a> {
+        observer: &'a Observer,
+        grey: GrayImage,
+        world_from_frame: Sim3,
+        frame_from_world: Sim3,
+    }
+    let observers: Vec<Vec<Seen>> = keyframes
         .iter()
         .map(|k| {
-            let kept = kept_observers(k, options.observers_per_keyframe);
-            kept.into_iter()
-                .enumerate()
-                .map(|(i, o)| {
+            kept_observers(k, options.observers_per_keyframe)
+                .into_iter()
+                .map(|o| {
                     let world_from_frame =
                         k.world_from_keyframe * Sim3::from_isometry(&o.keyframe_from_frame);
-                    (i, o.frame.colour.to_gray(), world_from_frame.inverse())
+                    Seen {
+                        observer: o,
+                        grey: o.frame.colour.to_gray(),
+                        world_from_frame,
+                        frame_from_world: world_from_frame.inverse(),
+                    }
                 })
                 .collect()
         })
@@ -297,22 +307,22 @@ pub fn build(
             }
         }
         for k in around {
-            for (i, grey, frame_from_world) in &observer_grey[k] {
-                let in_frame = frame_from_world.transform_vector(&position);
+            for (i, seen) in observers[k].iter().enumerate() {
+                let in_frame = seen.frame_from_world.transform_vector(&position);
                 let Some(pixel) = camera.project(&in_frame) else {
                     continue;
                 };
                 if !camera.contains(&Point2::new(pixel.x, pixel.y)) {
                     continue;
                 }
-                let Some(value) = grey.bilinear(pixel.x, pixel.y) else {
+                let Some(value) = seen.grey.bilinear(pixel.x, pixel.y) else {
                     continue;
                 };
                 if (value as f32 - reference).abs() <= tolerance {
                     inliers += 1;
-                    used_observers.insert((k, *i), ());
+                    used_observers.insert((k, i), ());
                     observations.push(Observation {
-                        keyframe_id: keyframes[k].observers_id(*i, options.observers_per_keyframe),
+                        keyframe_id: seen.observer.frame.index,
                         pixel: [pixel.x, pixel.y],
                     });
                 } else {
@@ -357,18 +367,14 @@ pub fn build(
         })
         .collect();
     for (k, i) in used_observers.keys() {
-        let keyframe = &keyframes[*k];
-        let kept = kept_observers(keyframe, options.observers_per_keyframe);
-        let observer = kept[*i];
-        let world_from_frame =
-            keyframe.world_from_keyframe * Sim3::from_isometry(&observer.keyframe_from_frame);
+        let seen = &observers[*k][*i];
         map_keyframes.push(MapKeyframe {
-            id: observer.frame.index,
-            timestamp: observer.frame.timestamp,
-            world_from_camera: Se3::from_isometry(&world_from_frame.to_isometry()),
+            id: seen.observer.frame.index,
+            timestamp: seen.observer.frame.timestamp,
+            world_from_camera: Se3::from_isometry(&seen.world_from_frame.to_isometry()),
             camera: *camera,
-            image: RArc::clone(&observer.frame.colour),
-            revision: keyframe.revision,
+            image: RArc::clone(&seen.observer.frame.colour),
+            revision: keyframes[*k].revision,
         });
     }
     map_keyframes.sort_by_key(|k| k.id);
