@@ -1,6 +1,7 @@
 //! remar-core: the value types every stage exchanges, camera models and geometry, the four
 //! plugin roles with their stable ABI, dataset readers and file formats.
 pub mod abi;
+pub mod bundle;
 pub mod camera;
 pub mod dataset;
 pub mod delaunay;

@@ -1,7 +1,12 @@
 //! Lie groups for motion estimation: the exponential and logarithm of SE(3) twists
 //! `[translation; rotation]`, and similarity transforms Sim(3) with a local chart, for
 //! monocular maps whose scale drifts.
-use nalgebra::{Isometry3, Matrix3, Point3, Translation3, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{
+    Isometry3, Matrix2x3, Matrix2x6, Matrix3, Matrix3x6, Point2, Point3, Translation3,
+    UnitQuaternion, Vector3, Vector6,
+};
+
+use crate::Camera;
 
 /// The skew-symmetric matrix of `w`: `hat(w) * v = w × v`.
 pub fn hat(w: &Vector3<f64>) -> Matrix3<f64> {
@@ -139,9 +144,43 @@ impl std::ops::Mul for Sim3 {
     }
 }
 
+/// A point seen through `camera` from `camera_from_world`: its pixel, the Jacobian of the
+/// pixel with respect to a left twist of the pose, and with respect to the world point.
+pub struct Projection {
+    pub pixel: Point2<f64>,
+    pub depth: f64,
+    pub d_pixel_d_pose: Matrix2x6<f64>,
+    pub d_pixel_d_point: Matrix2x3<f64>,
+}
+
+pub fn project(
+    camera: &Camera,
+    camera_from_world: &Isometry3<f64>,
+    point_in_world: &Vector3<f64>,
+) -> Option<Projection> {
+    let in_camera =
+        camera_from_world.rotation * point_in_world + camera_from_world.translation.vector;
+    let (pixel, d_pixel_d_camera) = camera.project_with_jacobian(&in_camera)?;
+    let mut d_camera_d_pose = Matrix3x6::zeros();
+    d_camera_d_pose
+        .fixed_view_mut::<3, 3>(0, 0)
+        .copy_from(&Matrix3::identity());
+    d_camera_d_pose
+        .fixed_view_mut::<3, 3>(0, 3)
+        .copy_from(&(-hat(&in_camera)));
+    Some(Projection {
+        pixel,
+        depth: in_camera.z,
+        d_pixel_d_pose: d_pixel_d_camera * d_camera_d_pose,
+        d_pixel_d_point: d_pixel_d_camera
+            * camera_from_world.rotation.to_rotation_matrix().matrix(),
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::camera::Pinhole;
 
     #[test]
     fn se3_log_inverts_exp() {
@@ -162,5 +201,27 @@ mod tests {
         let chart = a.to_chart();
         let again = Sim3::from_chart(&chart).to_chart();
         assert!(chart.iter().zip(again).all(|(p, q)| (p - q).abs() < 1e-12));
+    }
+
+    #[test]
+    fn pose_jacobian_matches_finite_differences() {
+        let camera = Camera::pinhole(640, 480, Pinhole::ideal(500.0, 500.0, 320.0, 240.0));
+        let pose = exp(&Vector6::new(0.1, 0.0, 0.2, 0.05, -0.1, 0.02));
+        let point = Vector3::new(0.2, -0.1, 2.0);
+        let p = project(&camera, &pose, &point).unwrap();
+        for k in 0..6 {
+            let mut delta = Vector6::zeros();
+            delta[k] = 1e-6;
+            let moved = project(&camera, &(exp(&delta) * pose), &point).unwrap();
+            let numeric = (moved.pixel - p.pixel) / 1e-6;
+            assert!((numeric - p.d_pixel_d_pose.column(k)).norm() < 1e-3, "{k}");
+        }
+        for k in 0..3 {
+            let mut moved_point = point;
+            moved_point[k] += 1e-6;
+            let moved = project(&camera, &pose, &moved_point).unwrap();
+            let numeric = (moved.pixel - p.pixel) / 1e-6;
+            assert!((numeric - p.d_pixel_d_point.column(k)).norm() < 1e-3, "{k}");
+        }
     }
 }

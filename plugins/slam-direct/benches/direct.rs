@@ -134,6 +134,7 @@ fn main() -> Result<(), String> {
     summary("Sim(3) constraints", timings.constraint_ms.clone());
     summary("pose-graph optimisation", timings.pose_graph_ms.clone());
     println!("snapshot                     {snapshot_ms:.0} ms");
+    println!("snapshot refinement: {:?}", direct.last_refinement);
     println!(
         "initialised at frame {:?}; {} of {frames} frames tracked; {} keyframes, {} constraints ({} loop closures)",
         first_tracked,
@@ -172,6 +173,7 @@ fn main() -> Result<(), String> {
         )
         .map_err(|e| e.to_string())?;
         let mut depth_errors = Vec::new();
+        let mut signed_errors = Vec::new();
         let mut true_depths = std::collections::BTreeMap::new();
         for point in map.points.iter().step_by(10) {
             let Some(first) = point.observations.first() else {
@@ -193,16 +195,25 @@ fn main() -> Result<(), String> {
             let (x, y) = (pixel.x.round() as u32, pixel.y.round() as u32);
             if let Some(&z) = depth.get(x, y) {
                 if z > 0.0 {
+                    signed_errors.push((in_camera.z - f64::from(z)) / f64::from(z));
                     depth_errors.push((in_camera.z - f64::from(z)).abs() / f64::from(z));
                 }
             }
         }
         depth_errors.sort_by(f64::total_cmp);
+        signed_errors.sort_by(f64::total_cmp);
         println!(
             "trajectory alignment scale (truth from estimate): {:.4}",
             truth_from_estimate.scaling()
         );
         if !depth_errors.is_empty() {
+            let n = signed_errors.len();
+            println!(
+                "merged cloud signed depth error (+: too far): p10 {:+.2} %, median {:+.2} %, p90 {:+.2} %",
+                100.0 * signed_errors[n / 10],
+                100.0 * signed_errors[n / 2],
+                100.0 * signed_errors[n * 9 / 10]
+            );
             println!(
                 "merged cloud depth error against the truth: median {:.2} %, p90 {:.2} % of the depth ({} points sampled)",
                 100.0 * depth_errors[depth_errors.len() / 2],

@@ -11,6 +11,7 @@ pub mod graph;
 pub mod keyframe;
 pub mod map_io;
 pub mod options;
+pub mod refine;
 pub mod snapshot;
 
 use std::sync::mpsc;
@@ -72,6 +73,8 @@ pub struct Direct {
     pub relocalisations: usize,
     pub loop_closures: usize,
     pub timings: Timings,
+    /// What the last snapshot's refinement did.
+    pub last_refinement: refine::Refinement,
 }
 
 impl Describe for Direct {
@@ -102,6 +105,7 @@ impl Plugin for Direct {
             relocalisations: 0,
             loop_closures: 0,
             timings: Timings::default(),
+            last_refinement: refine::Refinement::default(),
         })
     }
 }
@@ -892,12 +896,11 @@ impl SlamBackend for Direct {
                 self.status
             )));
         }
-        Ok(snapshot::build(
-            &self.keyframes,
-            &camera,
-            self.revision,
-            &self.options,
-        ))
+        let mut map = snapshot::build(&self.keyframes, &camera, self.revision, &self.options);
+        let refinement = refine::refine(&mut map, &camera, &self.options);
+        verbose(|| format!("snapshot refinement: {refinement:?}"));
+        self.last_refinement = refinement;
+        Ok(map)
     }
 }
 

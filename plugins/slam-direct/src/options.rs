@@ -106,6 +106,22 @@ pub struct Options {
     /// levels) plus `observer_gradient_factor` times the point's gradient.
     pub observer_max_difference: f64,
     pub observer_gradient_factor: f64,
+    /// Snapshot refinement (`refine.rs`): each observation found again by a
+    /// `(2·refine_patch_half + 1)²` patch of the point's first camera, by Lucas–Kanade of at
+    /// most `refine_lk_iterations` steps that may move at most `refine_max_shift_px` from
+    /// where the map projects it and must end with a zero-mean normalised correlation of
+    /// `refine_min_ncc`; a direction whose patch gradient energy is below
+    /// `refine_corner_ratio` of the strongest stays where it was predicted. Then at most
+    /// `refine_max_points` points found as corners in three cameras adjust the cameras
+    /// (`refine_iterations` Levenberg–Marquardt steps; 0 turns the refinement off), and
+    /// every point is triangulated anew.
+    pub refine_iterations: usize,
+    pub refine_max_points: usize,
+    pub refine_patch_half: u32,
+    pub refine_lk_iterations: usize,
+    pub refine_max_shift_px: f64,
+    pub refine_min_ncc: f64,
+    pub refine_corner_ratio: f64,
     /// Run pose-graph optimisation in step with tracking, so runs repeat exactly; with
     /// `false` it runs on its own thread and its result is taken when ready.
     pub deterministic: bool,
@@ -161,6 +177,13 @@ impl Default for Options {
             observers_per_keyframe: 4,
             observer_max_difference: 12.0,
             observer_gradient_factor: 0.3,
+            refine_iterations: 10,
+            refine_max_points: 8000,
+            refine_patch_half: 2,
+            refine_lk_iterations: 10,
+            refine_max_shift_px: 3.0,
+            refine_min_ncc: 0.8,
+            refine_corner_ratio: 0.1,
             deterministic: true,
         }
     }
@@ -205,6 +228,7 @@ impl Options {
             ("loop_max_error", self.loop_max_error),
             ("snapshot_max_rel_std", self.snapshot_max_rel_std),
             ("observer_max_difference", self.observer_max_difference),
+            ("refine_max_shift_px", self.refine_max_shift_px),
         ];
         for (name, value) in positive {
             if !(value.is_finite() && value > 0.0) {
@@ -235,6 +259,8 @@ impl Options {
             ("init_min_converged_share", self.init_min_converged_share),
             ("init_min_converged_area", self.init_min_converged_area),
             ("track_convergence", self.track_convergence),
+            ("refine_min_ncc", self.refine_min_ncc),
+            ("refine_corner_ratio", self.refine_corner_ratio),
         ] {
             if !(0.0..=1.0).contains(&value) {
                 return Err(PluginError::config(format!(
@@ -265,6 +291,17 @@ impl Options {
                 "init_width_px = {} must be at least 32",
                 self.init_width_px
             )));
+        }
+        if self.refine_patch_half == 0 || self.refine_patch_half > 8 {
+            return Err(PluginError::config(format!(
+                "refine_patch_half = {} must lie in 1..=8",
+                self.refine_patch_half
+            )));
+        }
+        if self.refine_iterations > 0 && self.refine_lk_iterations == 0 {
+            return Err(PluginError::config(
+                "refine_lk_iterations must be at least 1 while refine_iterations is",
+            ));
         }
         if self.track_iterations == 0 || self.snapshot_stride == 0 {
             return Err(PluginError::config(

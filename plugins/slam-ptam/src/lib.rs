@@ -3,7 +3,7 @@
 //! warped patch search on a four-level pyramid and solves the pose robustly; mapping adds
 //! keyframes, triangulates new points along epipolar curves and bundle-adjusts. Keyframes
 //! keep their colour image for the reconstruction and rendering stages.
-pub mod bundle;
+pub use remar_core::bundle;
 pub mod five_point;
 pub mod frame;
 pub mod init;

@@ -2,12 +2,11 @@
 //! Huber kernel, the point blocks eliminated by the Schur complement so that only the
 //! (small, dense) reduced camera system is factorised — the sparse structure PTAM's and
 //! every later BA exploit. Fixed keyframes hold the gauge.
-use remar_core::{
+use crate::{
+    lie,
     nalgebra::{DMatrix, DVector, Isometry3, Matrix3, Matrix6x3, Point2, Vector3, Vector6},
     Camera,
 };
-
-use crate::lie;
 
 /// One measurement of a point in a keyframe.
 #[derive(Clone, Copy, Debug)]
@@ -96,7 +95,7 @@ impl Problem<'_> {
         for _ in 0..iterations {
             summary.iterations += 1;
             // Blocks of the normal equations.
-            let mut u = vec![remar_core::nalgebra::Matrix6::<f64>::zeros(); free_count];
+            let mut u = vec![crate::nalgebra::Matrix6::<f64>::zeros(); free_count];
             let mut g_c = vec![Vector6::<f64>::zeros(); free_count];
             let mut v = vec![Matrix3::<f64>::zeros(); self.points.len()];
             let mut g_p = vec![Vector3::<f64>::zeros(); self.points.len()];
@@ -233,11 +232,11 @@ trait AddAssign<T> {
     fn add_assign(&mut self, other: &T);
 }
 
-impl<R, C, S, T> AddAssign<T> for remar_core::nalgebra::Matrix<f64, R, C, S>
+impl<R, C, S, T> AddAssign<T> for crate::nalgebra::Matrix<f64, R, C, S>
 where
-    R: remar_core::nalgebra::Dim,
-    C: remar_core::nalgebra::Dim,
-    S: remar_core::nalgebra::StorageMut<f64, R, C>,
+    R: crate::nalgebra::Dim,
+    C: crate::nalgebra::Dim,
+    S: crate::nalgebra::StorageMut<f64, R, C>,
     T: std::ops::Index<(usize, usize), Output = f64>,
 {
     fn add_assign(&mut self, other: &T) {
@@ -253,7 +252,7 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
-    use remar_core::{camera::Pinhole, rng::Pcg32};
+    use crate::{camera::Pinhole, rng::Pcg32};
 
     #[test]
     fn recovers_perturbed_poses_and_points_of_a_synthetic_scene() {
@@ -280,7 +279,7 @@ mod tests {
         for (c, pose) in truth_poses.iter().enumerate() {
             for (p, point) in truth_points.iter().enumerate() {
                 let pixel = camera
-                    .project(&(pose * remar_core::nalgebra::Point3::from(*point)).coords)
+                    .project(&(pose * crate::nalgebra::Point3::from(*point)).coords)
                     .unwrap();
                 measurements.push(Measurement {
                     keyframe: c,
