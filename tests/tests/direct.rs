@@ -6,6 +6,8 @@ mod support;
 use remar_core::{
     abi::slam_module,
     map::Frame,
+    metrics::trajectory::{aligned_position_errors, Alignment},
+    nalgebra::{Isometry3, Point3},
     roles::{Plugin, SlamBackend, SlamCommand},
     synthetic::{SyntheticOptions, SyntheticSequence},
 };
@@ -51,16 +53,27 @@ fn short_sequence(frames: usize) -> SyntheticSequence {
     .unwrap()
 }
 
-fn drive(direct: &mut Direct, sequence: &SyntheticSequence, frames: usize) {
+/// Runs `frames` frames; gives the tracked poses beside the true ones.
+fn drive(
+    direct: &mut Direct,
+    sequence: &SyntheticSequence,
+    frames: usize,
+) -> (Vec<Isometry3<f64>>, Vec<Isometry3<f64>>) {
     direct.start(&sequence.camera).unwrap();
+    let (mut estimated, mut truth) = (Vec::new(), Vec::new());
     for index in 0..frames {
         let mut frame: Frame = sequence.render(index);
         // A SLAM system under test gets neither ground truth nor depth.
         frame.ground_truth = None.into();
         frame.depth = None.into();
-        direct.track(&frame).unwrap();
+        let output = direct.track(&frame).unwrap();
+        if let Some(pose) = output.world_from_camera.into_option() {
+            estimated.push(pose.to_isometry());
+            truth.push(sequence.world_from_camera[index]);
+        }
     }
     direct.command(SlamCommand::Finish).unwrap();
+    (estimated, truth)
 }
 
 /// The snapshot's points each have several observing cameras, every observation names a
@@ -69,7 +82,7 @@ fn drive(direct: &mut Direct, sequence: &SyntheticSequence, frames: usize) {
 fn the_merged_cloud_gives_points_several_observing_cameras() {
     let sequence = short_sequence(60);
     let mut direct = Direct::new(DirectOptions::default()).unwrap();
-    drive(&mut direct, &sequence, 60);
+    let (estimated, truth) = drive(&mut direct, &sequence, 60);
     let map = direct.snapshot().unwrap();
     map.validate().unwrap();
     assert!(map.points.len() >= 5_000, "{} points", map.points.len());
@@ -100,6 +113,40 @@ fn the_merged_cloud_gives_points_several_observing_cameras() {
             );
         }
     }
+    // The cloud is where the scene is, in the trajectory's frame: carried into the true
+    // world by the Sim(3) that fits the tracked trajectory, each point's depth along its
+    // first camera's ray against the true depth there. Tracking and stereo alone leave the
+    // depths about 5 % too far (median) against the tracked translations; the snapshot's
+    // joint refinement brings them to 1.5 %.
+    let (truth_from_estimate, _) =
+        aligned_position_errors(&estimated, &truth, Alignment::Sim3).unwrap();
+    let mut errors = Vec::new();
+    let mut depths = std::collections::BTreeMap::new();
+    for point in map.points.iter().step_by(10) {
+        let index = point.observations[0].keyframe_id as usize;
+        let in_camera = sequence.world_from_camera[index].inverse()
+            * (truth_from_estimate * Point3::from(point.position));
+        let Some(pixel) = sequence.camera.project(&in_camera.coords) else {
+            continue;
+        };
+        let depth = depths
+            .entry(index)
+            .or_insert_with(|| sequence.render(index).depth.into_option().unwrap());
+        if let Some(&z) = depth.get(pixel.x.round() as u32, pixel.y.round() as u32) {
+            if z > 0.0 {
+                errors.push((in_camera.z / f64::from(z) - 1.0).abs());
+            }
+        }
+    }
+    errors.sort_by(f64::total_cmp);
+    let (median, p90) = (errors[errors.len() / 2], errors[errors.len() * 9 / 10]);
+    eprintln!(
+        "merged cloud depth error: median {:.2} %, p90 {:.2} % ({} points)",
+        100.0 * median,
+        100.0 * p90,
+        errors.len()
+    );
+    assert!(median <= 0.025 && p90 <= 0.06, "median {median}, p90 {p90}");
 }
 
 fn map_of_short_run(deterministic: bool) -> String {

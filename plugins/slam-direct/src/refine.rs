@@ -507,3 +507,50 @@ fn triangulate(
         .collect();
     (x, inlying)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use remar_core::synthetic::{SyntheticOptions, SyntheticSequence};
+
+    /// A patch looked for from a prediction 0.7 px and 0.4 px off lands where it was taken,
+    /// wherever its texture pins it in both directions.
+    #[test]
+    fn lucas_kanade_finds_a_shifted_patch_to_a_twentieth_of_a_pixel() {
+        let sequence = SyntheticSequence::new(SyntheticOptions {
+            frames: 1,
+            ..Default::default()
+        })
+        .unwrap();
+        let grey = sequence.render(0).image.to_gray();
+        let options = Options::default();
+        let half = options.refine_patch_half as i32;
+        let (mut corners, mut worst) = (0, 0.0f64);
+        for y in (40..440).step_by(20) {
+            for x in (40..600).step_by(20) {
+                let at = Point2::new(x as f64 + 0.3, y as f64 + 0.6);
+                let Some(patch) = reference_patch(&grey, &at, half) else {
+                    continue;
+                };
+                let predicted = Point2::new(at.x + 0.7, at.y - 0.4);
+                let found = find(
+                    &grey,
+                    &patch,
+                    &Matrix2::identity(),
+                    &predicted,
+                    half,
+                    &options,
+                );
+                if let Some(found) = found.filter(|f| f.corner) {
+                    corners += 1;
+                    worst = worst.max((found.pixel - at).norm());
+                }
+            }
+        }
+        assert!(corners >= 50, "{corners} corners found");
+        assert!(
+            worst < 0.05,
+            "worst error {worst} px over {corners} corners"
+        );
+    }
+}
