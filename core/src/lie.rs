@@ -136,8 +136,12 @@ impl std::ops::Mul for Sim3 {
     type Output = Sim3;
 
     fn mul(self, other: Sim3) -> Sim3 {
+        // Renormalised: chains of compositions (pose graphs, motion models) would otherwise
+        // let the quaternion's norm drift.
+        let mut rotation = self.rotation * other.rotation;
+        rotation.renormalize();
         Sim3 {
-            rotation: self.rotation * other.rotation,
+            rotation,
             translation: self.rotation * other.translation * self.scale + self.translation,
             scale: self.scale * other.scale,
         }
@@ -201,6 +205,20 @@ mod tests {
         let chart = a.to_chart();
         let again = Sim3::from_chart(&chart).to_chart();
         assert!(chart.iter().zip(again).all(|(p, q)| (p - q).abs() < 1e-12));
+    }
+
+    /// A motion model composes each pose with the last two; without renormalising, the
+    /// quaternion's rounding error grows geometrically and the pose stops being a rotation.
+    #[test]
+    fn long_chains_of_compositions_stay_rotations() {
+        let step = Sim3::from_chart(&[0.01, -0.02, 0.005, 0.031, -0.017, 0.023, 0.001]);
+        let (mut older, mut old) = (Sim3::identity(), step);
+        for _ in 0..200 {
+            let next = old * older.inverse() * old * step;
+            (older, old) = (old, next);
+            let norm = old.rotation.quaternion().norm();
+            assert!((norm - 1.0).abs() < 1e-12, "norm {norm}");
+        }
     }
 
     #[test]

@@ -288,7 +288,7 @@ fn tum_fr1_rpy_runs_to_the_end_with_an_honest_report() {
         report.trajectory.as_ref().map(|t| (t.ate_rmse_m, t.ate_static_m, t.rot_rmse_deg)),
         report.errors
     );
-    // Measured: initialised at frame 16, 184 frames tracked, ATE 4.0 cm against 4.6 cm for
+    // Measured: initialised at frame 16, 184 frames tracked, ATE 3.7 cm against 4.6 cm for
     // a camera that never moves. The targets (95 %, 2 cm, 1.5°) are not met yet.
     assert!(
         slam.frames_tracked >= 150,

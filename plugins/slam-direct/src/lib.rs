@@ -665,11 +665,15 @@ impl Direct {
         let frame_from_keyframe = alignment.target_from_source.to_isometry();
         let previous = self.keyframe_from_frame;
         self.keyframe_from_frame = frame_from_keyframe.inverse();
+        // The motion model composes each pose with the last two, so a quaternion's rounding
+        // error would grow geometrically (by about 2.4× a frame) without renormalising.
+        self.keyframe_from_frame.rotation.renormalize();
         self.velocity = if relocalised {
             Isometry3::identity()
         } else {
             frame_from_keyframe * previous
         };
+        self.velocity.rotation.renormalize();
         self.state = if alignment.good_share >= self.options.quality_good {
             TrackingState::Good
         } else {
