@@ -36,7 +36,8 @@ pub struct Summary {
 /// Huber threshold on the normalised residual (σ units).
 const HUBER: f64 = 2.0;
 
-fn huber_weight(normalised: f64) -> f64 {
+/// The weight of a residual `normalised` σ long under the kernel.
+pub fn huber_weight(normalised: f64) -> f64 {
     if normalised <= HUBER {
         1.0
     } else {
@@ -207,6 +208,26 @@ impl Problem<'_> {
         }
         summary.final_cost = cost;
         summary
+    }
+
+    /// RMS reprojection error of the measurements in front of their camera (pixels).
+    pub fn rms_px(&self) -> f64 {
+        let (mut sum, mut n) = (0.0, 0usize);
+        for m in &self.measurements {
+            if let Some(p) = lie::project(
+                self.camera,
+                &self.camera_from_world[m.keyframe],
+                &self.points[m.point],
+            ) {
+                sum += (m.pixel - p.pixel).norm_squared();
+                n += 1;
+            }
+        }
+        if n == 0 {
+            0.0
+        } else {
+            (sum / n as f64).sqrt()
+        }
     }
 
     /// Measurements whose residual exceeds `max_sigmas` standard deviations (or that fall

@@ -75,3 +75,54 @@ impl std::fmt::Display for PluginError {
 }
 
 impl std::error::Error for PluginError {}
+
+/// Checks of option tables: each takes `(key, value)` pairs and refuses the first value out
+/// of range with a config error naming the key and the value.
+pub mod checks {
+    use super::PluginError;
+
+    fn each(
+        fields: &[(&str, f64)],
+        holds: impl Fn(f64) -> bool,
+        requirement: &str,
+    ) -> Result<(), PluginError> {
+        match fields.iter().find(|(_, value)| !holds(*value)) {
+            Some((name, value)) => Err(PluginError::config(format!(
+                "{name} = {value} must {requirement}"
+            ))),
+            None => Ok(()),
+        }
+    }
+
+    /// Finite and greater than zero.
+    pub fn positive(fields: &[(&str, f64)]) -> Result<(), PluginError> {
+        each(fields, |v| v.is_finite() && v > 0.0, "be a positive number")
+    }
+
+    /// Finite and zero or more.
+    pub fn non_negative(fields: &[(&str, f64)]) -> Result<(), PluginError> {
+        each(fields, |v| v.is_finite() && v >= 0.0, "be a number ≥ 0")
+    }
+
+    /// In [0, 1] (NaN is not).
+    pub fn unit_interval(fields: &[(&str, f64)]) -> Result<(), PluginError> {
+        each(fields, |v| (0.0..=1.0).contains(&v), "lie in [0, 1]")
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+
+        #[test]
+        fn the_first_value_out_of_range_is_named() {
+            assert!(positive(&[("a", 1.0), ("b", 2.0)]).is_ok());
+            let error = positive(&[("a", 1.0), ("b", 0.0), ("c", -1.0)]).unwrap_err();
+            assert_eq!(error.message(), "b = 0 must be a positive number");
+            let error = non_negative(&[("a", f64::NAN)]).unwrap_err();
+            assert_eq!(error.message(), "a = NaN must be a number ≥ 0");
+            assert!(non_negative(&[("a", 0.0)]).is_ok());
+            let error = unit_interval(&[("a", 0.5), ("b", 1.5)]).unwrap_err();
+            assert_eq!(error.message(), "b = 1.5 must lie in [0, 1]");
+        }
+    }
+}

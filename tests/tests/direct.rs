@@ -7,7 +7,7 @@ use remar_core::{
     abi::slam_module,
     map::Frame,
     metrics::trajectory::{aligned_position_errors, Alignment},
-    nalgebra::{Isometry3, Point3},
+    nalgebra::Isometry3,
     roles::{Plugin, SlamBackend, SlamCommand},
     synthetic::{SyntheticOptions, SyntheticSequence},
 };
@@ -120,24 +120,11 @@ fn the_merged_cloud_gives_points_several_observing_cameras() {
     // joint refinement brings them to 1.5 %.
     let (truth_from_estimate, _) =
         aligned_position_errors(&estimated, &truth, Alignment::Sim3).unwrap();
-    let mut errors = Vec::new();
-    let mut depths = std::collections::BTreeMap::new();
-    for point in map.points.iter().step_by(10) {
-        let index = point.observations[0].keyframe_id as usize;
-        let in_camera = sequence.world_from_camera[index].inverse()
-            * (truth_from_estimate * Point3::from(point.position));
-        let Some(pixel) = sequence.camera.project(&in_camera.coords) else {
-            continue;
-        };
-        let depth = depths
-            .entry(index)
-            .or_insert_with(|| sequence.render(index).depth.into_option().unwrap());
-        if let Some(&z) = depth.get(pixel.x.round() as u32, pixel.y.round() as u32) {
-            if z > 0.0 {
-                errors.push((in_camera.z / f64::from(z) - 1.0).abs());
-            }
-        }
-    }
+    let mut errors: Vec<f64> = sequence
+        .point_depth_errors(&map.points, &truth_from_estimate, 10)
+        .iter()
+        .map(|e| e.abs())
+        .collect();
     errors.sort_by(f64::total_cmp);
     let (median, p90) = (errors[errors.len() / 2], errors[errors.len() * 9 / 10]);
     eprintln!(
@@ -234,37 +221,7 @@ fn bad_options_name_the_key() {
 fn a_blank_stretch_is_lost_and_tracking_resumes_by_relocalising() {
     let sequence = short_sequence(120);
     let mut direct = Direct::new(DirectOptions::default()).unwrap();
-    direct.start(&sequence.camera).unwrap();
-    let mut states = Vec::new();
-    for index in 0..120 {
-        let mut frame: Frame = sequence.render(index);
-        frame.ground_truth = None.into();
-        frame.depth = None.into();
-        if (80..85).contains(&index) {
-            frame.image = remar_core::image::RgbImage::filled(
-                frame.image.width(),
-                frame.image.height(),
-                [128, 128, 128],
-            );
-        }
-        states.push(direct.track(&frame).unwrap());
-    }
-    assert!(
-        states[75].state.is_tracked(),
-        "tracking before the blank frames"
-    );
-    assert!(
-        (80..85).all(|i| states[i].state == remar_core::roles::TrackingState::Lost),
-        "blank frames are lost"
-    );
-    let back = (85..120)
-        .find(|&i| states[i].state.is_tracked())
-        .expect("tracking resumes");
-    assert!(
-        states[back].relocalised,
-        "frame {back} resumes by relocalising"
-    );
-    assert!(back <= 90, "relocalised only at frame {back}");
+    support::assert_relocalises_after_a_blank_stretch(&mut direct, &sequence, 120, 75, 80..85, 5);
 }
 
 /// fr1_rpy is a hand-held rotation with little translation: the run ends, most frames are

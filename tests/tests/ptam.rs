@@ -157,37 +157,7 @@ fn a_blank_frame_is_lost_and_tracking_resumes_by_relocalising() {
     })
     .unwrap();
     let mut ptam = Ptam::new(PtamOptions::default()).unwrap();
-    ptam.start(&sequence.camera).unwrap();
-    let mut states = Vec::new();
-    for index in 0..120 {
-        let mut frame: Frame = sequence.render(index);
-        frame.ground_truth = None.into();
-        frame.depth = None.into();
-        if (70..75).contains(&index) {
-            frame.image = remar_core::image::RgbImage::filled(
-                frame.image.width(),
-                frame.image.height(),
-                [128, 128, 128],
-            );
-        }
-        states.push(ptam.track(&frame).unwrap());
-    }
-    assert!(
-        states[60].state.is_tracked(),
-        "tracking before the blank frames"
-    );
-    assert!(
-        (70..75).all(|i| states[i].state == remar_core::roles::TrackingState::Lost),
-        "blank frames are lost"
-    );
-    let back = (75..120)
-        .find(|&i| states[i].state.is_tracked())
-        .expect("tracking resumes");
-    assert!(
-        states[back].relocalised,
-        "frame {back} resumes by relocalising"
-    );
-    assert!(back <= 80, "relocalised only at frame {back}");
+    support::assert_relocalises_after_a_blank_stretch(&mut ptam, &sequence, 120, 60, 70..75, 5);
 }
 
 /// On the first 60 frames of fr1_rpy (a nearly pure rotation), an early two-view fit

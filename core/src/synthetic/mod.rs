@@ -7,7 +7,7 @@ pub mod texture;
 pub mod trajectory;
 
 use abi_stable::std_types::ROption;
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, Point3, Similarity3};
 use serde::{Deserialize, Serialize};
 
 pub use trajectory::TrajectoryOptions;
@@ -16,7 +16,7 @@ use crate::{
     camera::{Camera, Pinhole},
     geometry::Se3,
     image::RgbImage,
-    map::Frame,
+    map::{Frame, MapPoint},
     rng::Pcg32,
 };
 
@@ -141,6 +141,47 @@ impl SyntheticSequence {
             depth: ROption::RSome(depth),
             ground_truth,
         }
+    }
+
+    /// The signed relative depth error (positive: too far) of every `every`-th point of a
+    /// map made from this sequence: carried into the true world by `truth_from_estimate`,
+    /// its depth along its first camera's ray against the true depth at the pixel it lands
+    /// on. Points whose first camera is no frame of the sequence, or that land off the
+    /// scene, are skipped.
+    pub fn point_depth_errors(
+        &self,
+        points: &[MapPoint],
+        truth_from_estimate: &Similarity3<f64>,
+        every: usize,
+    ) -> Vec<f64> {
+        let mut depths = std::collections::BTreeMap::new();
+        let mut errors = Vec::new();
+        for point in points.iter().step_by(every.max(1)) {
+            let Some(first) = point.observations.first() else {
+                continue;
+            };
+            let index = first.keyframe_id as usize;
+            let Some(world_from_camera) = self.world_from_camera.get(index) else {
+                continue;
+            };
+            let in_camera =
+                world_from_camera.inverse() * (truth_from_estimate * Point3::from(point.position));
+            let Some(pixel) = self.camera.project(&in_camera.coords) else {
+                continue;
+            };
+            let depth = depths
+                .entry(index)
+                .or_insert_with(|| self.render(index).depth.into_option());
+            let true_depth = depth
+                .as_ref()
+                .and_then(|d| d.get(pixel.x.round() as u32, pixel.y.round() as u32))
+                .copied()
+                .filter(|&z| z > 0.0);
+            if let Some(z) = true_depth {
+                errors.push(in_camera.z / f64::from(z) - 1.0);
+            }
+        }
+        errors
     }
 }
 

@@ -172,34 +172,8 @@ fn main() -> Result<(), String> {
             Alignment::Sim3,
         )
         .map_err(|e| e.to_string())?;
-        let mut depth_errors = Vec::new();
-        let mut signed_errors = Vec::new();
-        let mut true_depths = std::collections::BTreeMap::new();
-        for point in map.points.iter().step_by(10) {
-            let Some(first) = point.observations.first() else {
-                continue;
-            };
-            let index = first.keyframe_id as usize;
-            let in_truth = truth_from_estimate * remar_core::nalgebra::Point3::from(point.position);
-            let camera_from_world = sequence.world_from_camera[index].inverse();
-            let in_camera = camera_from_world * in_truth;
-            let Some(pixel) = sequence.camera.project(&in_camera.coords) else {
-                continue;
-            };
-            let depth = match true_depths.entry(index) {
-                std::collections::btree_map::Entry::Occupied(e) => e.into_mut(),
-                std::collections::btree_map::Entry::Vacant(e) => {
-                    e.insert(sequence.render(index).depth.into_option().ok_or("depth")?)
-                }
-            };
-            let (x, y) = (pixel.x.round() as u32, pixel.y.round() as u32);
-            if let Some(&z) = depth.get(x, y) {
-                if z > 0.0 {
-                    signed_errors.push((in_camera.z - f64::from(z)) / f64::from(z));
-                    depth_errors.push((in_camera.z - f64::from(z)).abs() / f64::from(z));
-                }
-            }
-        }
+        let mut signed_errors = sequence.point_depth_errors(&map.points, &truth_from_estimate, 10);
+        let mut depth_errors: Vec<f64> = signed_errors.iter().map(|e| e.abs()).collect();
         depth_errors.sort_by(f64::total_cmp);
         signed_errors.sort_by(f64::total_cmp);
         println!(

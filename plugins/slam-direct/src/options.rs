@@ -1,7 +1,7 @@
 //! The `[slam.direct]` table: LSD-SLAM's thresholds, with the paper's and its code's
 //! defaults where they have them. Inverse depths are in keyframe units (each keyframe's
 //! mean inverse depth is one); intensities in grey levels; distances on the image in pixels.
-use remar_core::PluginError;
+use remar_core::{error::checks, PluginError};
 use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -202,7 +202,7 @@ impl Options {
     }
 
     pub fn validate(&self) -> Result<(), PluginError> {
-        let positive = [
+        checks::positive(&[
             ("huber", self.huber),
             ("image_noise_var", self.image_noise_var),
             ("min_gradient", self.min_gradient),
@@ -229,15 +229,8 @@ impl Options {
             ("snapshot_max_rel_std", self.snapshot_max_rel_std),
             ("observer_max_difference", self.observer_max_difference),
             ("refine_max_shift_px", self.refine_max_shift_px),
-        ];
-        for (name, value) in positive {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(PluginError::config(format!(
-                    "{name} = {value} must be a positive number"
-                )));
-            }
-        }
-        for (name, value) in [
+        ])?;
+        checks::non_negative(&[
             ("min_epipolar_length_sq", self.min_epipolar_length_sq),
             ("min_epipolar_gradient_sq", self.min_epipolar_gradient_sq),
             ("validity_gain", self.validity_gain),
@@ -245,14 +238,8 @@ impl Options {
             ("keep_min_validity_sum", self.keep_min_validity_sum),
             ("create_min_validity_sum", self.create_min_validity_sum),
             ("observer_gradient_factor", self.observer_gradient_factor),
-        ] {
-            if !(value.is_finite() && value >= 0.0) {
-                return Err(PluginError::config(format!(
-                    "{name} = {value} must be a number ≥ 0"
-                )));
-            }
-        }
-        for (name, value) in [
+        ])?;
+        checks::unit_interval(&[
             ("quality_lost", self.quality_lost),
             ("quality_good", self.quality_good),
             ("min_epipolar_angle_sq", self.min_epipolar_angle_sq),
@@ -261,13 +248,7 @@ impl Options {
             ("track_convergence", self.track_convergence),
             ("refine_min_ncc", self.refine_min_ncc),
             ("refine_corner_ratio", self.refine_corner_ratio),
-        ] {
-            if !(0.0..=1.0).contains(&value) {
-                return Err(PluginError::config(format!(
-                    "{name} = {value} must lie in [0, 1]"
-                )));
-            }
-        }
+        ])?;
         if self.quality_lost > self.quality_good {
             return Err(PluginError::config(format!(
                 "quality_lost = {} must not exceed quality_good = {}",

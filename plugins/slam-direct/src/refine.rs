@@ -13,7 +13,7 @@ use std::collections::HashMap;
 
 use rayon::prelude::*;
 use remar_core::{
-    bundle::{Measurement, Problem},
+    bundle::{huber_weight, Measurement, Problem},
     geometry::transform_pose,
     map::SceneMap,
     metrics::trajectory::umeyama,
@@ -227,25 +227,6 @@ fn measure_point(
     Some(measured)
 }
 
-fn rms(problem: &Problem) -> f64 {
-    let (mut sum, mut n) = (0.0, 0usize);
-    for m in &problem.measurements {
-        if let Some(p) = remar_core::lie::project(
-            problem.camera,
-            &problem.camera_from_world[m.keyframe],
-            &problem.points[m.point],
-        ) {
-            sum += (m.pixel - p.pixel).norm_squared();
-            n += 1;
-        }
-    }
-    if n == 0 {
-        0.0
-    } else {
-        (sum / n as f64).sqrt()
-    }
-}
-
 /// Refines `map` in place: measurements, bundle adjustment, triangulation; observations
 /// that are not found again are dropped, and so are points left with fewer than two.
 /// The cameras stay in the tracker's frame: the result is carried back by the similarity
@@ -343,7 +324,7 @@ pub fn refine(map: &mut SceneMap, camera: &Camera, options: &Options) -> Refinem
                 }
             }
         }
-        report.rms_before_px = rms(&problem);
+        report.rms_before_px = problem.rms_px();
         problem.solve(options.refine_iterations);
         // Once without the measurements the kernel could only soften.
         let outliers = problem.outliers(3.0);
@@ -355,7 +336,7 @@ pub fn refine(map: &mut SceneMap, camera: &Camera, options: &Options) -> Refinem
             });
             problem.solve(options.refine_iterations);
         }
-        report.rms_after_px = rms(&problem);
+        report.rms_after_px = problem.rms_px();
         report.adjusted_points = chosen.len();
         // Back into the tracker's frame.
         let adjusted_centres: Vec<Vector3<f64>> = problem
@@ -489,7 +470,7 @@ fn triangulate(
                 continue;
             };
             let r = pixel - p.pixel;
-            let w = if r.norm() <= 2.0 { 1.0 } else { 2.0 / r.norm() };
+            let w = huber_weight(r.norm());
             h += p.d_pixel_d_point.transpose() * p.d_pixel_d_point * w;
             g += p.d_pixel_d_point.transpose() * r * w;
         }

@@ -7,6 +7,7 @@
 use remar_core::{
     abi::Describe,
     abi_stable::std_types::{RArc, ROption},
+    error::checks,
     features::{
         epipolar::{self, EpipolarOptions},
         fast,
@@ -100,20 +101,13 @@ impl Plugin for Oracle {
     type Config = Options;
 
     fn new(options: Options) -> Result<Self, PluginError> {
-        let positive = [
+        checks::positive(&[
             ("keyframe_translation_m", options.keyframe_translation_m),
             ("keyframe_rotation_deg", options.keyframe_rotation_deg),
             ("depth_tolerance", options.depth_tolerance),
             ("max_reprojection_px", options.max_reprojection_px),
             ("min_depth_m", options.min_depth_m),
-        ];
-        for (name, value) in positive {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(PluginError::config(format!(
-                    "{name} = {value} must be a positive number"
-                )));
-            }
-        }
+        ])?;
         if options.max_depth_m <= options.min_depth_m {
             return Err(PluginError::config(format!(
                 "max_depth_m = {} must exceed min_depth_m = {}",

@@ -1,5 +1,5 @@
 //! The `[slam.ptam]` table: PTAM's thresholds, with its defaults where it has them.
-use remar_core::PluginError;
+use remar_core::{error::checks, PluginError};
 use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -106,7 +106,7 @@ impl Default for Options {
 
 impl Options {
     pub fn validate(&self) -> Result<(), PluginError> {
-        let positive = [
+        checks::positive(&[
             ("init_min_disparity_px", self.init_min_disparity_px),
             ("init_min_parallax_deg", self.init_min_parallax_deg),
             ("init_baseline", self.init_baseline),
@@ -119,26 +119,13 @@ impl Options {
                 "relocalise_max_sbi_difference",
                 self.relocalise_max_sbi_difference,
             ),
-        ];
-        for (name, value) in positive {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(PluginError::config(format!(
-                    "{name} = {value} must be a positive number"
-                )));
-            }
-        }
-        for (name, value) in [
+        ])?;
+        checks::unit_interval(&[
             ("quality_good", self.quality_good),
             ("quality_lost", self.quality_lost),
             ("velocity_decay", self.velocity_decay),
             ("init_min_inlier_share", self.init_min_inlier_share),
-        ] {
-            if !(0.0..=1.0).contains(&value) {
-                return Err(PluginError::config(format!(
-                    "{name} = {value} must lie in [0, 1]"
-                )));
-            }
-        }
+        ])?;
         if self.quality_lost > self.quality_good {
             return Err(PluginError::config(format!(
                 "quality_lost = {} must not exceed quality_good = {}",

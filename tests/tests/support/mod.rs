@@ -254,3 +254,53 @@ pub fn validate_glb(path: &Path) -> serde_json::Value {
     );
     serde_json::from_slice(&output.stdout).unwrap()
 }
+
+/// Feeds `frames` synthetic frames to `slam` (without ground truth or depth), the frames in
+/// `blank` replaced by flat grey, and asserts what every relocalising backend must do:
+/// tracked at `tracked_before`, lost on every blank frame, then back by relocalising at
+/// most `max_frames_to_return` frames after the blank stretch.
+pub fn assert_relocalises_after_a_blank_stretch(
+    slam: &mut impl remar_core::roles::SlamBackend,
+    sequence: &remar_core::synthetic::SyntheticSequence,
+    frames: usize,
+    tracked_before: usize,
+    blank: std::ops::Range<usize>,
+    max_frames_to_return: usize,
+) {
+    slam.start(&sequence.camera).expect("start");
+    let mut states = Vec::new();
+    for index in 0..frames {
+        let mut frame: remar_core::map::Frame = sequence.render(index);
+        frame.ground_truth = None.into();
+        frame.depth = None.into();
+        if blank.contains(&index) {
+            frame.image = remar_core::image::RgbImage::filled(
+                frame.image.width(),
+                frame.image.height(),
+                [128, 128, 128],
+            );
+        }
+        states.push(slam.track(&frame).expect("track"));
+    }
+    assert!(
+        states[tracked_before].state.is_tracked(),
+        "tracking before the blank frames"
+    );
+    assert!(
+        blank
+            .clone()
+            .all(|i| states[i].state == remar_core::roles::TrackingState::Lost),
+        "blank frames are lost"
+    );
+    let back = (blank.end..frames)
+        .find(|&i| states[i].state.is_tracked())
+        .expect("tracking resumes");
+    assert!(
+        states[back].relocalised,
+        "frame {back} resumes by relocalising"
+    );
+    assert!(
+        back <= blank.end + max_frames_to_return,
+        "relocalised only at frame {back}"
+    );
+}
