@@ -178,20 +178,7 @@ fn background_optimisation_makes_a_map_too() {
 
 #[test]
 fn a_camera_that_stands_still_never_initialises() {
-    let euroc = support::shared_dataset("euroc_v101_start");
-    let report = run(&format!("[dataset]\nkind = \"euroc\"\npath = {euroc:?}"));
-    let slam = report.slam.unwrap();
-    assert_eq!(slam.keyframes, 0);
-    assert_eq!(slam.points, 0);
-    assert_eq!(slam.frames_tracked, 0);
-    assert!(
-        report
-            .errors
-            .iter()
-            .any(|e| e.message.contains("direct could not initialise")),
-        "{:?}",
-        report.errors
-    );
+    support::assert_a_still_camera_never_initialises(slam_module::<Direct>(), "direct");
 }
 
 #[test]

@@ -162,8 +162,8 @@ fn find(
     })
 }
 
-/// Where a unit step along the reference's pixel axes lands in the target, for a point at
-/// `in_reference` (camera coordinates), the surface taken parallel to the reference image.
+/// Where a unit step along the reference's pixel axes lands in the target, for a point
+/// `depth` in front of the reference camera, the surface taken parallel to its image.
 fn local_warp(
     camera: &Camera,
     reference_pixel: &Point2<f64>,

@@ -304,3 +304,23 @@ pub fn assert_relocalises_after_a_blank_stretch(
         "relocalised only at frame {back}"
     );
 }
+
+/// The start of EuRoC V1_01 holds the camera still: a SLAM backend run there in-process
+/// (`module`, id `id`) must make no map and say it could not initialise.
+pub fn assert_a_still_camera_never_initialises(module: remar_core::abi::PluginModuleRef, id: &str) {
+    let euroc = shared_dataset("euroc_v101_start");
+    let report = run_slam_in_process(
+        module,
+        &format!("[dataset]\nkind = \"euroc\"\npath = {euroc:?}"),
+    );
+    let slam = report.slam.expect("a SLAM report");
+    assert_eq!(slam.keyframes, 0);
+    assert_eq!(slam.points, 0);
+    assert_eq!(slam.frames_tracked, 0);
+    let expected = format!("{id} could not initialise");
+    assert!(
+        report.errors.iter().any(|e| e.message.contains(&expected)),
+        "{:?}",
+        report.errors
+    );
+}
