@@ -66,6 +66,11 @@ struct RawPipeline {
     ibr: Option<Spanned<String>>,
     display: Option<Spanned<String>>,
     measure_update: Option<bool>,
+    /// Write the SLAM plugin's map to `OUTPUT/map` once the sequence has ended.
+    save_map: Option<Spanned<bool>>,
+    /// Load a map saved by an earlier run before the first frame; tracking relocalises into
+    /// it, so elements authored on that run's model show in this one.
+    load_map: Option<Spanned<PathBuf>>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -113,6 +118,10 @@ pub struct Config {
     /// Also time the reconstruction's `update` from an earlier snapshot (the map without
     /// its newest 5 % of points) against the full build (`pipeline.measure_update`).
     pub measure_update: bool,
+    /// `pipeline.save_map`: the SLAM map is written to `OUTPUT/map`.
+    pub save_map: bool,
+    /// `pipeline.load_map`: a saved map the SLAM plugin starts from (resolved path).
+    pub load_map: Option<PathBuf>,
 }
 
 impl Config {
@@ -254,6 +263,26 @@ pub fn resolve(
 
     let pipeline = raw.pipeline.unwrap_or_default();
     let measure_update = pipeline.measure_update.unwrap_or(false);
+    let map_keys = [
+        pipeline
+            .save_map
+            .as_ref()
+            .filter(|s| *s.get_ref())
+            .map(|s| ("pipeline.save_map", s.span())),
+        pipeline
+            .load_map
+            .as_ref()
+            .map(|l| ("pipeline.load_map", l.span())),
+    ];
+    let save_map = pipeline.save_map.as_ref().is_some_and(|s| *s.get_ref());
+    let load_map = pipeline.load_map.as_ref().map(|file| {
+        let path = file.get_ref();
+        if path.is_absolute() {
+            path.clone()
+        } else {
+            source.base_dir.join(path)
+        }
+    });
     let tables = [
         (Role::Slam, pipeline.slam, raw.slam),
         (
@@ -301,6 +330,25 @@ pub fn resolve(
         );
     }
 
+    // Saving or loading a map needs a SLAM plugin that can.
+    for (key, span) in map_keys.into_iter().flatten() {
+        let message = match stages.get(&Role::Slam) {
+            None => Some("needs a SLAM plugin (pipeline.slam)".to_string()),
+            Some(choice) => registry
+                .find(&choice.plugin)
+                .filter(|p| !p.capabilities.iter().any(|c| c == "map-save"))
+                .map(|_| {
+                    format!(
+                        "SLAM plugin `{}` cannot save or load maps (it lacks the `map-save` capability)",
+                        choice.plugin
+                    )
+                }),
+        };
+        if let Some(message) = message {
+            return Err(invalid(span, key.to_string(), message));
+        }
+    }
+
     let element_textures =
         element_textures(raw.instructions.as_ref()).map_err(|message| ConfigError::Missing {
             origin: origin.clone(),
@@ -336,6 +384,8 @@ pub fn resolve(
         filters,
         output_dir,
         measure_update,
+        save_map,
+        load_map,
     })
 }
 

@@ -161,11 +161,6 @@ pub fn run(
     if out.exists() && !out.is_dir() {
         bail!("output {} exists and is not a folder", out.display());
     }
-    std::fs::create_dir_all(out)
-        .map_err(|e| anyhow::anyhow!("cannot create output folder {}: {e}", out.display()))?;
-    let config_path = out.join("config.toml");
-    formats::write_text(&config_path, &config.text).map_err(write_error(&config_path))?;
-
     let info = match (&dataset, &model) {
         (Some(dataset), _) => dataset.info.clone(),
         (None, Some((info, _))) => info.clone(),
@@ -186,6 +181,18 @@ pub fn run(
             stages.slam = None;
         }
     }
+    // A map to start from is input: one that does not load stops the run before it writes.
+    if let (Some(slam), Some(map)) = (stages.slam.as_mut(), config.load_map.as_ref()) {
+        let dir = map.to_str().ok_or_else(|| {
+            anyhow::anyhow!("pipeline.load_map = {}: not a UTF-8 path", map.display())
+        })?;
+        slam.load_map(dir)
+            .map_err(|e| anyhow::anyhow!("pipeline.load_map = {}: {e}", map.display()))?;
+    }
+    std::fs::create_dir_all(out)
+        .map_err(|e| anyhow::anyhow!("cannot create output folder {}: {e}", out.display()))?;
+    let config_path = out.join("config.toml");
+    formats::write_text(&config_path, &config.text).map_err(write_error(&config_path))?;
     // The frame loop: every frame is read (a run with no SLAM checks the dataset), tracked
     // when a SLAM plugin is configured, and drawn over when a display plugin is.
     let bar = progress(options.quiet, info.frame_count, "frames");
@@ -301,6 +308,15 @@ pub fn run(
             .command(SlamCommand::Finish)
             .and_then(|()| slam.snapshot());
         slam_ms += elapsed_ms(start);
+        if config.save_map && result.is_ok() {
+            let dir = out.join("map");
+            if let Err(e) = slam.save_map(&dir.to_string_lossy()) {
+                errors.push(StageNote {
+                    stage: "slam".into(),
+                    message: format!("the map was not saved to {}: {e}", dir.display()),
+                });
+            }
+        }
         match result {
             Ok(map) => match map.validate() {
                 Ok(()) => snapshot = Some(map),
@@ -415,14 +431,21 @@ pub fn run(
         .as_ref()
         .and_then(|m| metrics::reprojection::map_reprojection(m).ok());
     let reference = info.truth.as_ref().map(|t| t.instructions.clone());
-    let overlay_alignment = overlay_alignment(&evaluated_pairs, reference.as_ref(), &alignment);
+    let depth_m = reference_depth(&evaluated_pairs, reference.as_ref());
+    let overlay_alignment = overlay_alignment(&evaluated_pairs, depth_m, &alignment);
+    let map_alignment = map_alignment(
+        snapshot.as_ref().map_or(&[][..], |s| &s.keyframes[..]),
+        &info,
+        depth_m,
+        &overlay_alignment,
+    );
     let placed = run_display(
         config,
         &mut stages,
         DisplayInputs {
             file: instructions.as_ref(),
             reference: reference.as_ref(),
-            alignment: &overlay_alignment,
+            alignment: &map_alignment,
             camera: &camera,
             tracked_poses: &tracked_poses,
             mesh: mesh.as_ref(),
@@ -450,6 +473,7 @@ pub fn run(
             elements: elements.elements.len(),
             reprojection_px,
             jitter_px,
+            part_px: part_offsets(&camera, elements, reference.as_ref(), &evaluated_pairs),
             frames_drawn: done.frames_drawn,
             draw_ms: done.draw_ms,
             textured: done.textured,
@@ -516,7 +540,7 @@ pub fn run(
                 m,
                 info.truth.as_deref(),
                 keyframes,
-                &alignment,
+                &map_alignment,
                 &mut skipped,
             )
         }),
@@ -545,7 +569,8 @@ struct DisplayInputs<'a> {
     file: Option<&'a Instructions>,
     /// The dataset's reference elements, in its ground-truth frame.
     reference: Option<&'a Instructions>,
-    alignment: &'a Alignment3,
+    /// The map's Sim(3) to the truth, which carries the dataset's reference elements.
+    alignment: &'a Fit,
     camera: &'a remar_core::Camera,
     tracked_poses: &'a [Option<remar_core::Se3>],
     mesh: Option<&'a Mesh>,
@@ -585,13 +610,14 @@ fn run_display(
     };
     let mut placed = match (inputs.file, inputs.reference, inputs.alignment) {
         (Some(file), _, _) => Some(file.clone()),
-        (None, Some(reference), Ok((truth_from_estimate, _))) => Some(
-            crate::display::into_slam_frame(reference, &truth_from_estimate.inverse()),
-        ),
+        (None, Some(reference), Ok(truth_from_estimate)) => Some(crate::display::into_slam_frame(
+            reference,
+            &truth_from_estimate.inverse(),
+        )),
         (None, Some(_), Err(e)) => {
             skipped.push(note(
                 "display",
-                format!("the dataset's reference elements cannot be carried into the SLAM frame without the trajectory's Sim(3): {e}"),
+                format!("the dataset's reference elements cannot be carried into the SLAM frame without the map's Sim(3) to the truth: {e}"),
             ));
             None
         }
@@ -678,6 +704,8 @@ fn run_display(
 
 /// The trajectory's `truth_from_estimate` and the position error of each frame after it.
 type Alignment3 = Result<(Similarity3<f64>, Vec<f64>), metrics::MetricError>;
+/// A Sim(3) `truth_from_estimate`, or why it could not be fitted.
+type Fit = Result<Similarity3<f64>, metrics::MetricError>;
 
 /// `trajectory.svg` (top-down, estimate aligned onto the truth) and `trajectory-error.svg`.
 fn write_trajectory_plots(
@@ -714,16 +742,14 @@ fn write_trajectory_plots(
     Ok(())
 }
 
-/// The Sim(3) that carries elements between the truth and the SLAM frame: fitted to the
-/// cameras' centres and to where they look at the depth of the reference elements (their
-/// median depth in the true cameras), since the position-only fit of the trajectory figures
-/// can leave a degree or more of rotation free, which moves content at scene depth by pixels.
-fn overlay_alignment(
+/// Median depth of the reference elements in the true cameras (1 m without them): the depth
+/// the Sim(3) fits also align the cameras' view directions at, since the position-only fit
+/// of the trajectory figures can leave a degree or more of rotation free, which moves
+/// content at scene depth by pixels.
+fn reference_depth(
     pairs: &[(Isometry3<f64>, Isometry3<f64>)],
     reference: Option<&Instructions>,
-    alignment: &Alignment3,
-) -> Alignment3 {
-    let (_, position_errors) = alignment.as_ref().map_err(Clone::clone)?;
+) -> f64 {
     let mut depths: Vec<f64> = pairs
         .iter()
         .flat_map(|(_, truth)| {
@@ -736,10 +762,89 @@ fn overlay_alignment(
         .filter(|z| *z > 0.0)
         .collect();
     depths.sort_by(f64::total_cmp);
-    let depth_m = depths.get(depths.len() / 2).copied().unwrap_or(1.0);
+    depths.get(depths.len() / 2).copied().unwrap_or(1.0)
+}
+
+/// The Sim(3) that carries the tracked poses between the truth and the SLAM frame, fitted to
+/// the cameras' centres and where they look at `depth_m`.
+fn overlay_alignment(
+    pairs: &[(Isometry3<f64>, Isometry3<f64>)],
+    depth_m: f64,
+    alignment: &Alignment3,
+) -> Fit {
+    alignment.as_ref().map_err(Clone::clone)?;
     let (estimated, truth): (Vec<_>, Vec<_>) = pairs.iter().copied().unzip();
-    let fitted = metrics::trajectory::align_poses(&estimated, &truth, depth_m)?;
-    Ok((fitted, position_errors.clone()))
+    metrics::trajectory::align_poses(&estimated, &truth, depth_m)
+}
+
+/// The Sim(3) between the truth and the map's frame, fitted to the snapshot's keyframes
+/// against the truth at their timestamps (centres and view directions at `depth_m`). The
+/// mesh, and elements authored on it, are in this frame; bundle adjustment can move it
+/// away from the frame each frame was tracked in (PTAM's scale by 2 % over the first half
+/// of the synthetic default). The trajectory's fit where fewer than 3 keyframes have truth.
+fn map_alignment(
+    keyframes: &[remar_core::Keyframe],
+    info: &remar_core::dataset::DatasetInfo,
+    depth_m: f64,
+    trajectory: &Fit,
+) -> Fit {
+    let mut by_time: Vec<(f64, Isometry3<f64>)> = info
+        .timestamps
+        .iter()
+        .zip(&info.ground_truth)
+        .filter_map(|(t, truth)| Some((*t, (*truth)?)))
+        .collect();
+    by_time.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let truth_at = |t: f64| {
+        let i = by_time.partition_point(|(time, _)| *time < t - 1e-6);
+        by_time
+            .get(i)
+            .filter(|(time, _)| (time - t).abs() <= 1e-6)
+            .map(|(_, pose)| *pose)
+    };
+    let (estimated, truth): (Vec<_>, Vec<_>) = keyframes
+        .iter()
+        .filter_map(|k| Some((k.world_from_camera.to_isometry(), truth_at(k.timestamp)?)))
+        .unzip();
+    if estimated.len() < 3 {
+        return trajectory.clone();
+    }
+    metrics::trajectory::align_poses(&estimated, &truth, depth_m).or_else(|_| trajectory.clone())
+}
+
+/// Pixel distance between each element drawn with the tracked pose and the part it stands
+/// for (the dataset's reference element of the same id) drawn with the true pose, over the
+/// tracked frames with ground truth: what the person on site sees, placement and tracking
+/// errors together. `None` when no element has a reference counterpart.
+fn part_offsets(
+    camera: &remar_core::Camera,
+    placed: &Instructions,
+    reference: Option<&Instructions>,
+    pairs: &[(Isometry3<f64>, Isometry3<f64>)],
+) -> Option<metrics::Summary> {
+    let reference = reference?;
+    let matched: Vec<([f64; 3], [f64; 3])> = placed
+        .elements
+        .iter()
+        .filter_map(|e| {
+            let part = reference.elements.iter().find(|r| r.id == e.id)?;
+            Some((e.anchor.position, part.anchor.position))
+        })
+        .collect();
+    let mut distances = Vec::new();
+    for (world_from_camera, truth_from_camera) in pairs {
+        let (camera_from_world, camera_from_truth) =
+            (world_from_camera.inverse(), truth_from_camera.inverse());
+        for (drawn, part) in &matched {
+            let drawn =
+                camera.project(&(camera_from_world * nalgebra::Point3::from(*drawn)).coords);
+            let part = camera.project(&(camera_from_truth * nalgebra::Point3::from(*part)).coords);
+            if let (Some(drawn), Some(part)) = (drawn, part) {
+                distances.push((drawn - part).norm());
+            }
+        }
+    }
+    metrics::Summary::of(&distances)
 }
 
 /// Pixel distance between each element's anchor (in the SLAM frame) drawn with the tracked
@@ -749,9 +854,9 @@ fn anchor_reprojection(
     camera: &remar_core::Camera,
     instructions: &Instructions,
     pairs: &[(Isometry3<f64>, Isometry3<f64>)],
-    alignment: &Alignment3,
+    alignment: &Fit,
 ) -> (Option<metrics::Summary>, Option<metrics::Summary>) {
-    let Ok((truth_from_estimate, _)) = alignment.as_ref() else {
+    let Ok(truth_from_estimate) = alignment.as_ref() else {
         return (None, None);
     };
     let estimate_from_truth = truth_from_estimate.inverse();
@@ -832,13 +937,13 @@ fn seen_by_keyframes(
 }
 
 /// Mesh size, and where the dataset knows the true surface, accuracy and completeness at
-/// τ = 1 cm after the trajectory's Sim(3); completeness over the part of the true surface
+/// τ = 1 cm after the map's Sim(3) to the truth; completeness over the part of the true surface
 /// that the keyframes saw, inside the dataset's focus box where it has one.
 fn mesh_section(
     mesh: &Mesh,
     truth: Option<&SceneTruth>,
     keyframes: &[remar_core::Keyframe],
-    alignment: &Alignment3,
+    alignment: &Fit,
     skipped: &mut Vec<StageNote>,
 ) -> MeshSection {
     let mut section = MeshSection {
@@ -851,7 +956,7 @@ fn mesh_section(
     };
     let Some(truth) = truth else { return section };
     let evaluated = match alignment {
-        Ok((truth_from_estimate, _)) => {
+        Ok(truth_from_estimate) => {
             let seen = seen_by_keyframes(&truth.mesh, keyframes, truth_from_estimate);
             let focus = truth.focus;
             let seen = move |p: &remar_core::nalgebra::Point3<f64>| {

@@ -112,6 +112,10 @@ pub struct OverlaySection {
     pub reprojection_px: Option<Summary>,
     /// How far that error moves from one evaluated frame to the next (pixels).
     pub jitter_px: Option<Summary>,
+    /// Elements drawn with the tracked pose against the parts they stand for (the dataset's
+    /// reference elements of the same id) drawn with the true pose: placement and tracking
+    /// errors together, what the person on site sees (pixels).
+    pub part_px: Option<Summary>,
     /// Frames the display drew over, and its time per frame (ms).
     pub frames_drawn: usize,
     pub draw_ms: Option<Summary>,
@@ -145,13 +149,7 @@ pub struct StageNote {
     pub message: String,
 }
 
-/// The process's peak resident memory (Linux `VmHWM`), where the platform tells it.
-pub fn peak_rss_bytes() -> Option<u64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kib * 1024)
-}
+pub use remar_core::metrics::peak_rss_bytes;
 
 impl Report {
     pub fn to_json(&self) -> String {
@@ -252,6 +250,12 @@ impl Report {
             md += &format!("\n## Overlay\n\n{} elements", o.elements);
             if let Some(r) = o.reprojection_px {
                 md += &format!("; anchor reprojection against ground truth: median {:.2} px, p95 {:.2} px, max {:.2} px", r.median, r.p95, r.max);
+            }
+            if let Some(p) = o.part_px {
+                md += &format!(
+                    "; drawn against the parts they stand for: median {:.2} px, p95 {:.2} px",
+                    p.median, p.p95
+                );
             }
             if let Some(j) = o.jitter_px {
                 md += &format!(

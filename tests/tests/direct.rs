@@ -252,63 +252,12 @@ fn tum_fr1_rpy_runs_to_the_end_with_an_honest_report() {
 /// a damaged manifest is refused naming the file.
 #[test]
 fn a_saved_map_loads_and_is_relocalised_into() {
-    let sequence = short_sequence(90);
-    let mut direct = Direct::new(DirectOptions::default()).unwrap();
-    drive(&mut direct, &sequence, 60);
-    let saved_keyframes = direct.keyframes().len();
-    let folder = tempfile::tempdir().unwrap();
-    let dir = folder.path().join("map");
-    direct.save_map(dir.to_str().unwrap()).unwrap();
-    assert!(dir.join("manifest.json").is_file());
-
-    let mut again = Direct::new(DirectOptions::default()).unwrap();
-    again.start(&sequence.camera).unwrap();
-    again.load_map(dir.to_str().unwrap()).unwrap();
-    assert_eq!(again.keyframes().len(), saved_keyframes);
-    let mut outputs = Vec::new();
-    for index in 60..75 {
-        let mut frame: Frame = sequence.render(index);
-        frame.ground_truth = None.into();
-        frame.depth = None.into();
-        outputs.push(again.track(&frame).unwrap());
-    }
-    let first = outputs
-        .iter()
-        .position(|o| o.state.is_tracked())
-        .expect("tracking resumes in the loaded map");
-    assert!(outputs[first].relocalised, "it resumes by relocalising");
-    assert!(first <= 2, "relocalised only {first} frames after loading");
-    // The pose is in the saved map's frame: close to where the first run would put it.
-    let tracked = outputs[first].world_from_camera.into_option().unwrap();
-    let mut reference = Direct::new(DirectOptions::default()).unwrap();
-    reference.start(&sequence.camera).unwrap();
-    let mut expected = None;
-    for index in 0..=60 + first {
-        let mut frame: Frame = sequence.render(index);
-        frame.ground_truth = None.into();
-        frame.depth = None.into();
-        expected = reference
-            .track(&frame)
-            .unwrap()
-            .world_from_camera
-            .into_option();
-    }
-    let expected = expected.expect("the first run tracks that frame");
-    let gap = (tracked.position() - expected.position()).norm();
-    assert!(
-        gap < 0.02,
-        "relocalised {gap} map units from where the first run tracked it"
-    );
-
-    std::fs::write(
-        dir.join("manifest.json"),
-        "{ \"format\": \"something-else\" }",
-    )
-    .unwrap();
-    let error = again.load_map(dir.to_str().unwrap()).unwrap_err();
-    assert!(
-        error.message().contains("manifest.json"),
-        "{}",
-        error.message()
+    support::assert_a_saved_map_is_relocalised_into(
+        || Direct::new(DirectOptions::default()).unwrap(),
+        |direct| direct.keyframes().len(),
+        &short_sequence(90),
+        60,
+        2,
+        0.02,
     );
 }

@@ -56,6 +56,29 @@ fn synthetic_default_initialises_early_tracks_every_later_frame_and_meets_the_at
     );
 }
 
+/// Mapping on its own thread (PTAM's design): runs do not repeat exactly, but they meet the
+/// same figures as the in-step mode.
+#[test]
+fn threaded_mapping_meets_the_synthetic_targets() {
+    let report = run("[dataset]\nkind = \"synthetic\"\n[slam.ptam]\ndeterministic = false");
+    assert!(report.errors.is_empty(), "{:?}", report.errors);
+    let slam = report.slam.unwrap();
+    let initialised = slam.initialised_at_frame.expect("initialised") as usize;
+    assert!(initialised <= 30, "initialised at frame {initialised}");
+    assert_eq!(slam.frames_tracked, 300 - initialised);
+    assert!(slam.points >= 2000, "{} points", slam.points);
+    let trajectory = report.trajectory.unwrap();
+    eprintln!(
+        "threaded: {} keyframes, {} points, ATE {:.4} m, rotation {:.3}°",
+        slam.keyframes, slam.points, trajectory.ate_rmse_m, trajectory.rot_rmse_deg
+    );
+    assert!(
+        trajectory.ate_rmse_m <= 0.005,
+        "ATE {} m",
+        trajectory.ate_rmse_m
+    );
+}
+
 /// The plugin driven directly over a short synthetic sequence: the snapshot as JSON.
 fn map_of_short_run() -> String {
     let sequence = SyntheticSequence::new(SyntheticOptions {
@@ -181,5 +204,92 @@ fn a_weak_two_view_fit_does_not_initialise() {
         "guarded {} against unguarded {} frames tracked",
         guarded.frames_tracked,
         weak.frames_tracked
+    );
+}
+
+/// A saved map loads into a fresh instance, which relocalises into it on the next frames;
+/// a damaged manifest is refused naming the file.
+#[test]
+fn a_saved_map_loads_and_is_relocalised_into() {
+    let sequence = SyntheticSequence::new(SyntheticOptions {
+        frames: 120,
+        ..Default::default()
+    })
+    .unwrap();
+    support::assert_a_saved_map_is_relocalised_into(
+        || Ptam::new(PtamOptions::default()).unwrap(),
+        |ptam| ptam.map().keyframes.len(),
+        &sequence,
+        90,
+        2,
+        0.02,
+    );
+}
+
+/// The map-save round trip through the pipeline: a run over the first half of the synthetic
+/// default saves its map and places the scene's elements in its frame; a second run over
+/// the other half loads that map, relocalises into it, and draws those same elements where
+/// the truth says they are.
+#[test]
+fn elements_authored_on_a_saved_map_show_in_a_later_run() {
+    let folder = tempfile::tempdir().unwrap();
+    let (first_out, second_out) = (folder.path().join("first"), folder.path().join("second"));
+    let first = support::run_slam_in_process_into(
+        slam_module::<Ptam>(),
+        "[dataset]\nkind = \"synthetic\"\nrange = [0, 150]\n[instructions]\ntexture = false",
+        &["pipeline.save_map=true".into()],
+        &first_out,
+    );
+    assert!(first.errors.is_empty(), "{:?}", first.errors);
+    let map = first_out.join("map");
+    let elements = first_out.join("instructions.json");
+    assert!(map.join("manifest.json").is_file() && elements.is_file());
+
+    let second = support::run_slam_in_process_into(
+        slam_module::<Ptam>(),
+        &format!(
+            "[dataset]\nkind = \"synthetic\"\nrange = [150, 300]\n[instructions]\nfile = {:?}\ntexture = false",
+            elements
+        ),
+        &[format!("pipeline.load_map={:?}", map.to_str().unwrap())],
+        &second_out,
+    );
+    assert!(second.errors.is_empty(), "{:?}", second.errors);
+    let slam = second.slam.as_ref().unwrap();
+    let resumed = slam.initialised_at_frame.expect("tracking resumes") as usize;
+    // The elements keep the reference's ids, so each is compared with the part it stands
+    // for: drawn with the second run's poses from the first run's placement.
+    let on_the_part = |report: &remar::report::Report| {
+        report
+            .overlay
+            .as_ref()
+            .and_then(|o| o.part_px)
+            .expect("elements compared with their parts")
+    };
+    let (before, after) = (on_the_part(&first), on_the_part(&second));
+    eprintln!(
+        "second run: resumed at frame {resumed}, {} relocalisation(s), {} of 150 frames tracked; \
+         elements against their parts, median/p95: first run {:.2}/{:.2} px, second {:.2}/{:.2} px",
+        slam.relocalisations,
+        slam.frames_tracked,
+        before.median,
+        before.p95,
+        after.median,
+        after.p95
+    );
+    assert!(
+        slam.relocalisations >= 1 && resumed <= 152,
+        "resumed at frame {resumed}"
+    );
+    assert_eq!(
+        slam.frames_tracked,
+        300 - resumed,
+        "every later frame is tracked"
+    );
+    assert!(
+        after.median <= 2.0 && after.p95 <= 5.0,
+        "elements drawn median {} px, p95 {} px from their parts",
+        after.median,
+        after.p95
     );
 }

@@ -40,6 +40,29 @@ pub fn write_atomically(
     result
 }
 
+/// Fills a folder through a sibling staging folder (`DIR.saving`) renamed over `dir` once
+/// `fill` has succeeded, so a failed save never leaves half a folder in place of a good one.
+/// `io_error` turns a file-system failure at a path into the caller's error.
+pub fn write_dir_atomically<E>(
+    dir: &Path,
+    fill: impl FnOnce(&Path) -> Result<(), E>,
+    io_error: impl Fn(&Path, std::io::Error) -> E,
+) -> Result<(), E> {
+    let staging = std::path::PathBuf::from(format!("{}.saving", dir.display()));
+    if staging.exists() {
+        std::fs::remove_dir_all(&staging).map_err(|e| io_error(&staging, e))?;
+    }
+    std::fs::create_dir_all(&staging).map_err(|e| io_error(&staging, e))?;
+    if let Err(e) = fill(&staging) {
+        let _ = std::fs::remove_dir_all(&staging);
+        return Err(e);
+    }
+    if dir.exists() {
+        std::fs::remove_dir_all(dir).map_err(|e| io_error(dir, e))?;
+    }
+    std::fs::rename(&staging, dir).map_err(|e| io_error(dir, e))
+}
+
 /// Writes text atomically.
 pub fn write_text(path: &Path, text: &str) -> std::io::Result<()> {
     write_atomically(path, |w| w.write_all(text.as_bytes()))
@@ -62,5 +85,33 @@ mod tests {
         assert_eq!(std::fs::read_to_string(&path).unwrap(), "good");
         let leftovers: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
         assert_eq!(leftovers.len(), 1, "temporary file left behind");
+    }
+
+    #[test]
+    fn failed_folder_write_keeps_the_old_folder() {
+        let parent = tempfile::tempdir().unwrap();
+        let dir = parent.path().join("map");
+        let fill = |text: &'static str, fail: bool| {
+            move |staging: &Path| -> std::io::Result<()> {
+                std::fs::write(staging.join("manifest.json"), text)?;
+                if fail {
+                    return Err(std::io::Error::other("disk on fire"));
+                }
+                Ok(())
+            }
+        };
+        write_dir_atomically(&dir, fill("good", false), |_, e| e).unwrap();
+        assert!(write_dir_atomically(&dir, fill("half", true), |_, e| e).is_err());
+        assert_eq!(
+            std::fs::read_to_string(dir.join("manifest.json")).unwrap(),
+            "good"
+        );
+        let leftovers: Vec<_> = std::fs::read_dir(parent.path()).unwrap().collect();
+        assert_eq!(leftovers.len(), 1, "staging folder left behind");
+        write_dir_atomically(&dir, fill("newer", false), |_, e| e).unwrap();
+        assert_eq!(
+            std::fs::read_to_string(dir.join("manifest.json")).unwrap(),
+            "newer"
+        );
     }
 }

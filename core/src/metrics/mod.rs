@@ -31,6 +31,14 @@ pub struct Summary {
     pub max: f64,
 }
 
+/// The process's peak resident memory (Linux `VmHWM`), where the platform tells it.
+pub fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
 impl Summary {
     pub fn of(values: &[f64]) -> Option<Summary> {
         if values.is_empty() {

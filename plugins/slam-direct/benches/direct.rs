@@ -28,13 +28,6 @@ fn summary(name: &str, mut values: Vec<f64>) {
     );
 }
 
-fn peak_rss_mib() -> Option<f64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kib / 1024.0)
-}
-
 fn main() -> Result<(), String> {
     let frames = std::env::args()
         .skip(1)
@@ -200,8 +193,8 @@ fn main() -> Result<(), String> {
             errors.ate_rmse_m, errors.ate_static_m, errors.rot_rmse_deg
         );
     }
-    if let Some(mib) = peak_rss_mib() {
-        println!("peak memory {mib:.0} MiB");
+    if let Some(bytes) = remar_core::metrics::peak_rss_bytes() {
+        println!("peak memory {:.0} MiB", bytes as f64 / (1024.0 * 1024.0));
     }
     Ok(())
 }

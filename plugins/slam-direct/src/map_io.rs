@@ -3,7 +3,7 @@
 //! pose graph's constraints. A loaded map is tracked into by relocalisation.
 use std::{
     io::{Read, Write},
-    path::{Path, PathBuf},
+    path::Path,
 };
 
 use remar_core::{
@@ -183,11 +183,20 @@ pub fn save(
     constraints: &[Constraint],
     observers: usize,
 ) -> Result<(), PluginError> {
-    let staging = PathBuf::from(format!("{}.saving", dir.display()));
-    if staging.exists() {
-        std::fs::remove_dir_all(&staging).map_err(|e| io_error(&staging, e))?;
-    }
-    std::fs::create_dir_all(&staging).map_err(|e| io_error(&staging, e))?;
+    remar_core::formats::write_dir_atomically(
+        dir,
+        |staging| write_into(staging, camera, keyframes, constraints, observers),
+        io_error,
+    )
+}
+
+fn write_into(
+    staging: &Path,
+    camera: &Camera,
+    keyframes: &[Keyframe],
+    constraints: &[Constraint],
+    observers: usize,
+) -> Result<(), PluginError> {
     let mut saved = Vec::with_capacity(keyframes.len());
     for keyframe in keyframes {
         let id = keyframe.id();
@@ -242,11 +251,7 @@ pub fn save(
     let text = serde_json::to_string_pretty(&manifest)
         .map_err(|e| PluginError::internal(e.to_string()))?;
     let path = staging.join("manifest.json");
-    std::fs::write(&path, text).map_err(|e| io_error(&path, e))?;
-    if dir.exists() {
-        std::fs::remove_dir_all(dir).map_err(|e| io_error(dir, e))?;
-    }
-    std::fs::rename(&staging, dir).map_err(|e| io_error(dir, e))
+    std::fs::write(&path, text).map_err(|e| io_error(&path, e))
 }
 
 /// Reads a map written by [`save`]; `camera` is the ideal camera of the current session,

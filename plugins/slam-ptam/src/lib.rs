@@ -9,7 +9,9 @@ pub mod frame;
 pub mod init;
 pub mod lie;
 pub mod map;
+pub mod map_io;
 pub mod mapper;
+pub mod mapping;
 pub mod options;
 pub mod pose;
 pub mod search;
@@ -29,6 +31,7 @@ use crate::{
     frame::TrackingFrame,
     init::{Attempt, Initialiser, Step},
     map::{KeyframeData, Map, Measurement, PointData},
+    mapping::{lock, BaTimings, Mapping, SharedMap},
     options::{Initialisation, Options},
 };
 pub use options::Options as PtamOptions;
@@ -38,15 +41,22 @@ pub use options::Options as PtamOptions;
 pub struct Timings {
     /// Per tracked frame: pyramid + FAST, coarse, fine, pose (milliseconds).
     pub frames: Vec<[f64; 4]>,
-    /// Per keyframe: the local bundle adjustment (milliseconds).
-    pub local_ba_ms: Vec<f64>,
-    pub global_ba_ms: Vec<f64>,
+    pub bundle_adjustment: BaTimings,
+    /// Frames that wanted a keyframe while the mapping thread's queue was full.
+    pub keyframes_deferred: usize,
+    /// The longest the mapping thread's queue grew.
+    pub max_queue: usize,
 }
+
+/// Keyframes the tracker may have waiting for the mapping thread (PTAM's limit).
+const MAX_QUEUED_KEYFRAMES: usize = 3;
 
 pub struct Ptam {
     options: Options,
     camera: Option<Camera>,
-    map: Map,
+    map: SharedMap,
+    /// Made by `start`, with the camera.
+    mapping: Option<Mapping>,
     initialiser: Initialiser,
     /// Manual initialisation: what the next frame is for.
     pending: Option<SlamCommand>,
@@ -55,13 +65,13 @@ pub struct Ptam {
     velocity: Vector6<f64>,
     last_keyframe_frame: u64,
     pub relocalisations: usize,
-    pub timings: Timings,
+    timings: Timings,
 }
 
 impl Describe for Ptam {
     const ID: &'static str = "ptam";
     const VERSION: &'static str = env!("CARGO_PKG_VERSION");
-    const CAPABILITIES: &'static [&'static str] = &["relocalise", "manual-init"];
+    const CAPABILITIES: &'static [&'static str] = &["relocalise", "manual-init", "map-save"];
 }
 
 impl Plugin for Ptam {
@@ -72,7 +82,8 @@ impl Plugin for Ptam {
         Ok(Ptam {
             options,
             camera: None,
-            map: Map::default(),
+            map: SharedMap::default(),
+            mapping: None,
             initialiser: Initialiser::default(),
             pending: None,
             state: TrackingState::Initialising,
@@ -91,8 +102,38 @@ impl Ptam {
             .ok_or_else(|| PluginError::input("track was called before start"))
     }
 
-    pub fn map(&self) -> &Map {
-        &self.map
+    /// The map, locked: while the guard lives the mapping thread waits.
+    pub fn map(&self) -> std::sync::MutexGuard<'_, Map> {
+        lock(&self.map)
+    }
+
+    fn mapping(&self) -> Result<&Mapping, PluginError> {
+        self.mapping
+            .as_ref()
+            .ok_or_else(|| PluginError::input("track was called before start"))
+    }
+
+    /// A new, empty map (or `map`) and mapping for it; the old mapping thread finishes its
+    /// queue into the old map first.
+    fn replace_map(&mut self, map: Map) -> Result<(), PluginError> {
+        let camera = self.camera()?;
+        self.mapping = None;
+        self.map = std::sync::Arc::new(std::sync::Mutex::new(map));
+        self.mapping = Some(Mapping::new(
+            self.map.clone(),
+            camera,
+            self.options.clone(),
+        )?);
+        Ok(())
+    }
+
+    /// The tracker's stage times and the mapping's bundle-adjustment times so far.
+    pub fn timings(&self) -> Timings {
+        let mut timings = self.timings.clone();
+        if let Some(mapping) = &self.mapping {
+            timings.bundle_adjustment = mapping.timings();
+        }
+        timings
     }
 
     /// Why the map is not there yet, when it is not.
@@ -152,12 +193,14 @@ impl Ptam {
             return Ok(self.output(false, false));
         };
         let (first, pose) = *ready;
+        let shared = self.map.clone();
+        let mut map = lock(&shared);
         let scale = self.options.init_baseline;
         let second_from_first = Isometry3::from_parts(
             Translation3::from(pose.camera2_from_camera1.translation.vector * scale),
             pose.camera2_from_camera1.rotation,
         );
-        let revision = self.map.bump();
+        let revision = map.bump();
         let first_colour = RArc::new(first.image.clone());
         let mut kf0 = KeyframeData {
             id: first.index,
@@ -179,12 +222,12 @@ impl Ptam {
         };
         for (trail_index, point_in_first) in &pose.points {
             let trail = &first.trails[*trail_index];
-            let index = self.map.points.len();
+            let index = map.points.len();
             let colour = *kf0
                 .image
                 .get(trail.start.x.round() as u32, trail.start.y.round() as u32)
                 .unwrap_or(&[0, 0, 0]);
-            self.map.points.push(PointData {
+            map.points.push(PointData {
                 id: index as u64,
                 position: point_in_first.coords * scale,
                 source: 0,
@@ -212,17 +255,17 @@ impl Ptam {
                 },
             );
         }
-        self.map.keyframes.push(kf0);
-        self.map.keyframes.push(kf1);
-        mapper::bundle_adjust(&mut self.map, camera, None, self.options.ba_iterations * 2);
-        mapper::add_new_points(&mut self.map, camera, 1, &self.options);
-        mapper::bundle_adjust(&mut self.map, camera, None, self.options.ba_iterations);
+        map.keyframes.push(kf0);
+        map.keyframes.push(kf1);
+        mapper::bundle_adjust(&mut map, camera, None, self.options.ba_iterations * 2);
+        mapper::add_new_points(&mut map, camera, 1, &self.options);
+        mapper::bundle_adjust(&mut map, camera, None, self.options.ba_iterations);
         verbose(&format!(
             "ptam: {}",
             self.initialiser.last_attempt.as_deref().unwrap_or("")
         ));
         self.state = TrackingState::Good;
-        self.camera_from_world = Some(self.map.keyframes[1].camera_from_world);
+        self.camera_from_world = Some(map.keyframes[1].camera_from_world);
         self.velocity = Vector6::zeros();
         self.last_keyframe_frame = frame.index;
         Ok(self.output(true, false))
@@ -230,6 +273,7 @@ impl Ptam {
 
     fn needs_keyframe(
         &self,
+        map: &Map,
         frame_index: u64,
         camera_from_world: &Isometry3<f64>,
         found: &[(usize, Measurement)],
@@ -241,7 +285,7 @@ impl Ptam {
         }
         let mut depths: Vec<f64> = found
             .iter()
-            .map(|(p, _)| (camera_from_world * Point3::from(self.map.points[*p].position)).z)
+            .map(|(p, _)| (camera_from_world * Point3::from(map.points[*p].position)).z)
             .filter(|z| *z > 0.0)
             .collect();
         if depths.is_empty() {
@@ -250,8 +294,7 @@ impl Ptam {
         depths.sort_by(f64::total_cmp);
         let depth = depths[depths.len() / 2];
         let centre = camera_from_world.inverse().translation.vector;
-        let nearest = self
-            .map
+        let nearest = map
             .keyframes
             .iter()
             .map(|kf| (kf.centre() - centre).norm())
@@ -259,64 +302,31 @@ impl Ptam {
         nearest / depth > self.options.keyframe_distance_ratio
     }
 
+    /// The frame becomes a keyframe: inserted now in step, queued for the mapping thread
+    /// otherwise (its id and revision are set when it joins the map).
     fn add_keyframe(
         &mut self,
-        camera: &Camera,
         frame: &Frame,
         tracking: TrackingFrame,
         camera_from_world: Isometry3<f64>,
         found: &[(usize, Measurement)],
-    ) {
-        let revision = self.map.bump();
-        let index = self.map.keyframes.len();
-        self.map.keyframes.push(KeyframeData {
+    ) -> Result<(), PluginError> {
+        self.mapping()?.add(KeyframeData {
             id: frame.index,
             timestamp: frame.timestamp,
             camera_from_world,
             frame: tracking,
             image: RArc::new(frame.image.clone()),
-            revision,
+            revision: 0,
             measurements: found.iter().copied().collect(),
-        });
-        let first_new = self.map.points.len();
-        mapper::add_new_points(&mut self.map, camera, index, &self.options);
-        let new_points: Vec<usize> = (first_new..self.map.points.len()).collect();
-        let window = mapper::local_window(&self.map, index, self.options.local_ba_neighbours);
-        mapper::refind(&mut self.map, camera, &new_points, &window, &self.options);
-        let clock = std::time::Instant::now();
-        mapper::bundle_adjust(
-            &mut self.map,
-            camera,
-            Some(&window),
-            self.options.ba_iterations,
-        );
-        self.timings
-            .local_ba_ms
-            .push(clock.elapsed().as_secs_f64() * 1e3);
-        // What PTAM's mapper does when idle, which for a small map is most of the time.
-        if self.options.global_ba_when_idle {
-            let clock = std::time::Instant::now();
-            mapper::bundle_adjust(&mut self.map, camera, None, self.options.ba_iterations);
-            self.timings
-                .global_ba_ms
-                .push(clock.elapsed().as_secs_f64() * 1e3);
-        }
-        let retired = mapper::retire_missed_points(&mut self.map, &self.options);
+        })?;
         self.last_keyframe_frame = frame.index;
-        verbose(&format!(
-            "ptam: keyframe {} at frame {}: {} new points, {} good, {retired} retired, local BA {:.0} ms, global BA {:.0} ms",
-            self.map.keyframes.len(),
-            frame.index,
-            new_points.len(),
-            self.map.good_points(),
-            self.timings.local_ba_ms.last().copied().unwrap_or(0.0),
-            self.timings.global_ba_ms.last().copied().unwrap_or(0.0)
-        ));
+        Ok(())
     }
 }
 
 /// Progress messages go to stderr only when asked for (`REMAR_PTAM_VERBOSE=1`).
-fn verbose(message: &str) {
+pub(crate) fn verbose(message: &str) {
     if std::env::var_os("REMAR_PTAM_VERBOSE").is_some() {
         eprintln!("{message}");
     }
@@ -334,7 +344,8 @@ impl SlamBackend for Ptam {
             )));
         }
         self.camera = Some(*camera);
-        Ok(())
+        let map = std::mem::take(&mut *lock(&self.map));
+        self.replace_map(map)
     }
 
     fn track(&mut self, frame: &Frame) -> Result<TrackOutput, PluginError> {
@@ -352,27 +363,23 @@ impl SlamBackend for Ptam {
         let clock = std::time::Instant::now();
         let tracking = TrackingFrame::new(&frame.image, &self.options.fast_thresholds);
         let pyramid_ms = clock.elapsed().as_secs_f64() * 1e3;
-        if self.map.is_empty() {
+        let shared = self.map.clone();
+        let mut map = lock(&shared);
+        if map.is_empty() {
+            drop(map);
             return self.initialise(&camera, frame, tracking);
         }
         let previous = self.camera_from_world.unwrap_or_else(Isometry3::identity);
         let lost = self.state == TrackingState::Lost;
         let (prior, radius_scale) = if lost {
-            match tracker::relocalisation_prior(&self.map, &camera, &tracking, &self.options) {
+            match tracker::relocalisation_prior(&map, &camera, &tracking, &self.options) {
                 Some(prior) => (prior, 1.5),
                 None => return Ok(self.output(false, false)),
             }
         } else {
             (lie::exp(&self.velocity) * previous, 1.0)
         };
-        let tracked = tracker::track(
-            &self.map,
-            &camera,
-            &tracking,
-            prior,
-            radius_scale,
-            &self.options,
-        );
+        let tracked = tracker::track(&map, &camera, &tracking, prior, radius_scale, &self.options);
         let Some(tracked) = tracked.filter(|t| t.quality >= self.options.quality_lost) else {
             if !lost {
                 verbose(&format!("ptam: lost at frame {}", frame.index));
@@ -405,22 +412,27 @@ impl SlamBackend for Ptam {
             );
         }
         for (p, _) in &tracked.found {
-            self.map.points[*p].inliers += 1;
+            map.points[*p].inliers += 1;
         }
         for p in &tracked.missed {
-            self.map.points[*p].outliers += 1;
+            map.points[*p].outliers += 1;
         }
         self.camera_from_world = Some(tracked.camera_from_world);
-        let keyframe_added =
-            self.needs_keyframe(frame.index, &tracked.camera_from_world, &tracked.found);
+        let wanted = self.needs_keyframe(
+            &map,
+            frame.index,
+            &tracked.camera_from_world,
+            &tracked.found,
+        );
+        drop(map);
+        let queued = self.mapping()?.queued();
+        self.timings.max_queue = self.timings.max_queue.max(queued);
+        let keyframe_added = wanted && queued < MAX_QUEUED_KEYFRAMES;
+        if wanted && !keyframe_added {
+            self.timings.keyframes_deferred += 1;
+        }
         if keyframe_added {
-            self.add_keyframe(
-                &camera,
-                frame,
-                tracking,
-                tracked.camera_from_world,
-                &tracked.found,
-            );
+            self.add_keyframe(frame, tracking, tracked.camera_from_world, &tracked.found)?;
         }
         if lost {
             self.relocalisations += 1;
@@ -431,10 +443,11 @@ impl SlamBackend for Ptam {
     fn command(&mut self, command: SlamCommand) -> Result<(), PluginError> {
         match command {
             SlamCommand::Reset => {
-                self.map = Map {
-                    revision: self.map.revision + 1,
+                let revision = lock(&self.map).revision + 1;
+                self.replace_map(Map {
+                    revision,
                     ..Map::default()
-                };
+                })?;
                 self.initialiser = Initialiser::default();
                 self.state = TrackingState::Initialising;
                 self.camera_from_world = None;
@@ -444,28 +457,53 @@ impl SlamBackend for Ptam {
                 self.pending = Some(command)
             }
             SlamCommand::Finish => {
-                if let Some(camera) = self.camera {
-                    if self.map.keyframes.len() > 2 {
-                        let clock = std::time::Instant::now();
-                        mapper::bundle_adjust(
-                            &mut self.map,
-                            &camera,
-                            None,
-                            self.options.ba_iterations * 2,
-                        );
-                        self.timings
-                            .global_ba_ms
-                            .push(clock.elapsed().as_secs_f64() * 1e3);
-                    }
+                let mapping = self.mapping()?;
+                mapping.drain()?;
+                if lock(&self.map).keyframes.len() > 2 {
+                    mapping.global_bundle_adjust(self.options.ba_iterations * 2);
                 }
             }
         }
         Ok(())
     }
 
+    fn save_map(&mut self, dir: &str) -> Result<(), PluginError> {
+        let camera = self.camera()?;
+        self.mapping()?.drain()?;
+        let map = lock(&self.map);
+        if map.is_empty() {
+            return Err(PluginError::input(format!(
+                "there is no map to save yet: {}",
+                self.initialisation_status()
+                    .unwrap_or("the camera never moved enough for two views with parallax")
+            )));
+        }
+        map_io::save(std::path::Path::new(dir), &camera, &map)
+    }
+
+    /// Replaces the map with a saved one; the next frames relocalise into it.
+    fn load_map(&mut self, dir: &str) -> Result<(), PluginError> {
+        let camera = self.camera()?;
+        let mut map = map_io::load(
+            std::path::Path::new(dir),
+            &camera,
+            &self.options.fast_thresholds,
+        )?;
+        map.revision = map.revision.max(lock(&self.map).revision) + 1;
+        self.replace_map(map)?;
+        self.initialiser = Initialiser::default();
+        self.pending = None;
+        self.state = TrackingState::Lost;
+        self.camera_from_world = None;
+        self.velocity = Vector6::zeros();
+        self.last_keyframe_frame = 0;
+        Ok(())
+    }
+
     fn snapshot(&mut self) -> Result<SceneMap, PluginError> {
         let camera = self.camera()?;
-        if self.map.is_empty() {
+        let map = lock(&self.map);
+        if map.is_empty() {
             return Err(PluginError::input(format!(
                 "ptam could not initialise a map: {}",
                 self.initialiser
@@ -474,7 +512,7 @@ impl SlamBackend for Ptam {
                     .unwrap_or("the camera never moved enough for two views with parallax")
             )));
         }
-        Ok(self.map.snapshot(&camera))
+        Ok(map.snapshot(&camera))
     }
 }
 

@@ -242,87 +242,139 @@ pub fn refind(
     count
 }
 
-/// Bundle adjustment of the keyframes `moving` (all when `None`) and the points they see;
-/// the first keyframe stays fixed. Measurements that end as outliers are dropped, and
-/// points left with fewer than two retire.
+/// Bundle-adjusts the keyframes in `moving` (all but the first when `None`) and the points
+/// they measure, the other keyframes that see those points held fixed; drops measurements
+/// beyond 2.45 σ and retires points left with fewer than two.
 pub fn bundle_adjust(
     map: &mut Map,
     camera: &Camera,
     moving: Option<&[usize]>,
     iterations: usize,
 ) -> bundle::Summary {
-    let moving: BTreeSet<usize> = match moving {
-        Some(list) => list.iter().copied().filter(|&k| k != 0).collect(),
-        None => (1..map.keyframes.len()).collect(),
-    };
-    let points: BTreeSet<usize> = moving
-        .iter()
-        .flat_map(|&k| map.keyframes[k].measurements.keys().copied())
-        .filter(|&p| !map.points[p].bad)
-        .collect();
-    if points.is_empty() {
+    let Some(mut job) = BundleJob::new(map, moving) else {
         return bundle::Summary::default();
+    };
+    let summary = job.solve(camera, iterations);
+    job.apply(map);
+    summary
+}
+
+/// A bundle adjustment's inputs copied out of the map, so that it can be solved while the
+/// map is in use elsewhere (the tracker, in threaded mode) and its result written back.
+/// Between the copy and the write-back only the tracker's counts may change; the mapping
+/// side, the only one that adds or retires, waits.
+pub struct BundleJob {
+    moving: BTreeSet<usize>,
+    point_slot: std::collections::BTreeMap<usize, usize>,
+    /// Per measurement: (keyframe, point index in the map).
+    owners: Vec<(usize, usize)>,
+    camera_from_world: Vec<Isometry3<f64>>,
+    fixed: Vec<bool>,
+    points: Vec<remar_core::nalgebra::Vector3<f64>>,
+    measurements: Vec<bundle::Measurement>,
+    outliers: Vec<usize>,
+}
+
+impl BundleJob {
+    /// `None` when the keyframes in `moving` measure no point.
+    pub fn new(map: &Map, moving: Option<&[usize]>) -> Option<BundleJob> {
+        let moving: BTreeSet<usize> = match moving {
+            Some(list) => list.iter().copied().filter(|&k| k != 0).collect(),
+            None => (1..map.keyframes.len()).collect(),
+        };
+        let points: BTreeSet<usize> = moving
+            .iter()
+            .flat_map(|&k| map.keyframes[k].measurements.keys().copied())
+            .filter(|&p| !map.points[p].bad)
+            .collect();
+        if points.is_empty() {
+            return None;
+        }
+        let point_slot: std::collections::BTreeMap<usize, usize> = points
+            .iter()
+            .enumerate()
+            .map(|(slot, &p)| (p, slot))
+            .collect();
+        let mut measurements = Vec::new();
+        let mut owners = Vec::new();
+        for (k, kf) in map.keyframes.iter().enumerate() {
+            for (&p, m) in &kf.measurements {
+                if let Some(&slot) = point_slot.get(&p) {
+                    measurements.push(bundle::Measurement {
+                        keyframe: k,
+                        point: slot,
+                        pixel: m.pixel,
+                        sigma: f64::from(1u32 << m.level),
+                    });
+                    owners.push((k, p));
+                }
+            }
+        }
+        Some(BundleJob {
+            camera_from_world: map
+                .keyframes
+                .iter()
+                .map(|kf| kf.camera_from_world)
+                .collect(),
+            fixed: (0..map.keyframes.len())
+                .map(|k| !moving.contains(&k))
+                .collect(),
+            points: points.iter().map(|&p| map.points[p].position).collect(),
+            moving,
+            point_slot,
+            owners,
+            measurements,
+            outliers: Vec::new(),
+        })
     }
-    let point_slot: std::collections::BTreeMap<usize, usize> = points
-        .iter()
-        .enumerate()
-        .map(|(slot, &p)| (p, slot))
-        .collect();
-    let mut measurements = Vec::new();
-    let mut owners = Vec::new();
-    for (k, kf) in map.keyframes.iter().enumerate() {
-        for (&p, m) in &kf.measurements {
-            if let Some(&slot) = point_slot.get(&p) {
-                measurements.push(bundle::Measurement {
-                    keyframe: k,
-                    point: slot,
-                    pixel: m.pixel,
-                    sigma: f64::from(1u32 << m.level),
-                });
-                owners.push((k, p));
+
+    /// Runs up to `iterations` more Levenberg–Marquardt iterations.
+    pub fn solve(&mut self, camera: &Camera, iterations: usize) -> bundle::Summary {
+        let mut problem = Problem {
+            camera,
+            camera_from_world: std::mem::take(&mut self.camera_from_world),
+            fixed: std::mem::take(&mut self.fixed),
+            points: std::mem::take(&mut self.points),
+            measurements: std::mem::take(&mut self.measurements),
+        };
+        let summary = problem.solve(iterations);
+        // √χ²₂(95 %) ≈ 2.45 σ.
+        self.outliers = problem.outliers(2.45);
+        self.camera_from_world = problem.camera_from_world;
+        self.fixed = problem.fixed;
+        self.points = problem.points;
+        self.measurements = problem.measurements;
+        summary
+    }
+
+    /// Writes the adjusted keyframes and points into `map`, drops the outlying
+    /// measurements, and retires points left with fewer than two.
+    pub fn apply(self, map: &mut Map) {
+        let revision = map.bump();
+        for &k in &self.moving {
+            map.keyframes[k].camera_from_world = self.camera_from_world[k];
+            map.keyframes[k].revision = revision;
+        }
+        for (&p, &slot) in &self.point_slot {
+            map.points[p].position = self.points[slot];
+            map.points[p].revision = revision;
+        }
+        for &k in &self.outliers {
+            let (keyframe, point) = self.owners[k];
+            map.keyframes[keyframe].measurements.remove(&point);
+        }
+        let mut counts = vec![0usize; map.points.len()];
+        for kf in &map.keyframes {
+            for &p in kf.measurements.keys() {
+                counts[p] += 1;
+            }
+        }
+        for &p in self.point_slot.keys() {
+            if counts[p] < 2 {
+                map.retire(p);
             }
         }
     }
-    let mut problem = Problem {
-        camera,
-        camera_from_world: map
-            .keyframes
-            .iter()
-            .map(|kf| kf.camera_from_world)
-            .collect(),
-        fixed: (0..map.keyframes.len())
-            .map(|k| !moving.contains(&k))
-            .collect(),
-        points: points.iter().map(|&p| map.points[p].position).collect(),
-        measurements,
-    };
-    let summary = problem.solve(iterations);
-    let revision = map.bump();
-    for &k in &moving {
-        map.keyframes[k].camera_from_world = problem.camera_from_world[k];
-        map.keyframes[k].revision = revision;
-    }
-    for (&p, &slot) in &point_slot {
-        map.points[p].position = problem.points[slot];
-        map.points[p].revision = revision;
-    }
-    // √χ²₂(95 %) ≈ 2.45 σ.
-    for k in problem.outliers(2.45) {
-        let (keyframe, point) = owners[k];
-        map.keyframes[keyframe].measurements.remove(&point);
-    }
-    let mut counts = vec![0usize; map.points.len()];
-    for kf in &map.keyframes {
-        for &p in kf.measurements.keys() {
-            counts[p] += 1;
-        }
-    }
-    for &p in &points {
-        if counts[p] < 2 {
-            map.retire(p);
-        }
-    }
-    summary
 }
 
 /// PTAM's retirement rule on the tracker's counts.

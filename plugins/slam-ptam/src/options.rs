@@ -64,7 +64,8 @@ pub struct Options {
     /// Relocalisation: frames are compared to keyframes by this mean squared difference of
     /// their small blurry images (grey levels²) at most.
     pub relocalise_max_sbi_difference: f64,
-    /// Run mapping in step with tracking, so runs repeat exactly.
+    /// Run mapping in step with tracking, so runs repeat exactly; `false` runs it on its
+    /// own thread as PTAM does (keyframes queue for it; global bundle adjustment when idle).
     pub deterministic: bool,
     /// RANSAC seed of the initialisation.
     pub seed: u64,
@@ -135,11 +136,6 @@ impl Options {
         if self.fine_points == 0 || self.new_point_cell_px == 0 || self.init_min_trails < 8 {
             return Err(PluginError::config(
                 "fine_points and new_point_cell_px must be at least 1, init_min_trails at least 8",
-            ));
-        }
-        if !self.deterministic {
-            return Err(PluginError::config(
-                "deterministic = false (mapping on its own thread) is not built yet; mapping runs in step with tracking",
             ));
         }
         Ok(())

@@ -192,6 +192,17 @@ pub fn run_slam_in_process(
     module: remar_core::abi::PluginModuleRef,
     config_text: &str,
 ) -> remar::report::Report {
+    let out = tempfile::tempdir().expect("temporary run folder");
+    run_slam_in_process_into(module, config_text, &[], out.path())
+}
+
+/// As [`run_slam_in_process`], with `--set` assignments, the run's files written to `out`.
+pub fn run_slam_in_process_into(
+    module: remar_core::abi::PluginModuleRef,
+    config_text: &str,
+    assignments: &[String],
+    out: &Path,
+) -> remar::report::Report {
     let plugin = remar::loader::LoadedPlugin::from_module(module, None);
     let text = format!("{config_text}\n[pipeline]\nslam = {:?}\n", plugin.id);
     let mut registry = remar::loader::Registry::default();
@@ -202,16 +213,15 @@ pub fn run_slam_in_process(
             origin: "test".into(),
             base_dir: PathBuf::new(),
         },
-        &[],
+        assignments,
         &registry,
     )
     .expect("the test config resolves");
-    let out = tempfile::tempdir().expect("temporary run folder");
     remar::pipeline::run(
         &config,
         &registry,
         &remar::pipeline::RunOptions {
-            output_dir: out.path().to_path_buf(),
+            output_dir: out.to_path_buf(),
             quiet: true,
         },
     )
@@ -322,5 +332,83 @@ pub fn assert_a_still_camera_never_initialises(module: remar_core::abi::PluginMo
         report.errors.iter().any(|e| e.message.contains(&expected)),
         "{:?}",
         report.errors
+    );
+}
+
+/// What every backend with `map-save` must do: a map saved after `saved_after` frames of
+/// `sequence` loads into a fresh instance (`make`), with as many keyframes (`keyframes`
+/// counts them); the next frames relocalise into it within `max_frames_to_relocalise`,
+/// less than `max_gap` map units from where an uninterrupted run tracks that frame; and a
+/// damaged manifest is refused naming the file.
+pub fn assert_a_saved_map_is_relocalised_into<B: remar_core::roles::SlamBackend>(
+    make: impl Fn() -> B,
+    keyframes: impl Fn(&B) -> usize,
+    sequence: &remar_core::synthetic::SyntheticSequence,
+    saved_after: usize,
+    max_frames_to_relocalise: usize,
+    max_gap: f64,
+) {
+    let frame = |index: usize| {
+        let mut frame: remar_core::map::Frame = sequence.render(index);
+        frame.ground_truth = None.into();
+        frame.depth = None.into();
+        frame
+    };
+    let mut first = make();
+    first.start(&sequence.camera).expect("start");
+    for index in 0..saved_after {
+        first.track(&frame(index)).expect("track");
+    }
+    let folder = tempfile::tempdir().expect("temporary folder");
+    let dir = folder.path().join("map");
+    first.save_map(dir.to_str().unwrap()).expect("save_map");
+    assert!(dir.join("manifest.json").is_file());
+
+    let mut again = make();
+    again.start(&sequence.camera).expect("start");
+    again.load_map(dir.to_str().unwrap()).expect("load_map");
+    assert_eq!(keyframes(&again), keyframes(&first));
+    let outputs: Vec<_> = (saved_after..saved_after + max_frames_to_relocalise + 10)
+        .map(|index| again.track(&frame(index)).expect("track"))
+        .collect();
+    let back = outputs
+        .iter()
+        .position(|o| o.state.is_tracked())
+        .expect("tracking resumes in the loaded map");
+    assert!(outputs[back].relocalised, "it resumes by relocalising");
+    assert!(
+        back <= max_frames_to_relocalise,
+        "relocalised only {back} frames after loading"
+    );
+    // The pose is in the saved map's frame: close to where the first run puts it.
+    let tracked = outputs[back].world_from_camera.into_option().unwrap();
+    let mut expected = None;
+    for index in saved_after..=saved_after + back {
+        expected = first
+            .track(&frame(index))
+            .expect("track")
+            .world_from_camera
+            .into_option();
+    }
+    let expected = expected.expect("the first run tracks that frame");
+    let gap = (tracked.position() - expected.position()).norm();
+    eprintln!(
+        "relocalised {back} frames after loading, {gap:.4} map units from the uninterrupted run"
+    );
+    assert!(
+        gap < max_gap,
+        "relocalised {gap} map units from where the first run tracked it"
+    );
+
+    std::fs::write(
+        dir.join("manifest.json"),
+        "{ \"format\": \"something-else\" }",
+    )
+    .unwrap();
+    let error = again.load_map(dir.to_str().unwrap()).unwrap_err();
+    assert!(
+        error.message().contains("manifest.json"),
+        "{}",
+        error.message()
     );
 }
