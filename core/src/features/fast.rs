@@ -30,37 +30,44 @@ const CIRCLE: [(i32, i32); 16] = [
     (-1, -3),
 ];
 
-fn is_corner(ring: &[i16; 16], centre: i16, threshold: i16) -> bool {
-    let brighter = |v: i16| v > centre + threshold;
-    let darker = |v: i16| v < centre - threshold;
-    for test in [&brighter as &dyn Fn(i16) -> bool, &darker] {
-        let mut run = 0;
-        for i in 0..16 + 8 {
-            if test(ring[i % 16]) {
-                run += 1;
-                if run >= 9 {
-                    return true;
-                }
-            } else {
-                run = 0;
-            }
+/// For every 16-bit ring mask, whether it holds an arc of nine: one bit per mask.
+static ARCS_OF_NINE: [u64; 1024] = {
+    let mut table = [0u64; 1024];
+    let mut mask = 0u32;
+    while mask < 1 << 16 {
+        let doubled = mask | (mask << 16);
+        let mut run = doubled;
+        let mut shift = 1;
+        while shift < 9 {
+            run &= doubled >> shift;
+            shift += 1;
         }
+        if run != 0 {
+            table[(mask >> 6) as usize] |= 1 << (mask & 63);
+        }
+        mask += 1;
     }
-    false
+    table
+};
+
+fn holds_arc_of_nine(mask: u16) -> bool {
+    ARCS_OF_NINE[usize::from(mask >> 6)] & (1 << (mask & 63)) != 0
 }
 
-fn score(ring: &[i16; 16], centre: i16, threshold: i16) -> u16 {
-    // Binary search for the largest threshold that still makes it a corner.
-    let (mut low, mut high) = (threshold, 255i16);
-    while low < high {
-        let mid = (low + high + 1) / 2;
-        if is_corner(ring, centre, mid) {
-            low = mid
-        } else {
-            high = mid - 1
+/// The largest threshold for which it stays a corner: over every arc of 9 and both
+/// polarities, the arc's smallest difference from the centre, less one (the test is strict).
+fn score(ring: &[i16; 16], centre: i16) -> u16 {
+    let mut best = 0i16;
+    for start in 0..16 {
+        let (mut brighter, mut darker) = (i16::MAX, i16::MAX);
+        for k in 0..9 {
+            let v = ring[(start + k) % 16];
+            brighter = brighter.min(v - centre);
+            darker = darker.min(centre - v);
         }
+        best = best.max(brighter).max(darker);
     }
-    low as u16
+    (best - 1).clamp(0, 255) as u16
 }
 
 /// Corners with score above `threshold` (grey levels), at least 3 pixels from the border,
@@ -70,29 +77,64 @@ pub fn detect(image: &GrayImage, threshold: u8) -> Vec<Corner> {
     if w < 7 || h < 7 {
         return Vec::new();
     }
+    let scores = corner_scores(image, threshold);
+    suppress_non_maxima(&scores, w, h)
+}
+
+/// Per pixel, row-major: its score where it is a corner at `threshold`, else 0. The image
+/// is at least 7×7.
+fn corner_scores(image: &GrayImage, threshold: u8) -> Vec<u16> {
+    let (w, h) = (image.width() as i32, image.height() as i32);
     let data = image.data();
-    let at = |x: i32, y: i32| i16::from(data[(y * w + x) as usize]);
-    let threshold = i16::from(threshold);
+    let offsets: [isize; 16] = CIRCLE.map(|(dx, dy)| (dy * w + dx) as isize);
     let mut scores = vec![0u16; (w * h) as usize];
-    for y in 3..h - 3 {
-        for x in 3..w - 3 {
-            let centre = at(x, y);
-            // Quick rejection: of pixels 1, 5, 9, 13 at least three must differ for a 9-arc.
-            let compass = [at(x, y - 3), at(x + 3, y), at(x, y + 3), at(x - 3, y)];
-            let bright = compass.iter().filter(|&&v| v > centre + threshold).count();
-            let dark = compass.iter().filter(|&&v| v < centre - threshold).count();
-            if bright < 2 && dark < 2 {
+    let width = w as usize;
+    let mut candidates = vec![false; width];
+    for y in 3..h as usize - 3 {
+        // Every arc of 9 holds ring pixel 0 or 8, and 4 or 12: a branch-free pass over the
+        // row (in u8, so it vectorises) rejects most pixels on those four reads.
+        let (above, row, below) = (
+            &data[(y - 3) * width..(y - 2) * width],
+            &data[y * width..(y + 1) * width],
+            &data[(y + 3) * width..(y + 4) * width],
+        );
+        for x in 3..width - 3 {
+            let centre = row[x];
+            let (high, low) = (
+                centre.saturating_add(threshold),
+                centre.saturating_sub(threshold),
+            );
+            let (p0, p4, p8, p12) = (above[x], row[x + 3], below[x], row[x - 3]);
+            let bright = ((p0 > high) | (p8 > high)) & ((p4 > high) | (p12 > high));
+            let dark = ((p0 < low) | (p8 < low)) & ((p4 < low) | (p12 < low));
+            candidates[x] = bright | dark;
+        }
+        for x in 3..width - 3 {
+            if !candidates[x] {
                 continue;
             }
-            let mut ring = [0i16; 16];
-            for (i, (dx, dy)) in CIRCLE.iter().enumerate() {
-                ring[i] = at(x + dx, y + dy);
+            let i = (y * width + x) as isize;
+            let centre = row[x];
+            let (high, low) = (
+                centre.saturating_add(threshold),
+                centre.saturating_sub(threshold),
+            );
+            let (mut brighter, mut darker) = (0u16, 0u16);
+            for (k, offset) in offsets.iter().enumerate() {
+                let v = data[(i + offset) as usize];
+                brighter |= u16::from(v > high) << k;
+                darker |= u16::from(v < low) << k;
             }
-            if is_corner(&ring, centre, threshold) {
-                scores[(y * w + x) as usize] = score(&ring, centre, threshold);
+            if holds_arc_of_nine(brighter) || holds_arc_of_nine(darker) {
+                let ring = offsets.map(|offset| i16::from(data[(i + offset) as usize]));
+                scores[i as usize] = score(&ring, i16::from(centre));
             }
         }
     }
+    scores
+}
+
+fn suppress_non_maxima(scores: &[u16], w: i32, h: i32) -> Vec<Corner> {
     let mut corners = Vec::new();
     for y in 3..h - 3 {
         for x in 3..w - 3 {
@@ -172,6 +214,63 @@ mod tests {
                     .any(|c| (c.x as i32 - x).abs() <= 2 && (c.y as i32 - y).abs() <= 2),
                 "no corner near {x},{y}"
             );
+        }
+    }
+
+    /// The segment test and score straight from their definitions.
+    fn brute_force_score(image: &GrayImage, x: i32, y: i32, threshold: i16) -> u16 {
+        let at = |dx: i32, dy: i32| {
+            i16::from(
+                image
+                    .get((x + dx) as u32, (y + dy) as u32)
+                    .copied()
+                    .unwrap_or(0),
+            )
+        };
+        let centre = at(0, 0);
+        let corner_at = |t: i16| {
+            (0..16).any(|start| {
+                let arc = (0..9).map(|k| CIRCLE[(start + k) % 16]);
+                arc.clone().all(|(dx, dy)| at(dx, dy) > centre + t)
+                    || arc.clone().all(|(dx, dy)| at(dx, dy) < centre - t)
+            })
+        };
+        if !corner_at(threshold) {
+            return 0;
+        }
+        (threshold..=255)
+            .take_while(|&t| corner_at(t))
+            .last()
+            .unwrap_or(threshold) as u16
+    }
+
+    #[test]
+    fn scores_match_the_segment_test_by_definition() {
+        let mut rng = crate::rng::Pcg32::new(7, 0);
+        let mut image = GrayImage::filled(48, 40, 0);
+        for y in 0..40 {
+            for x in 0..48 {
+                // Blocks of random grey with noise: corners, edges and flat patches.
+                let block = ((x / 6) * 31 + (y / 5) * 17) % 7;
+                let v = f64::from(block * 36) + rng.range(-12.0, 12.0);
+                image.set(x, y, v.clamp(0.0, 255.0) as u8);
+            }
+        }
+        for threshold in [5u8, 20, 60] {
+            let scores = corner_scores(&image, threshold);
+            let mut corners = 0;
+            for y in 3..37 {
+                for x in 3..45 {
+                    let expected = brute_force_score(&image, x, y, i16::from(threshold));
+                    assert_eq!(
+                        scores[(y * 48 + x) as usize],
+                        expected,
+                        "({x}, {y}) at {threshold}"
+                    );
+                    corners += usize::from(expected > 0);
+                }
+            }
+            assert!(corners > 0, "no corner at threshold {threshold}");
         }
     }
 
