@@ -131,6 +131,55 @@ impl GrayImage {
         Some(top * (1.0 - fy) + bottom * fy)
     }
 
+    /// Bilinear intensities on the unit grid from (x, y): `out[j * cols + i]` at
+    /// (x + i, y + j). The samples share one set of weights, so this costs a fraction of
+    /// `cols × rows` calls of [`GrayImage::bilinear`]; `None` where any sample falls outside.
+    pub fn bilinear_grid(
+        &self,
+        x: f64,
+        y: f64,
+        cols: usize,
+        rows: usize,
+        out: &mut [f64],
+    ) -> Option<()> {
+        let (last_x, last_y) = (x + (cols as f64 - 1.0), y + (rows as f64 - 1.0));
+        if !(x >= 0.0 && y >= 0.0) || out.len() < cols * rows {
+            return None;
+        }
+        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+        let (width, height) = (self.width as usize, self.height as usize);
+        // The right and bottom neighbours must exist for every sample: else sample by sample.
+        if x0 + cols >= width || y0 + rows >= height {
+            if last_x > (self.width - 1) as f64 || last_y > (self.height - 1) as f64 {
+                return None;
+            }
+            for j in 0..rows {
+                for i in 0..cols {
+                    out[j * cols + i] = self.bilinear(x + i as f64, y + j as f64)?;
+                }
+            }
+            return Some(());
+        }
+        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+        let weights = [
+            (1.0 - fx) * (1.0 - fy),
+            fx * (1.0 - fy),
+            (1.0 - fx) * fy,
+            fx * fy,
+        ];
+        for j in 0..rows {
+            let top = &self.data[(y0 + j) * width + x0..][..cols + 1];
+            let bottom = &self.data[(y0 + j + 1) * width + x0..][..cols + 1];
+            for i in 0..cols {
+                out[j * cols + i] = weights[0] * f64::from(top[i])
+                    + weights[1] * f64::from(top[i + 1])
+                    + weights[2] * f64::from(bottom[i])
+                    + weights[3] * f64::from(bottom[i + 1]);
+            }
+        }
+        Some(())
+    }
+
     /// Half resolution by 2×2 box averaging (odd last rows and columns are dropped).
     pub fn half_sample(&self) -> GrayImage {
         let (w, h) = ((self.width / 2).max(1), (self.height / 2).max(1));
@@ -291,6 +340,33 @@ impl Pyramid {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_bilinear_grid_matches_sample_by_sample_and_refuses_the_outside() {
+        let mut image = GrayImage::filled(12, 10, 0);
+        for y in 0..10 {
+            for x in 0..12 {
+                image.set(x, y, ((x * 37 + y * 91) % 251) as u8);
+            }
+        }
+        let mut out = [0.0; 12];
+        // Inside, against the right edge (sample by sample), and beyond it.
+        for (x, y) in [(2.3, 1.7), (0.0, 0.0), (7.6, 6.2), (8.0, 7.0)] {
+            image.bilinear_grid(x, y, 4, 3, &mut out).unwrap();
+            for j in 0..3 {
+                for i in 0..4 {
+                    let expected = image.bilinear(x + i as f64, y + j as f64).unwrap();
+                    assert!(
+                        (out[j * 4 + i] - expected).abs() < 1e-9,
+                        "({x}, {y}) + ({i}, {j})"
+                    );
+                }
+            }
+        }
+        assert!(image.bilinear_grid(8.1, 0.0, 4, 3, &mut out).is_none());
+        assert!(image.bilinear_grid(-0.1, 0.0, 4, 3, &mut out).is_none());
+        assert!(image.bilinear_grid(0.0, 7.5, 4, 3, &mut out).is_none());
+    }
 
     #[test]
     fn size_mismatch_is_an_error() {

@@ -201,12 +201,7 @@ impl Template {
         let mut score = f32::INFINITY;
         for _ in 0..8 {
             let mut values = [0f64; SAMPLES];
-            for j in 0..PATCH {
-                for i in 0..PATCH {
-                    values[j * PATCH + i] =
-                        image.bilinear(p.x - HALF + i as f64, p.y - HALF + j as f64)?;
-                }
-            }
+            image.bilinear_grid(p.x - HALF, p.y - HALF, PATCH, PATCH, &mut values)?;
             let mean = values.iter().sum::<f64>() / SAMPLES as f64;
             let mut b = Vector2::zeros();
             let mut sum = 0.0;
