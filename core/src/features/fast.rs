@@ -57,16 +57,30 @@ fn holds_arc_of_nine(mask: u16) -> bool {
 /// The largest threshold for which it stays a corner: over every arc of 9 and both
 /// polarities, the arc's smallest difference from the centre, less one (the test is strict).
 fn score(ring: &[i16; 16], centre: i16) -> u16 {
-    let mut best = 0i16;
-    for start in 0..16 {
-        let (mut brighter, mut darker) = (i16::MAX, i16::MAX);
-        for k in 0..9 {
-            let v = ring[(start + k) % 16];
-            brighter = brighter.min(v - centre);
-            darker = darker.min(centre - v);
-        }
-        best = best.max(brighter).max(darker);
+    // Minima over every window of 9 around the ring (doubled so windows do not wrap), by
+    // doubling windows 1 → 2 → 4 → 8 and one more: fixed-size steps that vectorise.
+    let mut brighter = [0i16; 32];
+    let mut darker = [0i16; 32];
+    for k in 0..32 {
+        brighter[k] = ring[k % 16] - centre;
+        darker[k] = centre - ring[k % 16];
     }
+    let window_minima = |d: &[i16; 32]| -> i16 {
+        let mut m2 = [0i16; 31];
+        for k in 0..31 {
+            m2[k] = d[k].min(d[k + 1]);
+        }
+        let mut m4 = [0i16; 29];
+        for k in 0..29 {
+            m4[k] = m2[k].min(m2[k + 2]);
+        }
+        let mut best = i16::MIN;
+        for k in 0..16 {
+            best = best.max(m4[k].min(m4[k + 4]).min(d[k + 8]));
+        }
+        best
+    };
+    let best = window_minima(&brighter).max(window_minima(&darker));
     (best - 1).clamp(0, 255) as u16
 }
 
@@ -98,16 +112,21 @@ fn corner_scores(image: &GrayImage, threshold: u8) -> Vec<u16> {
             &data[y * width..(y + 1) * width],
             &data[(y + 3) * width..(y + 4) * width],
         );
-        for x in 3..width - 3 {
-            let centre = row[x];
+        // Equal-length slices, so the compiler drops the bounds checks and vectorises.
+        let n = width - 6;
+        let (centres, up, down) = (&row[3..][..n], &above[3..][..n], &below[3..][..n]);
+        let (right, left) = (&row[6..][..n], &row[..n]);
+        let flags = &mut candidates[3..][..n];
+        for x in 0..n {
+            let centre = centres[x];
             let (high, low) = (
                 centre.saturating_add(threshold),
                 centre.saturating_sub(threshold),
             );
-            let (p0, p4, p8, p12) = (above[x], row[x + 3], below[x], row[x - 3]);
+            let (p0, p4, p8, p12) = (up[x], right[x], down[x], left[x]);
             let bright = ((p0 > high) | (p8 > high)) & ((p4 > high) | (p12 > high));
             let dark = ((p0 < low) | (p8 < low)) & ((p4 < low) | (p12 < low));
-            candidates[x] = bright | dark;
+            flags[x] = bright | dark;
         }
         for x in 3..width - 3 {
             if !candidates[x] {
