@@ -131,6 +131,58 @@ impl GrayImage {
         Some(top * (1.0 - fy) + bottom * fy)
     }
 
+    /// Bilinear intensities on the affine grid `origin + i·step_x + j·step_y`, written to
+    /// `out[j * cols + i]`; `None` unless every sample lies inside the image. The grid's
+    /// corners are checked once (an affine grid lies within them), then no sample is.
+    pub fn bilinear_affine_grid(
+        &self,
+        origin: [f64; 2],
+        step_x: [f64; 2],
+        step_y: [f64; 2],
+        cols: usize,
+        rows: usize,
+        out: &mut [f32],
+    ) -> Option<()> {
+        if cols == 0 || rows == 0 || out.len() < cols * rows {
+            return None;
+        }
+        let (last_i, last_j) = ((cols - 1) as f64, (rows - 1) as f64);
+        let (max_x, max_y) = ((self.width - 1) as f64, (self.height - 1) as f64);
+        for (i, j) in [(0.0, 0.0), (last_i, 0.0), (0.0, last_j), (last_i, last_j)] {
+            let x = origin[0] + i * step_x[0] + j * step_y[0];
+            let y = origin[1] + i * step_x[1] + j * step_y[1];
+            // Strictly inside on the far sides, so every sample has its right and lower
+            // neighbours.
+            if !(x >= 0.0 && y >= 0.0 && x < max_x && y < max_y) {
+                return None;
+            }
+        }
+        let width = self.width as usize;
+        for j in 0..rows {
+            let (mut x, mut y) = (
+                origin[0] + j as f64 * step_y[0],
+                origin[1] + j as f64 * step_y[1],
+            );
+            for value in &mut out[j * cols..(j + 1) * cols] {
+                // Rounding could carry a corner-checked sample just past the last pixel.
+                let (x0, y0) = (
+                    (x.floor() as usize).min(width - 2),
+                    (y.floor() as usize).min(self.height as usize - 2),
+                );
+                let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+                let top = &self.data[y0 * width + x0..][..2];
+                let bottom = &self.data[(y0 + 1) * width + x0..][..2];
+                let upper = f64::from(top[0]) + fx * (f64::from(top[1]) - f64::from(top[0]));
+                let lower =
+                    f64::from(bottom[0]) + fx * (f64::from(bottom[1]) - f64::from(bottom[0]));
+                *value = (upper + fy * (lower - upper)) as f32;
+                x += step_x[0];
+                y += step_x[1];
+            }
+        }
+        Some(())
+    }
+
     /// Bilinear intensities on the unit grid from (x, y): `out[j * cols + i]` at
     /// (x + i, y + j). The samples share one set of weights, so this costs a fraction of
     /// `cols × rows` calls of [`GrayImage::bilinear`]; `None` where any sample falls outside.
@@ -364,6 +416,28 @@ mod tests {
             }
         }
         assert!(image.bilinear_grid(8.1, 0.0, 4, 3, &mut out).is_none());
+        // A rotated, scaled grid against sample by sample; and one reaching outside.
+        let mut warped = [0f32; 12];
+        let (origin, step_x, step_y) = ([3.2, 2.1], [0.9, 0.4], [-0.35, 1.1]);
+        image
+            .bilinear_affine_grid(origin, step_x, step_y, 4, 3, &mut warped)
+            .unwrap();
+        for j in 0..3 {
+            for i in 0..4 {
+                let (i, j) = (i as f64, j as f64);
+                let expected = image
+                    .bilinear(
+                        origin[0] + i * step_x[0] + j * step_y[0],
+                        origin[1] + i * step_x[1] + j * step_y[1],
+                    )
+                    .unwrap();
+                let got = warped[j as usize * 4 + i as usize];
+                assert!((f64::from(got) - expected).abs() < 1e-3, "({i}, {j})");
+            }
+        }
+        assert!(image
+            .bilinear_affine_grid([9.5, 2.0], step_x, step_y, 4, 3, &mut warped)
+            .is_none());
         assert!(image.bilinear_grid(-0.1, 0.0, 4, 3, &mut out).is_none());
         assert!(image.bilinear_grid(0.0, 7.5, 4, 3, &mut out).is_none());
     }

@@ -86,15 +86,16 @@ impl Template {
         let map = warp.source_from_current * scale;
         let centre = to_level(source.pixel, source.level);
         let mut values = [0f32; SAMPLES];
-        for j in 0..PATCH {
-            for i in 0..PATCH {
-                let offset = map * Vector2::new(i as f64 - HALF, j as f64 - HALF);
-                values[j * PATCH + i] = source
-                    .image
-                    .bilinear(centre.x + offset.x, centre.y + offset.y)?
-                    as f32;
-            }
-        }
+        let origin = centre + map * Vector2::new(-HALF, -HALF);
+        let (step_x, step_y) = (map.column(0), map.column(1));
+        source.image.bilinear_affine_grid(
+            [origin.x, origin.y],
+            [step_x.x, step_x.y],
+            [step_y.x, step_y.y],
+            PATCH,
+            PATCH,
+            &mut values,
+        )?;
         let mean = values.iter().sum::<f32>() / SAMPLES as f32;
         let mut variance = 0.0;
         for v in &mut values {
