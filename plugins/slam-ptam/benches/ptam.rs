@@ -2,8 +2,8 @@
 //! release: the tracker's stage times (pyramid + FAST, coarse, fine, pose), bundle
 //! adjustment per keyframe and at the end, the trajectory error and the process's peak
 //! memory. `-- threaded` runs mapping on its own thread with frames fed at 30 fps as a live
-//! camera gives them, and counts the frames a live run would drop (tracking still busy
-//! when the next frame arrives) and the keyframes deferred while mapping was behind. The
+//! camera gives them: a frame that arrives while the tracker is busy is dropped (the
+//! tracker takes the newest), and keyframes deferred while mapping was behind are counted. The
 //! targets are in issue 4; figures go in the notes. Pin to one core with `taskset -c 0`
 //! for the tracking figures.
 use std::time::{Duration, Instant};
@@ -61,26 +61,35 @@ fn main() -> Result<(), String> {
     ptam.start(&sequence.camera).map_err(|e| e.to_string())?;
     let period = Duration::from_secs_f64(1.0 / 30.0);
     let (mut estimated, mut truth) = (Vec::new(), Vec::new());
-    let (mut first_tracked, mut total_ms, mut late) = (None, Vec::new(), 0usize);
+    let (mut first_tracked, mut total_ms, mut dropped) = (None, Vec::new(), 0usize);
     let start = Instant::now();
-    for (index, (frame, ground_truth)) in rendered.iter().enumerate() {
-        if threaded {
-            // A live camera: frame i arrives at i / 30 s.
-            let arrival = start + period * index as u32;
-            if let Some(wait) = arrival.checked_duration_since(Instant::now()) {
-                std::thread::sleep(wait);
-            }
-        }
+    let mut index = 0;
+    while index < frames {
+        let (frame, ground_truth) = &rendered[index];
         let clock = Instant::now();
         let output = ptam.track(frame).map_err(|e| e.to_string())?;
         total_ms.push(clock.elapsed().as_secs_f64() * 1e3);
-        if threaded && Instant::now() > start + period * (index as u32 + 1) {
-            late += 1;
-        }
         if let (Some(pose), Some(gt)) = (output.world_from_camera.into_option(), ground_truth) {
             first_tracked.get_or_insert(index);
             estimated.push(pose.to_isometry());
             truth.push(gt.to_isometry());
+        }
+        if !threaded {
+            index += 1;
+            continue;
+        }
+        // A live camera: frame i arrives at i / 30 s, and a busy tracker takes the newest
+        // frame when it is free; the ones in between are dropped.
+        let newest = (start.elapsed().as_secs_f64() / period.as_secs_f64()) as usize;
+        if newest > index + 1 {
+            dropped += (newest - index - 1).min(frames.saturating_sub(index + 1));
+            index = newest;
+        } else {
+            index += 1;
+            let arrival = start + period * index as u32;
+            if let Some(wait) = arrival.checked_duration_since(Instant::now()) {
+                std::thread::sleep(wait);
+            }
         }
     }
     let clock = Instant::now();
@@ -112,7 +121,7 @@ fn main() -> Result<(), String> {
     );
     if threaded {
         println!(
-            "frames a live run would drop (tracking past the next frame's arrival): {late} of {frames}; \
+            "frames dropped as a live camera would (the tracker busy when they arrived): {dropped} of {frames}; \
              keyframes deferred (mapping queue full): {}; longest queue {}",
             timings.keyframes_deferred, timings.max_queue
         );
