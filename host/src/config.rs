@@ -66,7 +66,8 @@ struct RawPipeline {
     ibr: Option<Spanned<String>>,
     display: Option<Spanned<String>>,
     measure_update: Option<bool>,
-    /// Write the SLAM plugin's map to `OUTPUT/map` once the sequence has ended.
+    /// Write the SLAM plugin's own map to `OUTPUT/slam-map` once the sequence has ended
+    /// (`OUTPUT/map` is the COLMAP export every run writes).
     save_map: Option<Spanned<bool>>,
     /// Load a map saved by an earlier run before the first frame; tracking relocalises into
     /// it, so elements authored on that run's model show in this one.
@@ -118,7 +119,7 @@ pub struct Config {
     /// Also time the reconstruction's `update` from an earlier snapshot (the map without
     /// its newest 5 % of points) against the full build (`pipeline.measure_update`).
     pub measure_update: bool,
-    /// `pipeline.save_map`: the SLAM map is written to `OUTPUT/map`.
+    /// `pipeline.save_map`: the SLAM plugin's map is written to `OUTPUT/slam-map`.
     pub save_map: bool,
     /// `pipeline.load_map`: a saved map the SLAM plugin starts from (resolved path).
     pub load_map: Option<PathBuf>,

@@ -309,7 +309,7 @@ pub fn run(
             .and_then(|()| slam.snapshot());
         slam_ms += elapsed_ms(start);
         if config.save_map && result.is_ok() {
-            let dir = out.join("map");
+            let dir = out.join("slam-map");
             if let Err(e) = slam.save_map(&dir.to_string_lossy()) {
                 errors.push(StageNote {
                     stage: "slam".into(),

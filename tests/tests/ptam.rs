@@ -241,9 +241,11 @@ fn elements_authored_on_a_saved_map_show_in_a_later_run() {
         &first_out,
     );
     assert!(first.errors.is_empty(), "{:?}", first.errors);
-    let map = first_out.join("map");
+    let map = first_out.join("slam-map");
     let elements = first_out.join("instructions.json");
     assert!(map.join("manifest.json").is_file() && elements.is_file());
+    // Beside the COLMAP export every run writes, not mixed into it.
+    assert!(first_out.join("map/cameras.txt").is_file() && !map.join("cameras.txt").exists());
 
     let second = support::run_slam_in_process_into(
         slam_module::<Ptam>(),

@@ -63,6 +63,29 @@ pub fn write_dir_atomically<E>(
     std::fs::rename(&staging, dir).map_err(|e| io_error(dir, e))
 }
 
+/// Reads a JSON manifest whose `format` field must be `expected`. The format is checked
+/// before the rest is parsed, so a file of another kind or version is named as such rather
+/// than by its first unexpected field. Errors name the file.
+pub fn read_manifest<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    expected: &str,
+) -> Result<T, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let value: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    match value.get("format").and_then(|f| f.as_str()) {
+        Some(format) if format == expected => {}
+        found => {
+            return Err(format!(
+                "{}: format {}, expected {expected:?}",
+                path.display(),
+                found.map_or("missing".to_string(), |f| format!("{f:?}"))
+            ))
+        }
+    }
+    serde_json::from_value(value).map_err(|e| format!("{}: {e}", path.display()))
+}
+
 /// Writes text atomically.
 pub fn write_text(path: &Path, text: &str) -> std::io::Result<()> {
     write_atomically(path, |w| w.write_all(text.as_bytes()))
@@ -85,6 +108,31 @@ mod tests {
         assert_eq!(std::fs::read_to_string(&path).unwrap(), "good");
         let leftovers: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
         assert_eq!(leftovers.len(), 1, "temporary file left behind");
+    }
+
+    #[test]
+    fn a_manifest_of_another_format_is_named_before_its_fields() {
+        #[derive(serde::Deserialize, Debug)]
+        #[serde(deny_unknown_fields)]
+        #[allow(dead_code)]
+        struct Manifest {
+            format: String,
+            count: u32,
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("manifest.json");
+        std::fs::write(&path, r#"{"format": "x/1", "count": 3}"#).unwrap();
+        assert_eq!(read_manifest::<Manifest>(&path, "x/1").unwrap().count, 3);
+        std::fs::write(&path, r#"{"format": "y/2", "other": true}"#).unwrap();
+        let error = read_manifest::<Manifest>(&path, "x/1").unwrap_err();
+        assert!(
+            error.contains("manifest.json: format \"y/2\", expected \"x/1\""),
+            "{error}"
+        );
+        std::fs::write(&path, r#"{"count": 3}"#).unwrap();
+        assert!(read_manifest::<Manifest>(&path, "x/1")
+            .unwrap_err()
+            .contains("format missing"));
     }
 
     #[test]

@@ -258,14 +258,8 @@ fn write_into(
 /// which must match the saved one.
 pub fn load(dir: &Path, camera: &Camera) -> Result<(Vec<Keyframe>, Vec<Constraint>), PluginError> {
     let path = dir.join("manifest.json");
-    let text = std::fs::read_to_string(&path).map_err(|e| io_error(&path, e))?;
-    let manifest: Manifest = serde_json::from_str(&text).map_err(|e| io_error(&path, e))?;
-    if manifest.format != FORMAT {
-        return Err(io_error(
-            &path,
-            format!("format {:?}, expected {FORMAT:?}", manifest.format),
-        ));
-    }
+    let manifest: Manifest =
+        remar_core::formats::read_manifest(&path, FORMAT).map_err(PluginError::input)?;
     if manifest.camera != *camera {
         return Err(io_error(
             &path,
