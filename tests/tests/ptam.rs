@@ -15,11 +15,13 @@ fn run(config_text: &str) -> remar::report::Report {
     support::run_slam_in_process(slam_module::<Ptam>(), config_text)
 }
 
-#[test]
-fn synthetic_default_initialises_early_tracks_every_later_frame_and_meets_the_ate_target() {
-    let report = run("[dataset]\nkind = \"synthetic\"");
+/// The synthetic targets: initialised within 30 frames, every later frame tracked,
+/// at least 2,000 points, ATE ≤ 5 mm; the trajectory figures for further checks.
+fn assert_the_synthetic_targets(
+    report: &remar::report::Report,
+) -> remar_core::metrics::trajectory::TrajectoryErrors {
     assert!(report.errors.is_empty(), "{:?}", report.errors);
-    let slam = report.slam.unwrap();
+    let slam = report.slam.as_ref().unwrap();
     let initialised = slam.initialised_at_frame.expect("initialised") as usize;
     assert!(initialised <= 30, "initialised at frame {initialised}");
     assert_eq!(
@@ -28,12 +30,19 @@ fn synthetic_default_initialises_early_tracks_every_later_frame_and_meets_the_at
         "every frame after initialisation is tracked"
     );
     assert!(slam.points >= 2000, "{} points", slam.points);
-    let trajectory = report.trajectory.unwrap();
+    let trajectory = report.trajectory.clone().unwrap();
     assert!(
         trajectory.ate_rmse_m <= 0.005,
         "ATE {} m",
         trajectory.ate_rmse_m
     );
+    trajectory
+}
+
+#[test]
+fn synthetic_default_initialises_early_tracks_every_later_frame_and_meets_the_ate_target() {
+    let report = run("[dataset]\nkind = \"synthetic\"");
+    let trajectory = assert_the_synthetic_targets(&report);
     assert!(
         trajectory.rot_rmse_deg <= 0.5,
         "rotation RMSE {}°",
@@ -61,21 +70,11 @@ fn synthetic_default_initialises_early_tracks_every_later_frame_and_meets_the_at
 #[test]
 fn threaded_mapping_meets_the_synthetic_targets() {
     let report = run("[dataset]\nkind = \"synthetic\"\n[slam.ptam]\ndeterministic = false");
-    assert!(report.errors.is_empty(), "{:?}", report.errors);
+    let trajectory = assert_the_synthetic_targets(&report);
     let slam = report.slam.unwrap();
-    let initialised = slam.initialised_at_frame.expect("initialised") as usize;
-    assert!(initialised <= 30, "initialised at frame {initialised}");
-    assert_eq!(slam.frames_tracked, 300 - initialised);
-    assert!(slam.points >= 2000, "{} points", slam.points);
-    let trajectory = report.trajectory.unwrap();
     eprintln!(
         "threaded: {} keyframes, {} points, ATE {:.4} m, rotation {:.3}°",
         slam.keyframes, slam.points, trajectory.ate_rmse_m, trajectory.rot_rmse_deg
-    );
-    assert!(
-        trajectory.ate_rmse_m <= 0.005,
-        "ATE {} m",
-        trajectory.ate_rmse_m
     );
 }
 

@@ -86,6 +86,37 @@ pub fn read_manifest<T: serde::de::DeserializeOwned>(
     serde_json::from_value(value).map_err(|e| format!("{}: {e}", path.display()))
 }
 
+/// A saved map's camera must be this session's: images and measurements are in it.
+pub fn check_saved_camera(
+    path: &Path,
+    saved: &crate::Camera,
+    session: &crate::Camera,
+) -> Result<(), String> {
+    if saved == session {
+        return Ok(());
+    }
+    Err(format!(
+        "{}: the map was made with camera {saved:?}, this session has {session:?}",
+        path.display()
+    ))
+}
+
+/// Reads a saved map's image, which must be the camera's size.
+pub fn read_image_for(path: &Path, camera: &crate::Camera) -> Result<crate::RgbImage, String> {
+    let image = crate::RgbImage::read(path).map_err(|e| e.to_string())?;
+    if (image.width(), image.height()) != (camera.width, camera.height) {
+        return Err(format!(
+            "{}: {}×{}, the camera is {}×{}",
+            path.display(),
+            image.width(),
+            image.height(),
+            camera.width,
+            camera.height
+        ));
+    }
+    Ok(image)
+}
+
 /// Writes text atomically.
 pub fn write_text(path: &Path, text: &str) -> std::io::Result<()> {
     write_atomically(path, |w| w.write_all(text.as_bytes()))

@@ -260,31 +260,10 @@ pub fn load(dir: &Path, camera: &Camera) -> Result<(Vec<Keyframe>, Vec<Constrain
     let path = dir.join("manifest.json");
     let manifest: Manifest =
         remar_core::formats::read_manifest(&path, FORMAT).map_err(PluginError::input)?;
-    if manifest.camera != *camera {
-        return Err(io_error(
-            &path,
-            format!(
-                "the map was made with camera {:?}, this session has {:?}",
-                manifest.camera, camera
-            ),
-        ));
-    }
+    remar_core::formats::check_saved_camera(&path, &manifest.camera, camera)
+        .map_err(PluginError::input)?;
     let read_image = |name: &str| -> Result<RgbImage, PluginError> {
-        let image =
-            RgbImage::read(&dir.join(name)).map_err(|e| PluginError::input(e.to_string()))?;
-        if (image.width(), image.height()) != (camera.width, camera.height) {
-            return Err(io_error(
-                &dir.join(name),
-                format!(
-                    "{}×{}, the camera is {}×{}",
-                    image.width(),
-                    image.height(),
-                    camera.width,
-                    camera.height
-                ),
-            ));
-        }
-        Ok(image)
+        remar_core::formats::read_image_for(&dir.join(name), camera).map_err(PluginError::input)
     };
     let count = manifest.keyframes.len();
     let mut keyframes = Vec::with_capacity(count);

@@ -7,7 +7,7 @@ use std::{collections::BTreeMap, path::Path};
 use remar_core::{
     abi_stable::std_types::RArc,
     nalgebra::{Point2, Vector3},
-    Camera, PluginError, RgbImage, Se3,
+    Camera, PluginError, Se3,
 };
 use serde::{Deserialize, Serialize};
 
@@ -130,15 +130,8 @@ pub fn load(dir: &Path, camera: &Camera, fast_thresholds: &[u8; 4]) -> Result<Ma
     let path = dir.join("manifest.json");
     let manifest: Manifest =
         remar_core::formats::read_manifest(&path, FORMAT).map_err(PluginError::input)?;
-    if manifest.camera != *camera {
-        return Err(io_error(
-            &path,
-            format!(
-                "the map was made with camera {:?}, this session has {:?}",
-                manifest.camera, camera
-            ),
-        ));
-    }
+    remar_core::formats::check_saved_camera(&path, &manifest.camera, camera)
+        .map_err(PluginError::input)?;
     if manifest.keyframes.is_empty() {
         return Err(io_error(&path, "the map has no keyframes"));
     }
@@ -223,20 +216,8 @@ pub fn load(dir: &Path, camera: &Camera, fast_thresholds: &[u8; 4]) -> Result<Ma
                 },
             );
         }
-        let image_path = dir.join(&saved.image);
-        let image = RgbImage::read(&image_path).map_err(|e| PluginError::input(e.to_string()))?;
-        if (image.width(), image.height()) != (camera.width, camera.height) {
-            return Err(io_error(
-                &image_path,
-                format!(
-                    "{}×{}, the camera is {}×{}",
-                    image.width(),
-                    image.height(),
-                    camera.width,
-                    camera.height
-                ),
-            ));
-        }
+        let image = remar_core::formats::read_image_for(&dir.join(&saved.image), camera)
+            .map_err(PluginError::input)?;
         keyframes.push(KeyframeData {
             id: saved.id,
             timestamp: saved.timestamp,
