@@ -788,23 +788,29 @@ fn map_alignment(
     depth_m: f64,
     trajectory: &Fit,
 ) -> Fit {
-    let mut by_time: Vec<(f64, Isometry3<f64>)> = info
+    let mut truth: Vec<StampedPose> = info
         .timestamps
         .iter()
         .zip(&info.ground_truth)
-        .filter_map(|(t, truth)| Some((*t, (*truth)?)))
+        .filter_map(|(&timestamp, pose)| {
+            Some(StampedPose {
+                timestamp,
+                world_from_camera: (*pose)?,
+            })
+        })
         .collect();
-    by_time.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let truth_at = |t: f64| {
-        let i = by_time.partition_point(|(time, _)| *time < t - 1e-6);
-        by_time
-            .get(i)
-            .filter(|(time, _)| (time - t).abs() <= 1e-6)
-            .map(|(_, pose)| *pose)
-    };
-    let (estimated, truth): (Vec<_>, Vec<_>) = keyframes
-        .iter()
-        .filter_map(|k| Some((k.world_from_camera.to_isometry(), truth_at(k.timestamp)?)))
+    truth.sort_by(|a, b| a.timestamp.total_cmp(&b.timestamp));
+    // Keyframes are frames: their times are the frames' own.
+    let times: Vec<f64> = keyframes.iter().map(|k| k.timestamp).collect();
+    let (estimated, truth): (Vec<_>, Vec<_>) = formats::tum::associate(&times, &truth, 1e-6)
+        .into_iter()
+        .zip(keyframes)
+        .filter_map(|(i, k)| {
+            Some((
+                k.world_from_camera.to_isometry(),
+                truth[i?].world_from_camera,
+            ))
+        })
         .unzip();
     if estimated.len() < 3 {
         return trajectory.clone();

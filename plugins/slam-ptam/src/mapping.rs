@@ -53,35 +53,29 @@ struct Worker {
 }
 
 pub struct Mapping {
-    map: SharedMap,
-    camera: Camera,
-    options: Options,
+    /// Shared with the thread, when there is one.
+    context: Arc<Context>,
     worker: Option<Worker>,
-    /// Keyframes sent to the thread and not yet inserted.
-    queued: Arc<AtomicUsize>,
-    timings: Arc<Mutex<BaTimings>>,
 }
 
 impl Mapping {
     /// In step when `options.deterministic`, else on a new thread.
     pub fn new(map: SharedMap, camera: Camera, options: Options) -> Result<Mapping, PluginError> {
-        let mut mapping = Mapping {
+        let threaded = !options.deterministic;
+        let context = Arc::new(Context {
             map,
             camera,
             options,
+            queued: AtomicUsize::new(0),
+            timings: Mutex::default(),
+        });
+        let mut mapping = Mapping {
+            context,
             worker: None,
-            queued: Arc::new(AtomicUsize::new(0)),
-            timings: Arc::default(),
         };
-        if !mapping.options.deterministic {
+        if threaded {
             let (sender, receiver) = mpsc::channel();
-            let context = Context {
-                map: mapping.map.clone(),
-                camera,
-                options: mapping.options.clone(),
-                queued: mapping.queued.clone(),
-                timings: mapping.timings.clone(),
-            };
+            let context = mapping.context.clone();
             let handle = std::thread::Builder::new()
                 .name("ptam-mapping".into())
                 .spawn(move || context.run(&receiver))
@@ -95,24 +89,23 @@ impl Mapping {
 
     /// Keyframes waiting for the mapping thread (always 0 in step).
     pub fn queued(&self) -> usize {
-        self.queued.load(Ordering::SeqCst)
+        self.context.queued.load(Ordering::SeqCst)
     }
 
     /// Hands a keyframe to mapping: inserted now in step, queued for the thread otherwise.
     /// The caller must not hold the map's lock.
     pub fn add(&self, keyframe: KeyframeData) -> Result<(), PluginError> {
-        let context = self.context();
         match &self.worker {
             None => {
-                context.insert(keyframe, true);
+                self.context.insert(keyframe, true);
                 Ok(())
             }
             Some(worker) => {
-                self.queued.fetch_add(1, Ordering::SeqCst);
+                self.context.queued.fetch_add(1, Ordering::SeqCst);
                 worker
                     .sender
                     .send(Job::Keyframe(Box::new(keyframe)))
-                    .map_err(|_| self.thread_gone())
+                    .map_err(|_| thread_gone())
             }
         }
     }
@@ -126,42 +119,30 @@ impl Mapping {
         worker
             .sender
             .send(Job::Drain(reply))
-            .map_err(|_| self.thread_gone())?;
-        done.recv().map_err(|_| self.thread_gone())
+            .map_err(|_| thread_gone())?;
+        done.recv().map_err(|_| thread_gone())
     }
 
     /// A global bundle adjustment of `iterations`, here and now (the caller must not hold
     /// the map's lock; in threaded mode, after [`Mapping::drain`]).
     pub fn global_bundle_adjust(&self, iterations: usize) {
+        let context = &self.context;
         let clock = Instant::now();
-        mapper::bundle_adjust(&mut lock(&self.map), &self.camera, None, iterations);
-        self.record(|t| t.global_ba_ms.push(ms_since(clock)));
+        mapper::bundle_adjust(&mut lock(&context.map), &context.camera, None, iterations);
+        context.record(|t| t.global_ba_ms.push(ms_since(clock)));
     }
 
     pub fn timings(&self) -> BaTimings {
-        self.timings
+        self.context
+            .timings
             .lock()
             .unwrap_or_else(PoisonError::into_inner)
             .clone()
     }
+}
 
-    fn record(&self, update: impl FnOnce(&mut BaTimings)) {
-        update(&mut self.timings.lock().unwrap_or_else(PoisonError::into_inner));
-    }
-
-    fn context(&self) -> Context {
-        Context {
-            map: self.map.clone(),
-            camera: self.camera,
-            options: self.options.clone(),
-            queued: self.queued.clone(),
-            timings: self.timings.clone(),
-        }
-    }
-
-    fn thread_gone(&self) -> PluginError {
-        PluginError::internal("the mapping thread stopped (it panicked); the map is as it left it")
-    }
+fn thread_gone() -> PluginError {
+    PluginError::internal("the mapping thread stopped (it panicked); the map is as it left it")
 }
 
 impl Drop for Mapping {
@@ -182,8 +163,9 @@ struct Context {
     map: SharedMap,
     camera: Camera,
     options: Options,
-    queued: Arc<AtomicUsize>,
-    timings: Arc<Mutex<BaTimings>>,
+    /// Keyframes sent to the thread and not yet inserted.
+    queued: AtomicUsize,
+    timings: Mutex<BaTimings>,
 }
 
 impl Context {
