@@ -595,22 +595,45 @@ impl Delaunay3 {
 
     /// Drops freed slots so ids are dense again; returns the old-to-new id map.
     pub fn compact(&mut self) -> Vec<u32> {
+        let order: Vec<u32> = (0..self.tets.len() as u32)
+            .filter(|&t| self.alive[t as usize])
+            .collect();
+        self.renumber(&order)
+    }
+
+    /// Drops freed slots and orders the rest by their lowest finite vertex, which is their
+    /// place along the Morton curve the points were inserted on: a walk from a tetrahedron
+    /// to its neighbours then stays within nearby memory. Returns the old-to-new id map.
+    pub fn sort_spatially(&mut self) -> Vec<u32> {
+        let mut order: Vec<u32> = (0..self.tets.len() as u32)
+            .filter(|&t| self.alive[t as usize])
+            .collect();
+        let lowest = |t: u32| {
+            self.tets[t as usize]
+                .vertices
+                .iter()
+                .copied()
+                .min()
+                .unwrap_or(0)
+        };
+        order.sort_by_key(|&t| (lowest(t), t));
+        self.renumber(&order)
+    }
+
+    /// Keeps the slots of `order` (every live one, each once), in that order.
+    fn renumber(&mut self, order: &[u32]) -> Vec<u32> {
         let mut map = vec![NONE; self.tets.len()];
-        let mut next = 0u32;
-        for (i, alive) in self.alive.iter().enumerate() {
-            if *alive {
-                map[i] = next;
-                next += 1;
-            }
+        for (new, &old) in order.iter().enumerate() {
+            map[old as usize] = new as u32;
         }
-        let tets: Vec<Tet> = self
-            .tets
+        let tets: Vec<Tet> = order
             .iter()
-            .zip(&self.alive)
-            .filter(|(_, a)| **a)
-            .map(|(t, _)| Tet {
-                vertices: t.vertices,
-                neighbours: t.neighbours.map(|n| map[n as usize]),
+            .map(|&old| {
+                let t = &self.tets[old as usize];
+                Tet {
+                    vertices: t.vertices,
+                    neighbours: t.neighbours.map(|n| map[n as usize]),
+                }
             })
             .collect();
         for t in &mut self.vertex_tet {
@@ -754,6 +777,28 @@ mod tests {
         let before = triangulation.tets().count();
         triangulation.compact();
         assert_eq!(triangulation.tets().count(), before);
+        check(&triangulation);
+    }
+
+    #[test]
+    fn sorting_the_slots_spatially_keeps_the_triangulation() {
+        let mut triangulation = Delaunay3::new(&random(300, 6)).unwrap();
+        triangulation.insert(&random(100, 7)).unwrap();
+        let before: Vec<Tet> = triangulation.tets().map(|(_, t)| *t).collect();
+        let map = triangulation.sort_spatially();
+        check(&triangulation);
+        let after = triangulation.slots();
+        assert_eq!(after.len(), before.len());
+        let lowest = |t: &Tet| t.vertices.iter().copied().min();
+        assert!(after.windows(2).all(|w| lowest(&w[0]) <= lowest(&w[1])));
+        // Every live tetrahedron kept its corners under its new id.
+        let live: Vec<usize> = (0..map.len()).filter(|&t| map[t] != NONE).collect();
+        assert_eq!(live.len(), before.len());
+        for (old, tet) in live.iter().zip(&before) {
+            assert_eq!(after[map[*old] as usize].vertices, tet.vertices);
+        }
+        // Insertion still works from the renumbered slots.
+        triangulation.insert(&random(50, 8)).unwrap();
         check(&triangulation);
     }
 

@@ -1,6 +1,6 @@
 //! Reconstruction timings on SLAM-like maps of the synthetic panel: a full build per size
 //! (and its steps), and an update adding 5 % new points against a rebuild.
-//! `cargo bench -p remar-plugin-recon-graphcut [-- POINTS…]`
+//! `cargo bench -p remar-plugin-recon-graphcut [-- POINTS…] [-- build]` (`build`: the builds only)
 mod panel;
 
 use std::time::Instant;
@@ -18,6 +18,7 @@ fn main() {
     } else {
         sizes
     };
+    let builds_only = std::env::args().any(|a| a == "build");
     const RAYS: usize = 10;
     println!("points  rays      tets  total_s  model_s  maxflow_s  manifold_s  surface_s  triangles  carved");
     for &n in &sizes {
@@ -46,6 +47,9 @@ fn main() {
             result.mesh.triangles.len(),
             result.carved
         );
+    }
+    if builds_only {
+        return;
     }
     println!();
     println!("points  new_points  update_s  rebuild_s  ratio  rewalked_rays");

@@ -5,7 +5,10 @@ use std::collections::BTreeMap;
 
 use remar_core::{delaunay::Delaunay3, maxflow::Graph};
 
-use crate::{visibility::Votes, Options};
+use crate::{
+    visibility::{TetVotes, Votes},
+    Options,
+};
 
 /// An infinite tetrahedron is outside every object: it is tied to the source this strongly.
 const FORCED: f64 = 1e9;
@@ -26,9 +29,13 @@ pub fn solve(delaunay: &Delaunay3, votes: &Votes, options: &Options) -> Labels {
         let source = if tet.is_infinite() {
             FORCED
         } else {
-            options.alpha_free * votes.tets[t].crossed
+            options.alpha_free * TetVotes::rays(votes.tets[t].crossed)
         };
-        graph.add_terminal(t, source, options.alpha_occ * votes.tets[t].behind);
+        graph.add_terminal(
+            t,
+            source,
+            options.alpha_occ * TetVotes::rays(votes.tets[t].behind),
+        );
     }
     for (t, tet) in delaunay.tets() {
         let t = t as usize;
@@ -37,11 +44,10 @@ pub fn solve(delaunay: &Delaunay3, votes: &Votes, options: &Options) -> Labels {
             if n <= t {
                 continue;
             }
-            // Both sides count the same rays; after an update one side may be the newer.
+            // The rays crossing the facet are the ones leaving either side through it.
             let back = tets[n].neighbours.iter().position(|&m| m as usize == t);
-            let crossings = back.map_or(votes.tets[t].facets[face], |b| {
-                votes.tets[t].facets[face].max(votes.tets[n].facets[b])
-            });
+            let leaving_n = back.map_or(0, |b| votes.tets[n].exits[b]);
+            let crossings = TetVotes::rays(votes.tets[t].exits[face].saturating_add(leaving_n));
             let weight = options.beta_init + options.beta_vis * crossings;
             graph.add_edge(t, n, weight, weight);
         }

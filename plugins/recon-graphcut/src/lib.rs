@@ -338,7 +338,7 @@ mod tests {
     }
 
     /// Votes keyed by the tetrahedron's corners (slot ids differ between two builds).
-    fn votes_by_corners(model: &Model) -> std::collections::BTreeMap<[u64; 4], (f64, f64)> {
+    fn votes_by_corners(model: &Model) -> std::collections::BTreeMap<[u64; 4], (u64, u64)> {
         let points = model.delaunay.points();
         model
             .delaunay
@@ -399,11 +399,11 @@ mod tests {
         assert_eq!(model.ray_count, rebuilt.ray_count);
         let (a, b) = (votes_by_corners(&model), votes_by_corners(&rebuilt));
         assert_eq!(a.len(), b.len(), "the same tetrahedra");
-        for (key, (crossed, behind)) in &a {
-            let (c, d) = b.get(key).expect("a tetrahedron of the rebuild");
-            assert!(
-                (crossed - c).abs() < 1e-9 && (behind - d).abs() < 1e-9,
-                "{key:?}: update ({crossed}, {behind}), rebuild ({c}, {d})"
+        for (key, votes) in &a {
+            let rebuilt = b.get(key).expect("a tetrahedron of the rebuild");
+            assert_eq!(
+                votes, rebuilt,
+                "{key:?}: (crossed, behind) of update, rebuild"
             );
         }
         // A moved point is not an extension: the update asks for a rebuild.

@@ -8,7 +8,7 @@ use remar_core::{delaunay::Delaunay3, map::SceneMap, PluginError};
 
 use crate::{
     dirty::DirtyRegion,
-    visibility::{self, Span, FULL_VOTE_SIGMAS},
+    visibility::{self, Span, TargetCell, FULL_VOTE_SIGMAS},
 };
 
 /// A ray to walk again: its vertex, its keyframe, and where to start (tetrahedron, stretch);
@@ -85,7 +85,8 @@ impl Model {
             .filter(|&i| !map.points[i].observations.is_empty())
             .collect();
         let positions: Vec<[f64; 3]> = used.iter().map(|&i| map.points[i].position).collect();
-        let delaunay = Delaunay3::new(&positions).map_err(unseen_point_error)?;
+        let mut delaunay = Delaunay3::new(&positions).map_err(unseen_point_error)?;
+        delaunay.sort_spatially();
         let sigma = (sigma_spacing * median_spacing(&delaunay)).max(f64::MIN_POSITIVE);
         let mut model = Model {
             sigma,
@@ -154,12 +155,17 @@ impl Model {
     }
 
     /// Casts rays or stretches of them (vertex, keyframe id, where to start and stop), in a
-    /// fixed number of chunks cast in parallel and summed in order.
+    /// chunk per thread; the votes are integers, so their sum does not depend on how many.
     fn cast_rays(&mut self, rays: &[RayPart], only: Option<&[bool]>) {
-        const CHUNKS: usize = 8;
         if rays.is_empty() {
             return;
         }
+        // Where each camera lies, found once for all its rays.
+        let cells: BTreeMap<u64, TargetCell> = self
+            .centres
+            .iter()
+            .map(|(id, centre)| (*id, TargetCell::locate(&self.delaunay, 0, centre)))
+            .collect();
         // The stars of the vertices whose rays start at their point, once each.
         let mut from_point: Vec<u32> = rays
             .iter()
@@ -173,21 +179,21 @@ impl Model {
             .map(|&vertex| self.delaunay.star(vertex))
             .collect();
         let slots = self.delaunay.slots().len();
-        let size = rays.len().div_ceil(CHUNKS);
+        let size = rays.len().div_ceil(rayon::current_num_threads().max(1));
         let (delaunay, centres, sigma) = (&self.delaunay, &self.centres, self.sigma);
         let partial: Vec<visibility::Votes> = rays
             .par_chunks(size)
             .map(|chunk| {
                 let mut votes = visibility::Votes::new(slots);
                 for &(vertex, id, part) in chunk {
-                    let Some(centre) = centres.get(&id) else {
+                    let (Some(centre), Some(cell)) = (centres.get(&id), cells.get(&id)) else {
                         continue;
                     };
                     let star = from_point
                         .binary_search(&vertex)
                         .map_or(&[][..], |k| stars[k].as_slice());
                     visibility::cast(
-                        delaunay, star, vertex, centre, sigma, 1.0, only, part, &mut votes,
+                        delaunay, star, vertex, centre, *cell, sigma, 1.0, only, part, &mut votes,
                     );
                 }
                 votes

@@ -1,20 +1,40 @@
 //! Walking camera-to-point rays through the tetrahedra and collecting their votes.
 use remar_core::delaunay::{orient, Delaunay3, Tet};
 
-/// What the rays say about one tetrahedron; kept together so that a ray's visit touches
-/// one cache line.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+/// One ray's whole vote in the fixed-point units votes are counted in. Integer sums do not
+/// depend on their order, so rays can be cast in any number of parallel chunks and an
+/// update's votes equal a rebuild's exactly.
+pub const VOTE_UNIT: f64 = 4_294_967_296.0;
+
+/// A vote of `weight` rays (0 to 1 each) in fixed point, rounded.
+#[inline(always)]
+fn fixed(weight: f64) -> u64 {
+    // `round` is a library call on baseline x86-64; the weight is never negative.
+    (weight * VOTE_UNIT + 0.5) as u64
+}
+
+/// What the rays say about one tetrahedron, in [`VOTE_UNIT`]s; kept together so that a
+/// ray's visit touches one cache line.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct TetVotes {
     /// Rays crossing the tetrahedron between a point and its camera.
-    pub crossed: f64,
+    pub crossed: u64,
     /// Rays whose point lies just in front of the tetrahedron (it is on their extension).
-    pub behind: f64,
-    /// Rays crossing each face (indexed like the neighbours).
-    pub facets: [f64; 4],
+    pub behind: u64,
+    /// Rays leaving the tetrahedron through each face (indexed like the neighbours); the
+    /// rays crossing a facet are those leaving through it from either side.
+    pub exits: [u64; 4],
+}
+
+impl TetVotes {
+    /// A count in [`VOTE_UNIT`]s as a number of rays.
+    pub fn rays(fixed: u64) -> f64 {
+        fixed as f64 / VOTE_UNIT
+    }
 }
 
 /// Per tetrahedron slot, its votes.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct Votes {
     pub tets: Vec<TetVotes>,
 }
@@ -30,12 +50,14 @@ impl Votes {
         self.tets.resize(slots, TetVotes::default());
     }
 
+    /// Adds `other`'s votes. Saturating sums of counts that are never negative do not
+    /// depend on their order either.
     pub fn add(&mut self, other: &Votes) {
         for (a, b) in self.tets.iter_mut().zip(&other.tets) {
-            a.crossed += b.crossed;
-            a.behind += b.behind;
+            a.crossed = a.crossed.saturating_add(b.crossed);
+            a.behind = a.behind.saturating_add(b.behind);
             for k in 0..4 {
-                a.facets[k] += b.facets[k];
+                a.exits[k] = a.exits[k].saturating_add(b.exits[k]);
             }
         }
     }
@@ -79,6 +101,106 @@ fn orient_with(tet: &Tet, points: &[[f64; 3]], slot: usize, q: &[f64; 3]) -> f64
         }
     };
     fast_orient(at(0), at(1), at(2), at(3))
+}
+
+/// The line a walk follows, from `p` through `target`, set up so that its orientation
+/// against an edge is one cross and one dot product: orient3d(p, target, x, y) equals
+/// (x − p) · (u × (y − p)) with u = target − p.
+struct Line<'a> {
+    p: &'a [f64; 3],
+    target: &'a [f64; 3],
+    u: [f64; 3],
+    u_max: f64,
+}
+
+/// A vertex `y` seen from the line: y − p and u × (y − p), reused by every edge to `y`.
+struct Towards<'a> {
+    y: &'a [f64; 3],
+    w: [f64; 3],
+    y_max: f64,
+}
+
+/// The error of the dot-product orientation over |u|∞ |x − p|∞ |y − p|∞: each of its six
+/// terms passes through at most eight roundings (three input differences, two products, the
+/// cross product's difference, the dot product's two sums), so the error stays below
+/// 6 · γ₈ ≈ 48ε of that product; 64ε leaves room for rounding in the bound itself.
+const LINE_ERROR_BOUND: f64 = 64.0 * f64::EPSILON / 2.0;
+
+fn max_abs(v: &[f64; 3]) -> f64 {
+    v[0].abs().max(v[1].abs()).max(v[2].abs())
+}
+
+impl<'a> Line<'a> {
+    fn new(p: &'a [f64; 3], target: &'a [f64; 3]) -> Self {
+        let u = [target[0] - p[0], target[1] - p[1], target[2] - p[2]];
+        Line {
+            p,
+            target,
+            u_max: max_abs(&u),
+            u,
+        }
+    }
+
+    #[inline(always)]
+    fn towards<'b>(&self, y: &'b [f64; 3]) -> Towards<'b> {
+        let (p, u) = (self.p, &self.u);
+        let v = [y[0] - p[0], y[1] - p[1], y[2] - p[2]];
+        Towards {
+            y,
+            w: [
+                u[1] * v[2] - u[2] * v[1],
+                u[2] * v[0] - u[0] * v[2],
+                u[0] * v[1] - u[1] * v[0],
+            ],
+            y_max: max_abs(&v),
+        }
+    }
+
+    /// orient3d(p, target, x, y): in floating point where it is clear of the rounding
+    /// error, exactly otherwise.
+    #[inline(always)]
+    fn side(&self, x: &[f64; 3], towards: &Towards) -> f64 {
+        let p = self.p;
+        let v = [x[0] - p[0], x[1] - p[1], x[2] - p[2]];
+        let w = &towards.w;
+        let det = v[0] * w[0] + v[1] * w[1] + v[2] * w[2];
+        if det.abs() > LINE_ERROR_BOUND * self.u_max * max_abs(&v) * towards.y_max {
+            det
+        } else {
+            orient(p, self.target, x, towards.y)
+        }
+    }
+}
+
+/// Where the target of a walk lies, found once for all the rays to it, so that the walk
+/// need not test at every step whether it has arrived.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TargetCell {
+    /// Strictly inside this finite tetrahedron.
+    Inside(u32),
+    /// Strictly outside the hull: the walk ends where it leaves it.
+    OutsideHull,
+    /// On a face, edge or vertex, or not looked for: tested at each step.
+    Unknown,
+}
+
+impl TargetCell {
+    /// Locates `target`, starting the search at `hint`.
+    pub fn locate(delaunay: &Delaunay3, hint: u32, target: &[f64; 3]) -> Self {
+        let t = delaunay.locate_from(hint, target);
+        let tet = &delaunay.slots()[t as usize];
+        if tet.is_infinite() {
+            // The locating walk steps onto the hull only across a facet that sees the
+            // target strictly, and the hull is convex.
+            return TargetCell::OutsideHull;
+        }
+        let strictly_inside = (0..4).all(|f| orient_with(tet, delaunay.points(), f, target) > 0.0);
+        if strictly_inside {
+            TargetCell::Inside(t)
+        } else {
+            TargetCell::Unknown
+        }
+    }
 }
 
 /// The finite tetrahedron of `star` (the tetrahedra at `vertex`) whose corner at `vertex`
@@ -158,15 +280,14 @@ impl Span {
 enum Met {
     /// A tetrahedron, entered at this distance from the start.
     Tet(u32, f64),
-    /// A facet: (tetrahedron, face) and the same facet seen from the other side when that
-    /// side is finite, crossed at this distance.
-    Facet(u32, usize, Option<(u32, usize)>, f64),
+    /// A facet, (tetrahedron, face), left through at this distance.
+    Facet(u32, usize, f64),
 }
 
 /// Walks the segment from `p` (a vertex, whose tetrahedron `start` holds the segment's
-/// beginning) to `target`, reporting each tetrahedron and facet crossed, until the
-/// tetrahedron holding `target` or the hull. Distances only matter within `near`; beyond,
-/// they are not computed and read as `near`.
+/// beginning) to `target` (in `cell`), reporting each tetrahedron and facet crossed, until
+/// the tetrahedron holding `target` or the hull. Distances only matter within `near`;
+/// beyond, they are not computed and read as `near`.
 #[allow(clippy::too_many_arguments)]
 fn walk_line(
     tets: &[Tet],
@@ -174,6 +295,7 @@ fn walk_line(
     p: &[f64; 3],
     start: u32,
     target: &[f64; 3],
+    cell: TargetCell,
     near: f64,
     span: Span,
     mut met: impl FnMut(Met),
@@ -184,21 +306,30 @@ fn walk_line(
         return;
     }
     let direction = to_target.map(|c| c / length);
+    let line = Line::new(p, target);
     let mut current = start;
     let mut entry: Option<usize> = None;
     let mut entered_at = span.from;
     // A segment crosses each tetrahedron once; the bound only guards against a broken mesh.
     for _ in 0..tets.len() {
         met(Met::Tet(current, entered_at));
+        if cell == TargetCell::Inside(current) {
+            return;
+        }
         let tet = tets[current as usize];
-        let by_edges = entry.and_then(|f| exit_by_edges(&tet, points, f, p, target));
+        let by_edges = entry.and_then(|f| exit_by_edges(&tet, points, f, &line));
         // The segment leaves through a face the target lies beyond; when several, the one
         // whose triangle it passes through.
         let mut candidates = [0usize; 4];
         let mut count = 0;
         match by_edges {
             // The segment ends here unless the target lies beyond the face it leaves by.
-            Some(exit) if orient_with(&tet, points, exit, target) >= 0.0 => return,
+            Some(exit)
+                if cell == TargetCell::Unknown
+                    && orient_with(&tet, points, exit, target) >= 0.0 =>
+            {
+                return
+            }
             Some(_) => {}
             None => {
                 for f in 0..4 {
@@ -241,16 +372,14 @@ fn walk_line(
         };
         let next = tet.neighbours[exit];
         let next_tet = &tets[next as usize];
-        let back = next_tet.neighbours.iter().position(|&n| n == current);
-        let other = back.filter(|_| !next_tet.is_infinite()).map(|b| (next, b));
-        met(Met::Facet(current, exit, other, left_at));
+        met(Met::Facet(current, exit, left_at));
         if next_tet.is_infinite() {
             return;
         }
         if left_at > span.to {
             return;
         }
-        entry = back;
+        entry = next_tet.neighbours.iter().position(|&n| n == current);
         entered_at = left_at;
         current = next;
     }
@@ -262,13 +391,7 @@ fn walk_line(
 /// edges to that vertex). `None` where the line meets an edge or a vertex (a zero
 /// orientation); the caller then tests the faces one by one.
 #[inline(always)]
-fn exit_by_edges(
-    tet: &Tet,
-    points: &[[f64; 3]],
-    entry: usize,
-    p: &[f64; 3],
-    target: &[f64; 3],
-) -> Option<usize> {
+fn exit_by_edges(tet: &Tet, points: &[[f64; 3]], entry: usize, line: &Line) -> Option<usize> {
     let mut others = [0usize; 3];
     let mut n = 0;
     for k in 0..4 {
@@ -281,11 +404,12 @@ fn exit_by_edges(
     let [ia, ib, ic] = others;
     let (a, b, c, d) = (vertex(ia), vertex(ib), vertex(ic), vertex(entry));
     // The line passes the entry face's edges a→b, b→c, c→a on one side, σ.
-    let sigma = fast_orient(p, target, a, b);
+    let sigma = line.side(a, &line.towards(b));
     if sigma == 0.0 {
         return None;
     }
-    let side = |x: &[f64; 3]| fast_orient(p, target, x, d) * sigma;
+    let towards_d = line.towards(d);
+    let side = |x: &[f64; 3]| line.side(x, &towards_d) * sigma;
     // Face opposite a (b, c, d): edges b→c (σ), c→d and d→b on the same side; likewise
     // for the faces opposite b and c.
     let xa = side(a);
@@ -309,7 +433,7 @@ fn exit_by_edges(
 }
 
 /// Casts the ray from the point at `vertex` (whose tetrahedra are `star`) to the camera at
-/// `centre`, adding `weight` to the votes of the tetrahedra and facets it meets: "free"
+/// `centre` (in `centre_cell`), adding `weight` to the votes of the tetrahedra and facets it meets: "free"
 /// along the ray, softened within `sigma` of the point, and "occupied" for the tetrahedra
 /// on the ray's extension up to `sigma` behind the point. With `only`, votes go only to
 /// slots it marks (the rest are already counted). With `part` = (the tetrahedron holding
@@ -321,6 +445,7 @@ pub fn cast(
     star: &[u32],
     vertex: u32,
     centre: &[f64; 3],
+    centre_cell: TargetCell,
     sigma: f64,
     weight: f64,
     only: Option<&[bool]>,
@@ -343,13 +468,26 @@ pub fn cast(
         None
     };
     if let Some(cone) = cone {
-        walk_line(tets, points, &p, cone, &behind, 0.0, Span::WHOLE, |met| {
-            if let Met::Tet(t, _) = met {
-                if counts(t) {
-                    votes.tets[t as usize].behind += weight;
+        let vote = fixed(weight);
+        let cell = TargetCell::Unknown;
+        walk_line(
+            tets,
+            points,
+            &p,
+            cone,
+            &behind,
+            cell,
+            0.0,
+            Span::WHOLE,
+            |met| {
+                if let Met::Tet(t, _) = met {
+                    if counts(t) {
+                        let votes = &mut votes.tets[t as usize];
+                        votes.behind = votes.behind.saturating_add(vote);
+                    }
                 }
-            }
-        });
+            },
+        );
     }
     let (start, span) = match part {
         Some((tet, span)) if span.from > 0.0 => (tet, span),
@@ -367,23 +505,22 @@ pub fn cast(
         &p,
         start,
         centre,
+        centre_cell,
         near,
         span,
         |met| match met {
             Met::Tet(t, at) => {
                 if counts(t) {
-                    votes.tets[t as usize].crossed += weight * free_weight(at, sigma);
+                    let votes = &mut votes.tets[t as usize];
+                    votes.crossed = votes
+                        .crossed
+                        .saturating_add(fixed(weight * free_weight(at, sigma)));
                 }
             }
-            Met::Facet(t, face, other, at) => {
-                let crossing = weight * free_weight(at, sigma);
+            Met::Facet(t, face, at) => {
                 if counts(t) {
-                    votes.tets[t as usize].facets[face] += crossing;
-                }
-                if let Some((n, back)) = other {
-                    if counts(n) {
-                        votes.tets[n as usize].facets[back] += crossing;
-                    }
+                    let votes = &mut votes.tets[t as usize].exits[face];
+                    *votes = votes.saturating_add(fixed(weight * free_weight(at, sigma)));
                 }
             }
         },
@@ -438,11 +575,12 @@ mod tests {
             ];
             let mut votes = Votes::new(tets.len());
             let star = delaunay.star(vertex);
+            let cell = TargetCell::locate(&delaunay, 0, &centre);
             cast(
-                &delaunay, &star, vertex, &centre, 1e-12, 1.0, None, None, &mut votes,
+                &delaunay, &star, vertex, &centre, cell, 1e-12, 1.0, None, None, &mut votes,
             );
             let crossed: Vec<usize> = (0..tets.len())
-                .filter(|&t| votes.tets[t].crossed > 0.0)
+                .filter(|&t| votes.tets[t].crossed > 0)
                 .collect();
             let mut along = Vec::new();
             for s in 1..4000 {
