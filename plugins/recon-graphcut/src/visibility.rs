@@ -309,6 +309,7 @@ fn walk_line(
     let line = Line::new(p, target);
     let mut current = start;
     let mut entry: Option<usize> = None;
+    let mut through: Option<Passage> = None;
     let mut entered_at = span.from;
     // A segment crosses each tetrahedron once; the bound only guards against a broken mesh.
     for _ in 0..tets.len() {
@@ -317,7 +318,9 @@ fn walk_line(
             return;
         }
         let tet = tets[current as usize];
-        let by_edges = entry.and_then(|f| exit_by_edges(&tet, points, f, &line));
+        let by_edges = entry.and_then(|f| exit_by_edges(&tet, points, f, through, &line));
+        through = by_edges.map(|(_, passage)| passage);
+        let by_edges = by_edges.map(|(exit, _)| exit);
         // The segment leaves through a face the target lies beyond; when several, the one
         // whose triangle it passes through.
         let mut candidates = [0usize; 4];
@@ -385,13 +388,40 @@ fn walk_line(
     }
 }
 
+/// The face the line passes through in a tetrahedron it entered through another: its
+/// vertices in the order whose edges the line passes on side `sign` (±1). It is the next
+/// tetrahedron's entry face, so the line's side of its edges is known without a test.
+#[derive(Clone, Copy, Debug)]
+struct Passage {
+    cycle: [u32; 3],
+    sign: f64,
+}
+
+impl Passage {
+    /// The line's side (±1) of the edge x→y of the face, when both are its vertices.
+    fn side(&self, x: u32, y: u32) -> Option<f64> {
+        let [a, b, c] = self.cycle;
+        match (x, y) {
+            _ if (x, y) == (a, b) || (x, y) == (b, c) || (x, y) == (c, a) => Some(self.sign),
+            _ if (y, x) == (a, b) || (y, x) == (b, c) || (y, x) == (c, a) => Some(-self.sign),
+            _ => None,
+        }
+    }
+}
+
 /// The face a line through `p` and `target` leaves `tet` by, having entered through face
-/// `entry`: of the three faces at the vertex opposite the entry, the one whose edges the
-/// line passes on the same side as the entry face's (orientations of the line against the
-/// edges to that vertex). `None` where the line meets an edge or a vertex (a zero
-/// orientation); the caller then tests the faces one by one.
+/// `entry` (passed as `through`, when known): of the three faces at the vertex opposite the
+/// entry, the one whose edges the line passes on the same side as the entry face's
+/// (orientations of the line against the edges to that vertex). `None` where the line meets
+/// an edge or a vertex (a zero orientation); the caller then tests the faces one by one.
 #[inline(always)]
-fn exit_by_edges(tet: &Tet, points: &[[f64; 3]], entry: usize, line: &Line) -> Option<usize> {
+fn exit_by_edges(
+    tet: &Tet,
+    points: &[[f64; 3]],
+    entry: usize,
+    through: Option<Passage>,
+    line: &Line,
+) -> Option<(usize, Passage)> {
     let mut others = [0usize; 3];
     let mut n = 0;
     for k in 0..4 {
@@ -400,14 +430,22 @@ fn exit_by_edges(tet: &Tet, points: &[[f64; 3]], entry: usize, line: &Line) -> O
             n += 1;
         }
     }
-    let vertex = |k: usize| &points[tet.vertices[k] as usize];
     let [ia, ib, ic] = others;
-    let (a, b, c, d) = (vertex(ia), vertex(ib), vertex(ic), vertex(entry));
+    let ids = tet.vertices;
+    let (va, vb, vc, vd) = (ids[ia], ids[ib], ids[ic], ids[entry]);
+    let vertex = |v: u32| &points[v as usize];
+    let (a, b, c, d) = (vertex(va), vertex(vb), vertex(vc), vertex(vd));
     // The line passes the entry face's edges a→b, b→c, c→a on one side, σ.
-    let sigma = line.side(a, &line.towards(b));
-    if sigma == 0.0 {
-        return None;
-    }
+    let sigma = match through.and_then(|face| face.side(va, vb)) {
+        Some(sign) => sign,
+        None => {
+            let side = line.side(a, &line.towards(b));
+            if side == 0.0 {
+                return None;
+            }
+            side.signum()
+        }
+    };
     let towards_d = line.towards(d);
     let side = |x: &[f64; 3]| line.side(x, &towards_d) * sigma;
     // Face opposite a (b, c, d): edges b→c (σ), c→d and d→b on the same side; likewise
@@ -416,20 +454,35 @@ fn exit_by_edges(tet: &Tet, points: &[[f64; 3]], entry: usize, line: &Line) -> O
     if xa == 0.0 {
         return None;
     }
-    if xa > 0.0 {
+    let exit = if xa > 0.0 {
         // Not the face opposite c (it needs d→a on σ's side): opposite a or b.
         let xc = side(c);
         if xc == 0.0 {
             return None;
         }
-        Some(if xc < 0.0 { ib } else { ia })
+        if xc < 0.0 {
+            ib
+        } else {
+            ia
+        }
     } else {
         let xb = side(b);
         if xb == 0.0 {
             return None;
         }
-        Some(if xb > 0.0 { ic } else { ia })
-    }
+        if xb > 0.0 {
+            ic
+        } else {
+            ia
+        }
+    };
+    // The exit face keeps the entry face's edge it shares, so its cycle runs on with d.
+    let cycle = match exit {
+        e if e == ia => [vb, vc, vd],
+        e if e == ib => [vc, va, vd],
+        _ => [va, vb, vd],
+    };
+    Some((exit, Passage { cycle, sign: sigma }))
 }
 
 /// Casts the ray from the point at `vertex` (whose tetrahedra are `star`) to the camera at
