@@ -4,7 +4,6 @@
 //! its point occupied, and the facets it crosses should not carry the surface. An exact
 //! s-t minimum cut (Boykov–Kolmogorov) labels every tetrahedron free or occupied; the
 //! surface is the facets between the two, facing free space.
-mod dirty;
 mod labelling;
 mod model;
 mod surface;
@@ -338,24 +337,35 @@ mod tests {
     }
 
     /// Votes keyed by the tetrahedron's corners (slot ids differ between two builds).
-    fn votes_by_corners(model: &Model) -> std::collections::BTreeMap<[u64; 4], (u64, u64)> {
+    #[allow(clippy::type_complexity)]
+    fn votes_by_corners(
+        model: &Model,
+    ) -> std::collections::BTreeMap<[u64; 4], (u64, u64, Vec<([u64; 3], u64)>)> {
         let points = model.delaunay.points();
         model
             .delaunay
             .finite_tets()
             .map(|(t, tet)| {
-                let mut key = tet.vertices.map(|v| {
+                let corners = tet.vertices.map(|v| {
                     let p = points[v as usize];
                     p[0].to_bits() ^ p[1].to_bits().rotate_left(21) ^ p[2].to_bits().rotate_left(42)
                 });
+                let votes = &model.votes.tets[t as usize];
+                // Exits keyed by the face's corners (the face opposite corner f).
+                let mut exits: Vec<([u64; 3], u64)> = (0..4)
+                    .map(|f| {
+                        let mut face = [0; 3];
+                        for (n, k) in (0..4).filter(|&k| k != f).enumerate() {
+                            face[n] = corners[k];
+                        }
+                        face.sort_unstable();
+                        (face, votes.exits[f])
+                    })
+                    .collect();
+                exits.sort_unstable();
+                let mut key = corners;
                 key.sort_unstable();
-                (
-                    key,
-                    (
-                        model.votes.tets[t as usize].crossed,
-                        model.votes.tets[t as usize].behind,
-                    ),
-                )
+                (key, (votes.crossed, votes.behind, exits))
             })
             .collect()
     }
@@ -386,16 +396,17 @@ mod tests {
         let mut model = Model::build(&earlier, 1.0).unwrap();
         let sigma = model.sigma;
         let update = model.update(full, 1e-9).unwrap();
+        // Each ray's kept path is where it runs in the updated triangulation.
+        let stale = model.stale_paths();
+        assert!(
+            stale.is_empty(),
+            "{} stale paths, first {:?}",
+            stale.len(),
+            stale.first()
+        );
         // The same sigma as the incremental model, so the votes can agree.
         let mut rebuilt = Model::build(full, 1.0).unwrap();
-        rebuilt.sigma = sigma;
-        rebuilt.votes = visibility::Votes::new(rebuilt.delaunay.slots().len());
-        rebuilt.ray_count = 0;
-        let work: Vec<(u32, Vec<u64>)> = rebuilt
-            .rays_by_vertex()
-            .map(|(v, c)| (v, c.to_vec()))
-            .collect();
-        rebuilt.cast_batch(&work, None);
+        rebuilt.recast(sigma);
         assert_eq!(model.ray_count, rebuilt.ray_count);
         let (a, b) = (votes_by_corners(&model), votes_by_corners(&rebuilt));
         assert_eq!(a.len(), b.len(), "the same tetrahedra");

@@ -6,14 +6,10 @@ use std::collections::{BTreeMap, BTreeSet};
 use rayon::prelude::*;
 use remar_core::{delaunay::Delaunay3, map::SceneMap, PluginError};
 
-use crate::{
-    dirty::DirtyRegion,
-    visibility::{self, Span, TargetCell, FULL_VOTE_SIGMAS},
-};
+use crate::visibility::{self, Caster, Start, TargetCell, BEHIND, HULL, SLOT};
 
-/// A ray to walk again: its vertex, its keyframe, and where to start (tetrahedron, stretch);
-/// None for the whole ray.
-type RayPart = (u32, u64, Option<(u32, Span)>);
+/// A camera-to-point ray: the point's vertex and the camera's keyframe id.
+type Ray = (u32, u64);
 
 /// What the model was built from, to tell an extension of it from a different map.
 #[derive(Clone, Copy, Debug)]
@@ -30,6 +26,8 @@ pub struct Model {
     points: BTreeMap<u64, Seen>,
     /// The rays cast: per vertex, the keyframe ids of its cameras.
     rays: BTreeMap<u32, Vec<u64>>,
+    /// The tetrahedra each of them met.
+    paths: Paths,
     pub colours: Vec<[u8; 3]>,
     pub ray_count: usize,
     /// The points' noise, in map units: `sigma_spacing` times their median spacing, fixed at
@@ -100,6 +98,7 @@ impl Model {
                 .collect(),
             points: BTreeMap::new(),
             rays: BTreeMap::new(),
+            paths: Paths::default(),
             ray_count: 0,
         };
         let vertices = model.delaunay.vertex_of_input().to_vec();
@@ -107,13 +106,19 @@ impl Model {
             model.add_point(map, i, vertices[k]);
         }
         let work: Vec<(u32, Vec<u64>)> = model.rays.iter().map(|(v, c)| (*v, c.clone())).collect();
-        model.cast_batch(&work, None);
+        model.cast_batch(&work);
         Ok(model)
     }
 
+    /// Casts every ray again from scratch with the points' noise `sigma`.
     #[cfg(test)]
-    pub(crate) fn rays_by_vertex(&self) -> impl Iterator<Item = (u32, &[u64])> {
-        self.rays.iter().map(|(v, c)| (*v, c.as_slice()))
+    pub(crate) fn recast(&mut self, sigma: f64) {
+        self.sigma = sigma;
+        self.votes = visibility::Votes::new(self.delaunay.slots().len());
+        self.paths = Paths::default();
+        self.ray_count = 0;
+        let work: Vec<(u32, Vec<u64>)> = self.rays.iter().map(|(v, c)| (*v, c.clone())).collect();
+        self.cast_batch(&work);
     }
 
     /// Records point `i` of the map as `vertex` and its observations as rays to cast.
@@ -139,69 +144,140 @@ impl Model {
 
     /// Casts the rays of each (vertex, cameras) entry, camera by camera with the points in
     /// insertion (Morton) order, so that consecutive rays cross nearly the same tetrahedra
-    /// and find them in cache. The chunks are fixed, so the votes do not depend on the
-    /// number of threads.
-    pub(crate) fn cast_batch(&mut self, work: &[(u32, Vec<u64>)], only: Option<&[bool]>) {
-        let mut rays: Vec<RayPart> = work
+    /// and find them in cache.
+    pub(crate) fn cast_batch(&mut self, work: &[(u32, Vec<u64>)]) {
+        let mut rays: Vec<Ray> = work
             .iter()
-            .flat_map(|(vertex, cameras)| cameras.iter().map(|id| (*vertex, *id, None)))
-            .filter(|(_, id, _)| self.centres.contains_key(id))
+            .flat_map(|(vertex, cameras)| cameras.iter().map(|id| (*vertex, *id)))
+            .filter(|(_, id)| self.centres.contains_key(id))
             .collect();
-        rays.sort_unstable_by_key(|&(vertex, id, _)| (id, vertex));
-        self.cast_rays(&rays, only);
-        if only.is_none() {
-            self.ray_count += rays.len();
-        }
-    }
-
-    /// Casts rays or stretches of them (vertex, keyframe id, where to start and stop), in a
-    /// chunk per thread; the votes are integers, so their sum does not depend on how many.
-    fn cast_rays(&mut self, rays: &[RayPart], only: Option<&[bool]>) {
-        if rays.is_empty() {
-            return;
-        }
-        // Where each camera lies, found once for all its rays.
-        let cells: BTreeMap<u64, TargetCell> = self
-            .centres
-            .iter()
-            .map(|(id, centre)| (*id, TargetCell::locate(&self.delaunay, 0, centre)))
+        rays.sort_unstable_by_key(|&(vertex, id)| (id, vertex));
+        self.ray_count += rays.len();
+        let cells = self.camera_cells();
+        let mut stars: Vec<u32> = rays.iter().map(|(vertex, _)| *vertex).collect();
+        stars.sort_unstable();
+        stars.dedup();
+        let stars: Vec<(u32, Vec<u32>)> = stars
+            .into_par_iter()
+            .map(|vertex| (vertex, self.delaunay.star(vertex)))
             .collect();
-        // The stars of the vertices whose rays start at their point, once each.
-        let mut from_point: Vec<u32> = rays
-            .iter()
-            .filter(|(_, _, part)| part.is_none_or(|(_, span)| span.from == 0.0))
-            .map(|(vertex, _, _)| *vertex)
-            .collect();
-        from_point.sort_unstable();
-        from_point.dedup();
-        let stars: Vec<Vec<u32>> = from_point
-            .par_iter()
-            .map(|&vertex| self.delaunay.star(vertex))
-            .collect();
+        let caster = Caster {
+            delaunay: &self.delaunay,
+            sigma: self.sigma,
+            only: None,
+        };
         let slots = self.delaunay.slots().len();
-        let size = rays.len().div_ceil(rayon::current_num_threads().max(1));
-        let (delaunay, centres, sigma) = (&self.delaunay, &self.centres, self.sigma);
-        let partial: Vec<visibility::Votes> = rays
-            .par_chunks(size)
+        let centres = &self.centres;
+        let cast: Vec<(visibility::Votes, Paths)> = rays
+            .par_chunks(chunk_size(rays.len()))
             .map(|chunk| {
                 let mut votes = visibility::Votes::new(slots);
-                for &(vertex, id, part) in chunk {
+                let mut paths = Paths::default();
+                let mut path = Vec::new();
+                for &(vertex, id) in chunk {
                     let (Some(centre), Some(cell)) = (centres.get(&id), cells.get(&id)) else {
                         continue;
                     };
-                    let star = from_point
-                        .binary_search(&vertex)
-                        .map_or(&[][..], |k| stars[k].as_slice());
-                    visibility::cast(
-                        delaunay, star, vertex, centre, *cell, sigma, 1.0, only, part, &mut votes,
-                    );
+                    let star = stars
+                        .binary_search_by_key(&vertex, |(v, _)| *v)
+                        .map_or(&[][..], |k| stars[k].1.as_slice());
+                    path.clear();
+                    caster.cast(star, vertex, centre, *cell, &mut votes, &mut path);
+                    paths.push((vertex, id), &path);
                 }
-                votes
+                (votes, paths)
             })
             .collect();
-        for votes in partial {
+        for (votes, paths) in cast {
             self.votes.add(&votes);
+            self.paths.append(paths);
         }
+    }
+
+    /// Where each camera lies in the current triangulation.
+    fn camera_cells(&self) -> BTreeMap<u64, TargetCell> {
+        self.centres
+            .iter()
+            .map(|(id, centre)| (*id, TargetCell::locate(&self.delaunay, 0, centre)))
+            .collect()
+    }
+
+    /// Walks the cast rays again over the stretches of their paths that crossed a
+    /// `destroyed` tetrahedron, through the `changed` ones that took its place, voting
+    /// there only; returns how many rays were walked again, and of those how many only
+    /// away from their point.
+    fn rewalk(&mut self, destroyed: &[bool], changed: &[bool]) -> (usize, usize) {
+        let cells = self.camera_cells();
+        let caster = Caster {
+            delaunay: &self.delaunay,
+            sigma: self.sigma,
+            only: Some(changed),
+        };
+        let paths = &self.paths;
+        let is_destroyed = |t: &u32| destroyed[(t & SLOT) as usize];
+        // The stars of the points some ray restarts at, once each.
+        let mut restart_at: Vec<u32> = (0..paths.len())
+            .into_par_iter()
+            .filter(|&k| restarts_at_point(paths.path(k), &is_destroyed))
+            .map(|k| paths.rays[k].0)
+            .collect();
+        restart_at.sort_unstable();
+        restart_at.dedup();
+        let stars: Vec<Vec<u32>> = restart_at
+            .par_iter()
+            .map(|&vertex| self.delaunay.star(vertex))
+            .collect();
+        let star_of = |vertex: u32| {
+            restart_at
+                .binary_search(&vertex)
+                .map_or(&[][..], |k| stars[k].as_slice())
+        };
+        let slots = self.delaunay.slots().len();
+        let centres = &self.centres;
+        let size = chunk_size(paths.len());
+        // Per chunk: its votes and its rays' new paths (ray, end in the chunk's buffer).
+        type Rewalked = (visibility::Votes, Vec<(usize, usize)>, Vec<u32>, usize);
+        let chunks: Vec<Rewalked> = (0..paths.len().div_ceil(size))
+            .into_par_iter()
+            .map(|c| {
+                let mut votes = visibility::Votes::new(slots);
+                let (mut ends, mut buffer, mut partly) = (Vec::new(), Vec::new(), 0);
+                for k in c * size..((c + 1) * size).min(paths.len()) {
+                    let was = paths.path(k);
+                    if !was.iter().any(is_destroyed) {
+                        continue;
+                    }
+                    let (vertex, id) = paths.rays[k];
+                    let (Some(centre), Some(cell)) = (centres.get(&id), cells.get(&id)) else {
+                        continue;
+                    };
+                    let walk = RayWalk {
+                        caster: &caster,
+                        vertex,
+                        centre,
+                        cell: *cell,
+                        star: star_of(vertex),
+                    };
+                    partly += usize::from(!restarts_at_point(was, &is_destroyed));
+                    walk.splice(was, &is_destroyed, &mut votes, &mut buffer);
+                    ends.push((k, buffer.len()));
+                }
+                (votes, ends, buffer, partly)
+            })
+            .collect();
+        let (mut rewalked, mut partly) = (0, 0);
+        for (votes, ends, buffer, p) in chunks {
+            self.votes.add(&votes);
+            let mut start = 0;
+            for (k, end) in ends {
+                self.paths.replace(k, &buffer[start..end]);
+                start = end;
+                rewalked += 1;
+            }
+            partly += p;
+        }
+        self.paths.compact_if_sparse();
+        (rewalked, partly)
     }
 
     /// Brings the model up to `map` when `map` extends what it was built from: the same
@@ -251,57 +327,17 @@ impl Model {
         self.votes.resize(slots);
         self.colours
             .resize(self.delaunay.points().len(), [200, 200, 200]);
-        let mut changed = vec![false; slots];
-        for &t in journal.destroyed.iter().chain(&journal.created) {
+        let (mut destroyed, mut changed) = (vec![false; slots], vec![false; slots]);
+        for &t in &journal.destroyed {
+            destroyed[t as usize] = true;
             self.votes.clear(t);
         }
         for &t in &journal.created {
             changed[t as usize] = self.delaunay.is_alive(t);
+            self.votes.clear(t);
         }
-
-        // Old rays through the changed region count again there.
-        let region = DirtyRegion::new(&self.delaunay, &changed, self.centres.values());
-        // Each ray that may cross it is walked again over the stretch that may, from the
-        // point itself where that stretch begins within reach of the point's own votes.
-        let reach = (1.0 + FULL_VOTE_SIGMAS) * self.sigma;
-        // The rays cast so far (this update's are added below).
-        let (delaunay, centres, sigma, region) =
-            (&self.delaunay, &self.centres, self.sigma, &region);
-        let partial: Vec<RayPart> = self
-            .rays
-            .par_iter()
-            .flat_map_iter(|(vertex, cameras)| {
-                let p = delaunay.points()[*vertex as usize];
-                cameras.iter().filter_map(move |id| {
-                    let c = centres.get(id)?;
-                    let d = distance(&p, c);
-                    if d == 0.0 {
-                        return None;
-                    }
-                    // From sigma behind the point, where its "occupied" votes go.
-                    let behind = [0, 1, 2].map(|k| p[k] - sigma * (c[k] - p[k]) / d);
-                    let touch = region.touch(&behind, c)?;
-                    let (from, to) = (touch.from - sigma, touch.to - sigma);
-                    if from <= reach {
-                        return Some((*vertex, *id, Some((0, Span { from: 0.0, to }))));
-                    }
-                    let start = [0, 1, 2].map(|k| p[k] + from * (c[k] - p[k]) / d);
-                    let tet = delaunay.locate_from(touch.hint, &start);
-                    // Outside the hull there is nothing further to meet.
-                    (!delaunay.slots()[tet as usize].is_infinite()).then_some((
-                        *vertex,
-                        *id,
-                        Some((tet, Span { from, to })),
-                    ))
-                })
-            })
-            .collect();
-        let rewalked = partial.len();
-        let rewalked_partly = partial
-            .iter()
-            .filter(|(_, _, part)| part.is_some_and(|(_, span)| span.from > 0.0))
-            .count();
-        self.cast_rays(&partial, Some(&changed));
+        // The rays cast so far count again where they crossed the changed region.
+        let (rewalked, rewalked_partly) = self.rewalk(&destroyed, &changed);
 
         // New rays: those of new points and new observations of old points.
         let mut new_rays = Vec::new();
@@ -318,7 +354,7 @@ impl Model {
             }
         }
         let count = new_rays.iter().map(|(_, c)| c.len()).sum();
-        self.cast_batch(&new_rays, None);
+        self.cast_batch(&new_rays);
         Ok(Update::Incremental {
             new_points: fresh.len(),
             new_rays: count,
@@ -328,6 +364,180 @@ impl Model {
     }
 }
 
+/// Rays per parallel chunk: one chunk per thread (the votes are integers, so their sum
+/// does not depend on the split).
+fn chunk_size(rays: usize) -> usize {
+    rays.div_ceil(rayon::current_num_threads().max(1)).max(1)
+}
+
+/// Whether a path must be walked again from its point: a tetrahedron behind the point, the
+/// first in front of it, or one of the markers of where it left the hull at the point, is
+/// destroyed.
+fn restarts_at_point(path: &[u32], is_destroyed: &impl Fn(&u32) -> bool) -> bool {
+    let split = path.iter().take_while(|t| *t & BEHIND != 0).count();
+    let (behind, front) = path.split_at(split);
+    let markers = front.iter().take_while(|t| *t & HULL != 0).count().max(1);
+    behind.iter().any(is_destroyed) || front[..markers.min(front.len())].iter().any(is_destroyed)
+}
+
+/// One ray walked again after an update.
+struct RayWalk<'a> {
+    caster: &'a Caster<'a>,
+    vertex: u32,
+    centre: &'a [f64; 3],
+    cell: TargetCell,
+    /// The point's star, where the ray restarts at its point.
+    star: &'a [u32],
+}
+
+impl RayWalk<'_> {
+    /// Writes the ray's new path to `out`: its old path `was` with each run of destroyed
+    /// tetrahedra replaced by the changed ones the ray now crosses there (it crossed the
+    /// re-triangulated region over that run, and leaves it where the run ends).
+    fn splice(
+        &self,
+        was: &[u32],
+        is_destroyed: &impl Fn(&u32) -> bool,
+        votes: &mut visibility::Votes,
+        out: &mut Vec<u32>,
+    ) {
+        let (caster, vertex, centre, cell) = (self.caster, self.vertex, self.centre, self.cell);
+        let split = was.iter().take_while(|t| *t & BEHIND != 0).count();
+        let (behind, front) = was.split_at(split);
+        if behind.iter().any(is_destroyed) {
+            caster.behind(self.star, vertex, centre, votes, out);
+        } else {
+            out.extend_from_slice(behind);
+        }
+        // Where the ray left the hull at its point, the front is only markers of that.
+        let markers = front.iter().take_while(|t| *t & HULL != 0).count();
+        let mut i = 0;
+        let restart = match markers {
+            0 => front.first().is_some_and(is_destroyed),
+            _ => front.iter().any(is_destroyed),
+        };
+        if restart {
+            caster.front(Start::AtPoint(self.star), vertex, centre, cell, votes, out);
+            i = markers;
+            while i < front.len() && is_destroyed(&front[i]) {
+                i += 1;
+            }
+        }
+        while i < front.len() {
+            if !is_destroyed(&front[i]) {
+                out.push(front[i]);
+                i += 1;
+                continue;
+            }
+            let start = Start::In(front[i - 1] & SLOT);
+            caster.front(start, vertex, centre, cell, votes, out);
+            while i < front.len() && is_destroyed(&front[i]) {
+                i += 1;
+            }
+        }
+    }
+}
+
+/// The tetrahedra each cast ray met: ray k is `rays[k]` and its path
+/// `tets[spans[k].0..spans[k].1]`. A path walked again is written at the end; the space
+/// it left is reclaimed once it is most of the store.
+#[derive(Default)]
+struct Paths {
+    rays: Vec<Ray>,
+    spans: Vec<(usize, usize)>,
+    tets: Vec<u32>,
+    unused: usize,
+}
+
+impl Paths {
+    fn len(&self) -> usize {
+        self.rays.len()
+    }
+
+    fn path(&self, k: usize) -> &[u32] {
+        let (start, end) = self.spans[k];
+        &self.tets[start..end]
+    }
+
+    fn push(&mut self, ray: Ray, path: &[u32]) {
+        self.rays.push(ray);
+        self.spans
+            .push((self.tets.len(), self.tets.len() + path.len()));
+        self.tets.extend_from_slice(path);
+    }
+
+    fn replace(&mut self, k: usize, path: &[u32]) {
+        let (start, end) = self.spans[k];
+        self.unused += end - start;
+        self.spans[k] = (self.tets.len(), self.tets.len() + path.len());
+        self.tets.extend_from_slice(path);
+    }
+
+    fn compact_if_sparse(&mut self) {
+        if self.unused * 2 <= self.tets.len() {
+            return;
+        }
+        let mut tets = Vec::with_capacity(self.tets.len() - self.unused);
+        for span in &mut self.spans {
+            let start = tets.len();
+            tets.extend_from_slice(&self.tets[span.0..span.1]);
+            *span = (start, tets.len());
+        }
+        self.tets = tets;
+        self.unused = 0;
+    }
+
+    fn append(&mut self, other: Paths) {
+        let offset = self.tets.len();
+        self.rays.extend(other.rays);
+        self.spans
+            .extend(other.spans.iter().map(|(s, e)| (s + offset, e + offset)));
+        self.tets.extend(other.tets);
+        self.unused += other.unused;
+    }
+}
+
 fn distance(a: &[f64; 3], b: &[f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+#[cfg(test)]
+impl Model {
+    /// The rays whose kept path differs from a fresh walk in the current triangulation
+    /// (ray, kept, fresh); the markers of a point's star are compared as a set.
+    pub(crate) fn stale_paths(&self) -> Vec<(usize, Vec<u32>, Vec<u32>)> {
+        let normalised = |path: &[u32]| {
+            let mut path = path.to_vec();
+            for run in path.chunk_by_mut(|a, b| a & HULL != 0 && b & HULL != 0) {
+                run.sort_unstable();
+            }
+            path
+        };
+        let cells = self.camera_cells();
+        let caster = Caster {
+            delaunay: &self.delaunay,
+            sigma: self.sigma,
+            only: None,
+        };
+        let mut stale = Vec::new();
+        for k in 0..self.paths.len() {
+            let (vertex, id) = self.paths.rays[k];
+            let star = self.delaunay.star(vertex);
+            let mut votes = visibility::Votes::new(self.delaunay.slots().len());
+            let mut fresh = Vec::new();
+            caster.cast(
+                &star,
+                vertex,
+                &self.centres[&id],
+                cells[&id],
+                &mut votes,
+                &mut fresh,
+            );
+            let (kept, fresh) = (normalised(self.paths.path(k)), normalised(&fresh));
+            if kept != fresh {
+                stale.push((k, kept, fresh));
+            }
+        }
+        stale
+    }
 }

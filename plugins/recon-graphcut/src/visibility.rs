@@ -261,33 +261,21 @@ fn free_weight(d: f64, sigma: f64) -> f64 {
     1.0 - (-(d * d) / (2.0 * sigma * sigma)).exp()
 }
 
-/// The part of a segment to walk, as distances from its start: from `from` (where the
-/// start tetrahedron is; 0 at the point itself) until past `to`.
-#[derive(Clone, Copy, Debug)]
-pub struct Span {
-    pub from: f64,
-    pub to: f64,
-}
-
-impl Span {
-    pub const WHOLE: Span = Span {
-        from: 0.0,
-        to: f64::INFINITY,
-    };
-}
-
 /// What a straight walk meets.
 enum Met {
     /// A tetrahedron, entered at this distance from the start.
     Tet(u32, f64),
     /// A facet, (tetrahedron, face), left through at this distance.
     Facet(u32, usize, f64),
+    /// The infinite tetrahedron beyond the hull facet just left: the walk ends.
+    Hull(u32),
 }
 
-/// Walks the segment from `p` (a vertex, whose tetrahedron `start` holds the segment's
-/// beginning) to `target` (in `cell`), reporting each tetrahedron and facet crossed, until
-/// the tetrahedron holding `target` or the hull. Distances only matter within `near`;
-/// beyond, they are not computed and read as `near`.
+/// Walks the segment from `p` to `target` (in `cell`) from `start` (a tetrahedron the
+/// segment crosses; `p`'s own where it starts at `p`), reporting each tetrahedron and facet
+/// crossed, until the tetrahedron holding `target`, the hull, or, with `stay_in`, the first
+/// tetrahedron it does not mark. Distances only matter within `near`; beyond, they are not
+/// computed and read as `near`.
 #[allow(clippy::too_many_arguments)]
 fn walk_line(
     tets: &[Tet],
@@ -297,7 +285,7 @@ fn walk_line(
     target: &[f64; 3],
     cell: TargetCell,
     near: f64,
-    span: Span,
+    stay_in: Option<&[bool]>,
     mut met: impl FnMut(Met),
 ) {
     let to_target = [target[0] - p[0], target[1] - p[1], target[2] - p[2]];
@@ -310,7 +298,7 @@ fn walk_line(
     let mut current = start;
     let mut entry: Option<usize> = None;
     let mut through: Option<Passage> = None;
-    let mut entered_at = span.from;
+    let mut entered_at = 0.0;
     // A segment crosses each tetrahedron once; the bound only guards against a broken mesh.
     for _ in 0..tets.len() {
         met(Met::Tet(current, entered_at));
@@ -368,7 +356,7 @@ fn walk_line(
                 })
                 .unwrap_or(candidates[0]),
         };
-        let left_at = if entered_at >= near && span.to.is_infinite() {
+        let left_at = if entered_at >= near {
             near
         } else {
             exit_distance(&corners(exit), p, &direction, entered_at, length)
@@ -377,9 +365,10 @@ fn walk_line(
         let next_tet = &tets[next as usize];
         met(Met::Facet(current, exit, left_at));
         if next_tet.is_infinite() {
+            met(Met::Hull(next));
             return;
         }
-        if left_at > span.to {
+        if stay_in.is_some_and(|marked| !marked[next as usize]) {
             return;
         }
         entry = next_tet.neighbours.iter().position(|&n| n == current);
@@ -485,43 +474,94 @@ fn exit_by_edges(
     Some((exit, Passage { cycle, sign: sigma }))
 }
 
-/// Casts the ray from the point at `vertex` (whose tetrahedra are `star`) to the camera at
-/// `centre` (in `centre_cell`), adding `weight` to the votes of the tetrahedra and facets it meets: "free"
-/// along the ray, softened within `sigma` of the point, and "occupied" for the tetrahedra
-/// on the ray's extension up to `sigma` behind the point. With `only`, votes go only to
-/// slots it marks (the rest are already counted). With `part` = (the tetrahedron holding
-/// the point `span.from` from the point, span), only that stretch is walked, and the votes
-/// behind the point are cast only when it starts at the point.
-#[allow(clippy::too_many_arguments)]
-pub fn cast(
-    delaunay: &Delaunay3,
-    star: &[u32],
-    vertex: u32,
-    centre: &[f64; 3],
-    centre_cell: TargetCell,
-    sigma: f64,
-    weight: f64,
-    only: Option<&[bool]>,
-    part: Option<(u32, Span)>,
-    votes: &mut Votes,
-) {
-    let (tets, points) = (delaunay.slots(), delaunay.points());
-    let counts = |t: u32| only.is_none_or(|marked| marked[t as usize]);
-    let p = points[vertex as usize];
-    let to_camera = [centre[0] - p[0], centre[1] - p[1], centre[2] - p[2]];
-    let length = (to_camera[0].powi(2) + to_camera[1].powi(2) + to_camera[2].powi(2)).sqrt();
-    if length == 0.0 {
-        return;
+/// Marks the tetrahedra of a ray's path that lie behind its point (on its extension).
+pub const BEHIND: u32 = 1 << 31;
+/// Marks an infinite tetrahedron a walk ended in (it left the hull), or, where the ray left
+/// the hull at its point, those of the point's star: when the hull grows there, the walk
+/// has further to go.
+pub const HULL: u32 = 1 << 30;
+/// The slot id of a path entry.
+pub const SLOT: u32 = HULL - 1;
+
+/// Records the infinite tetrahedra of `star` as where a walk from its point left the hull.
+fn left_at_point(tets: &[Tet], star: &[u32], flag: u32, path: &mut Vec<u32>) {
+    for &t in star {
+        if tets[t as usize].is_infinite() {
+            path.push(t | HULL | flag);
+        }
     }
-    let behind = [0, 1, 2].map(|k| p[k] - sigma * to_camera[k] / length);
-    let from_point = part.is_none_or(|(_, span)| span.from == 0.0);
-    let cone = if from_point {
-        cone_containing(tets, points, star, vertex, &behind)
-    } else {
-        None
-    };
-    if let Some(cone) = cone {
-        let vote = fixed(weight);
+}
+
+/// Where a walk along a ray begins.
+#[derive(Clone, Copy)]
+pub enum Start<'a> {
+    /// At the ray's point, whose tetrahedra are these (its star).
+    AtPoint(&'a [u32]),
+    /// In this tetrahedron, which the ray crosses.
+    In(u32),
+}
+
+/// Casts camera-to-point rays: "free" votes along each ray, softened within `sigma` of its
+/// point, "occupied" votes for the tetrahedra on its extension up to `sigma` behind the
+/// point. With `only`, votes go only to the slots it marks (the rest are already counted).
+/// Each cast records the tetrahedra it met (behind ones marked [`BEHIND`]), so that an
+/// update can walk again exactly the stretches that cross a re-triangulated region.
+pub struct Caster<'a> {
+    pub delaunay: &'a Delaunay3,
+    pub sigma: f64,
+    pub only: Option<&'a [bool]>,
+}
+
+impl Caster<'_> {
+    fn counts(&self, t: u32) -> bool {
+        self.only.is_none_or(|marked| marked[t as usize])
+    }
+
+    /// The whole ray from the point at `vertex` (with tetrahedra `star`) to the camera at
+    /// `centre` (in `centre_cell`): behind the point, then in front.
+    #[allow(clippy::too_many_arguments)]
+    pub fn cast(
+        &self,
+        star: &[u32],
+        vertex: u32,
+        centre: &[f64; 3],
+        centre_cell: TargetCell,
+        votes: &mut Votes,
+        path: &mut Vec<u32>,
+    ) {
+        self.behind(star, vertex, centre, votes, path);
+        self.front(
+            Start::AtPoint(star),
+            vertex,
+            centre,
+            centre_cell,
+            votes,
+            path,
+        );
+    }
+
+    /// The stretch up to `sigma` behind the point, every tetrahedron of it recorded.
+    pub fn behind(
+        &self,
+        star: &[u32],
+        vertex: u32,
+        centre: &[f64; 3],
+        votes: &mut Votes,
+        path: &mut Vec<u32>,
+    ) {
+        let (tets, points) = (self.delaunay.slots(), self.delaunay.points());
+        let p = points[vertex as usize];
+        let to_camera = [centre[0] - p[0], centre[1] - p[1], centre[2] - p[2]];
+        let length = (to_camera[0].powi(2) + to_camera[1].powi(2) + to_camera[2].powi(2)).sqrt();
+        if length == 0.0 {
+            return;
+        }
+        let behind = [0, 1, 2].map(|k| p[k] - self.sigma * to_camera[k] / length);
+        let Some(cone) = cone_containing(tets, points, star, vertex, &behind) else {
+            left_at_point(tets, star, BEHIND, path);
+            return;
+        };
+        let vote = fixed(1.0);
         let cell = TargetCell::Unknown;
         walk_line(
             tets,
@@ -531,53 +571,81 @@ pub fn cast(
             &behind,
             cell,
             0.0,
-            Span::WHOLE,
-            |met| {
-                if let Met::Tet(t, _) = met {
-                    if counts(t) {
+            None,
+            |met| match met {
+                Met::Tet(t, _) => {
+                    path.push(t | BEHIND);
+                    if self.counts(t) {
                         let votes = &mut votes.tets[t as usize];
                         votes.behind = votes.behind.saturating_add(vote);
+                    }
+                }
+                Met::Hull(t) => path.push(t | HULL | BEHIND),
+                Met::Facet(..) => {}
+            },
+        );
+    }
+
+    /// The ray in front of the point, from `start` to the camera at `centre` (in
+    /// `centre_cell`). From [`Start::In`] it walks only while in the tetrahedra `only`
+    /// marks, and records only those.
+    #[allow(clippy::too_many_arguments)]
+    pub fn front(
+        &self,
+        start: Start,
+        vertex: u32,
+        centre: &[f64; 3],
+        centre_cell: TargetCell,
+        votes: &mut Votes,
+        path: &mut Vec<u32>,
+    ) {
+        let (tets, points) = (self.delaunay.slots(), self.delaunay.points());
+        let p = points[vertex as usize];
+        let first = match start {
+            Start::AtPoint(star) => {
+                let Some(cone) = cone_containing(tets, points, star, vertex, centre) else {
+                    left_at_point(tets, star, 0, path);
+                    return;
+                };
+                cone
+            }
+            Start::In(tet) => tet,
+        };
+        let sigma = self.sigma;
+        let near = FULL_VOTE_SIGMAS * sigma;
+        walk_line(
+            tets,
+            points,
+            &p,
+            first,
+            centre,
+            centre_cell,
+            near,
+            self.only,
+            |met| match met {
+                Met::Tet(t, at) => {
+                    if self.counts(t) {
+                        path.push(t);
+                        let votes = &mut votes.tets[t as usize];
+                        votes.crossed = votes.crossed.saturating_add(fixed(free_weight(at, sigma)));
+                    }
+                }
+                Met::Facet(t, face, at) => {
+                    if self.counts(t) {
+                        let votes = &mut votes.tets[t as usize].exits[face];
+                        *votes = votes.saturating_add(fixed(free_weight(at, sigma)));
+                    }
+                }
+                // Like the tetrahedra, recorded only where counted: one outside the changed
+                // region is in the path already.
+                Met::Hull(t) => {
+                    if self.counts(t) {
+                        path.push(t | HULL);
                     }
                 }
             },
         );
     }
-    let (start, span) = match part {
-        Some((tet, span)) if span.from > 0.0 => (tet, span),
-        _ => {
-            let Some(cone) = cone_containing(tets, points, star, vertex, centre) else {
-                return;
-            };
-            (cone, part.map_or(Span::WHOLE, |(_, span)| span))
-        }
-    };
-    let near = FULL_VOTE_SIGMAS * sigma;
-    walk_line(
-        tets,
-        points,
-        &p,
-        start,
-        centre,
-        centre_cell,
-        near,
-        span,
-        |met| match met {
-            Met::Tet(t, at) => {
-                if counts(t) {
-                    let votes = &mut votes.tets[t as usize];
-                    votes.crossed = votes
-                        .crossed
-                        .saturating_add(fixed(weight * free_weight(at, sigma)));
-                }
-            }
-            Met::Facet(t, face, at) => {
-                if counts(t) {
-                    let votes = &mut votes.tets[t as usize].exits[face];
-                    *votes = votes.saturating_add(fixed(weight * free_weight(at, sigma)));
-                }
-            }
-        },
-    );
 }
 
 #[cfg(test)]
@@ -629,9 +697,18 @@ mod tests {
             let mut votes = Votes::new(tets.len());
             let star = delaunay.star(vertex);
             let cell = TargetCell::locate(&delaunay, 0, &centre);
-            cast(
-                &delaunay, &star, vertex, &centre, cell, 1e-12, 1.0, None, None, &mut votes,
-            );
+            let caster = Caster {
+                delaunay: &delaunay,
+                sigma: 1e-12,
+                only: None,
+            };
+            let mut path = Vec::new();
+            caster.cast(&star, vertex, &centre, cell, &mut votes, &mut path);
+            let in_front: Vec<usize> = path
+                .iter()
+                .filter(|t| *t & (BEHIND | HULL) == 0)
+                .map(|t| *t as usize)
+                .collect();
             let crossed: Vec<usize> = (0..tets.len())
                 .filter(|&t| votes.tets[t].crossed > 0)
                 .collect();
@@ -656,6 +733,12 @@ mod tests {
                 crossed.len() <= along.len() + 2,
                 "ray {i}: voted {crossed:?}, along {along:?}"
             );
+            // The recorded path is the voted tetrahedra (and the one at the point), in order.
+            assert!(crossed.iter().all(|t| in_front.contains(t)));
+            assert!(in_front.len() <= crossed.len() + 1);
+            assert!(in_front
+                .windows(2)
+                .all(|w| tets[w[0]].neighbours.contains(&(w[1] as u32))));
         }
     }
 }
