@@ -438,16 +438,22 @@ impl RayWalk<'_> {
     }
 }
 
-/// The tetrahedra each cast ray met: ray k is `rays[k]` and its path
-/// `tets[spans[k].0..spans[k].1]`. A path walked again is written at the end; the space
-/// it left is reclaimed once it is most of the store.
+/// The tetrahedra each cast ray met: ray k is `rays[k]`, and its path lies in block
+/// `spans[k].0` from `spans[k].1` to `spans[k].2`. Blocks are allocated once at their full
+/// size and never grow, so storing paths costs no copying; merging stores moves blocks. A
+/// path walked again is written at the end; the space it left is reclaimed once it is most
+/// of the store.
 #[derive(Default)]
 struct Paths {
     rays: Vec<Ray>,
-    spans: Vec<(usize, usize)>,
-    tets: Vec<u32>,
+    spans: Vec<(u32, u32, u32)>,
+    blocks: Vec<Vec<u32>>,
+    stored: usize,
     unused: usize,
 }
+
+/// Entries per block (16 MiB).
+const BLOCK: usize = 1 << 22;
 
 impl Paths {
     fn len(&self) -> usize {
@@ -455,44 +461,60 @@ impl Paths {
     }
 
     fn path(&self, k: usize) -> &[u32] {
-        let (start, end) = self.spans[k];
-        &self.tets[start..end]
+        let (block, start, end) = self.spans[k];
+        &self.blocks[block as usize][start as usize..end as usize]
+    }
+
+    /// Stores `path`, returning its span.
+    fn store(&mut self, path: &[u32]) -> (u32, u32, u32) {
+        let fits = self
+            .blocks
+            .last()
+            .is_some_and(|b| b.capacity() - b.len() >= path.len());
+        if !fits {
+            self.blocks.push(Vec::with_capacity(BLOCK.max(path.len())));
+        }
+        let index = self.blocks.len() - 1;
+        let block = &mut self.blocks[index];
+        let start = block.len();
+        block.extend_from_slice(path);
+        self.stored += path.len();
+        (index as u32, start as u32, block.len() as u32)
     }
 
     fn push(&mut self, ray: Ray, path: &[u32]) {
+        let span = self.store(path);
         self.rays.push(ray);
-        self.spans
-            .push((self.tets.len(), self.tets.len() + path.len()));
-        self.tets.extend_from_slice(path);
+        self.spans.push(span);
     }
 
     fn replace(&mut self, k: usize, path: &[u32]) {
-        let (start, end) = self.spans[k];
-        self.unused += end - start;
-        self.spans[k] = (self.tets.len(), self.tets.len() + path.len());
-        self.tets.extend_from_slice(path);
+        let (_, start, end) = self.spans[k];
+        self.unused += (end - start) as usize;
+        self.spans[k] = self.store(path);
     }
 
     fn compact_if_sparse(&mut self) {
-        if self.unused * 2 <= self.tets.len() {
+        if self.unused * 2 <= self.stored {
             return;
         }
-        let mut tets = Vec::with_capacity(self.tets.len() - self.unused);
-        for span in &mut self.spans {
-            let start = tets.len();
-            tets.extend_from_slice(&self.tets[span.0..span.1]);
-            *span = (start, tets.len());
+        let old = std::mem::take(self);
+        for (k, ray) in old.rays.iter().enumerate() {
+            self.push(*ray, old.path(k));
         }
-        self.tets = tets;
-        self.unused = 0;
     }
 
     fn append(&mut self, other: Paths) {
-        let offset = self.tets.len();
+        let offset = self.blocks.len() as u32;
         self.rays.extend(other.rays);
-        self.spans
-            .extend(other.spans.iter().map(|(s, e)| (s + offset, e + offset)));
-        self.tets.extend(other.tets);
+        self.spans.extend(
+            other
+                .spans
+                .iter()
+                .map(|(block, start, end)| (block + offset, *start, *end)),
+        );
+        self.blocks.extend(other.blocks);
+        self.stored += other.stored;
         self.unused += other.unused;
     }
 }

@@ -371,7 +371,11 @@ fn walk_line(
         if stay_in.is_some_and(|marked| !marked[next as usize]) {
             return;
         }
-        entry = next_tet.neighbours.iter().position(|&n| n == current);
+        // Without branches, for the same reason as the exit.
+        let back: usize = (0..4)
+            .map(|k| k * usize::from(next_tet.neighbours[k] == current))
+            .sum();
+        entry = Some(back);
         entered_at = left_at;
         current = next;
     }
@@ -387,16 +391,18 @@ struct Passage {
 }
 
 impl Passage {
-    /// The line's side (±1) of the edge x→y of the face, when both are its vertices.
-    fn side(&self, x: u32, y: u32) -> Option<f64> {
+    /// The line's side (±1) of the edge x→y of the face, whose vertices both are. Without
+    /// branches: which way round the edge runs is data the predictor cannot learn.
+    #[inline(always)]
+    fn side(&self, x: u32, y: u32) -> f64 {
         let [a, b, c] = self.cycle;
-        match (x, y) {
-            _ if (x, y) == (a, b) || (x, y) == (b, c) || (x, y) == (c, a) => Some(self.sign),
-            _ if (y, x) == (a, b) || (y, x) == (b, c) || (y, x) == (c, a) => Some(-self.sign),
-            _ => None,
-        }
+        let forward = ((x == a) & (y == b)) | ((x == b) & (y == c)) | ((x == c) & (y == a));
+        [-self.sign, self.sign][usize::from(forward)]
     }
 }
+
+/// The other three vertex slots of a tetrahedron, per face (the slot opposite it), in order.
+const OTHER_SLOTS: [[usize; 3]; 4] = [[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]];
 
 /// The face a line through `p` and `target` leaves `tet` by, having entered through face
 /// `entry` (passed as `through`, when known): of the three faces at the vertex opposite the
@@ -411,22 +417,14 @@ fn exit_by_edges(
     through: Option<Passage>,
     line: &Line,
 ) -> Option<(usize, Passage)> {
-    let mut others = [0usize; 3];
-    let mut n = 0;
-    for k in 0..4 {
-        if k != entry {
-            others[n] = k;
-            n += 1;
-        }
-    }
-    let [ia, ib, ic] = others;
+    let [ia, ib, ic] = OTHER_SLOTS[entry];
     let ids = tet.vertices;
     let (va, vb, vc, vd) = (ids[ia], ids[ib], ids[ic], ids[entry]);
     let vertex = |v: u32| &points[v as usize];
     let (a, b, c, d) = (vertex(va), vertex(vb), vertex(vc), vertex(vd));
     // The line passes the entry face's edges a→b, b→c, c→a on one side, σ.
-    let sigma = match through.and_then(|face| face.side(va, vb)) {
-        Some(sign) => sign,
+    let sigma = match through {
+        Some(face) => face.side(va, vb),
         None => {
             let side = line.side(a, &line.towards(b));
             if side == 0.0 {
@@ -439,38 +437,20 @@ fn exit_by_edges(
     let side = |x: &[f64; 3]| line.side(x, &towards_d) * sigma;
     // Face opposite a (b, c, d): edges b→c (σ), c→d and d→b on the same side; likewise
     // for the faces opposite b and c.
-    let xa = side(a);
-    if xa == 0.0 {
+    let (xa, xb, xc) = (side(a), side(b), side(c));
+    if xa == 0.0 || xb == 0.0 || xc == 0.0 {
         return None;
     }
-    let exit = if xa > 0.0 {
-        // Not the face opposite c (it needs d→a on σ's side): opposite a or b.
-        let xc = side(c);
-        if xc == 0.0 {
-            return None;
-        }
-        if xc < 0.0 {
-            ib
-        } else {
-            ia
-        }
-    } else {
-        let xb = side(b);
-        if xb == 0.0 {
-            return None;
-        }
-        if xb > 0.0 {
-            ic
-        } else {
-            ia
-        }
-    };
+    // With xa > 0 the face opposite c is out (it needs d→a on σ's side): opposite b where
+    // xc < 0, else opposite a; with xa < 0, opposite c where xb > 0, else opposite a.
+    // Chosen by table rather than branch, the exit being as good as random to a predictor.
+    let past_a = xa > 0.0;
+    let second = (past_a & (xc < 0.0)) | (!past_a & (xb > 0.0));
+    // 0: opposite a, 1: opposite b, 2: opposite c.
+    let choice = [[0, 2], [0, 1]][usize::from(past_a)][usize::from(second)];
+    let exit = [ia, ib, ic][choice];
     // The exit face keeps the entry face's edge it shares, so its cycle runs on with d.
-    let cycle = match exit {
-        e if e == ia => [vb, vc, vd],
-        e if e == ib => [vc, va, vd],
-        _ => [va, vb, vd],
-    };
+    let cycle = [[vb, vc, vd], [vc, va, vd], [va, vb, vd]][choice];
     Some((exit, Passage { cycle, sign: sigma }))
 }
 
