@@ -161,11 +161,7 @@ impl Model {
             .into_par_iter()
             .map(|vertex| (vertex, self.delaunay.star(vertex)))
             .collect();
-        let caster = Caster {
-            delaunay: &self.delaunay,
-            sigma: self.sigma,
-            only: None,
-        };
+        let caster = Caster::new(&self.delaunay, self.sigma, None);
         let slots = self.delaunay.slots().len();
         let centres = &self.centres;
         let cast: Vec<(visibility::Votes, Paths)> = rays
@@ -208,11 +204,7 @@ impl Model {
     /// away from their point.
     fn rewalk(&mut self, destroyed: &[bool], changed: &[bool]) -> (usize, usize) {
         let cells = self.camera_cells();
-        let caster = Caster {
-            delaunay: &self.delaunay,
-            sigma: self.sigma,
-            only: Some(changed),
-        };
+        let caster = Caster::new(&self.delaunay, self.sigma, Some(changed));
         let paths = &self.paths;
         let is_destroyed = |t: &u32| destroyed[(t & SLOT) as usize];
         // The stars of the points some ray restarts at, once each.
@@ -536,11 +528,7 @@ impl Model {
             path
         };
         let cells = self.camera_cells();
-        let caster = Caster {
-            delaunay: &self.delaunay,
-            sigma: self.sigma,
-            only: None,
-        };
+        let caster = Caster::new(&self.delaunay, self.sigma, None);
         let mut stale = Vec::new();
         for k in 0..self.paths.len() {
             let (vertex, id) = self.paths.rays[k];

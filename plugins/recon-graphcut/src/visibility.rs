@@ -110,14 +110,14 @@ struct Line<'a> {
     p: &'a [f64; 3],
     target: &'a [f64; 3],
     u: [f64; 3],
-    u_max: f64,
+    /// Below this magnitude the floating-point orientation may have the wrong sign.
+    error_bound: f64,
 }
 
 /// A vertex `y` seen from the line: y − p and u × (y − p), reused by every edge to `y`.
 struct Towards<'a> {
     y: &'a [f64; 3],
     w: [f64; 3],
-    y_max: f64,
 }
 
 /// The error of the dot-product orientation over |u|∞ |x − p|∞ |y − p|∞: each of its six
@@ -131,12 +131,14 @@ fn max_abs(v: &[f64; 3]) -> f64 {
 }
 
 impl<'a> Line<'a> {
-    fn new(p: &'a [f64; 3], target: &'a [f64; 3]) -> Self {
+    /// The line from `p` through `target`, for orientations against edges between points
+    /// within `extent` (per axis) of `p`: the error bound is taken once for all of them.
+    fn new(p: &'a [f64; 3], target: &'a [f64; 3], extent: f64) -> Self {
         let u = [target[0] - p[0], target[1] - p[1], target[2] - p[2]];
         Line {
             p,
             target,
-            u_max: max_abs(&u),
+            error_bound: LINE_ERROR_BOUND * max_abs(&u) * extent * extent,
             u,
         }
     }
@@ -152,7 +154,6 @@ impl<'a> Line<'a> {
                 u[2] * v[0] - u[0] * v[2],
                 u[0] * v[1] - u[1] * v[0],
             ],
-            y_max: max_abs(&v),
         }
     }
 
@@ -164,7 +165,7 @@ impl<'a> Line<'a> {
         let v = [x[0] - p[0], x[1] - p[1], x[2] - p[2]];
         let w = &towards.w;
         let det = v[0] * w[0] + v[1] * w[1] + v[2] * w[2];
-        if det.abs() > LINE_ERROR_BOUND * self.u_max * max_abs(&v) * towards.y_max {
+        if det.abs() > self.error_bound {
             det
         } else {
             orient(p, self.target, x, towards.y)
@@ -285,6 +286,7 @@ fn walk_line(
     target: &[f64; 3],
     cell: TargetCell,
     near: f64,
+    extent: f64,
     stay_in: Option<&[bool]>,
     mut met: impl FnMut(Met),
 ) {
@@ -294,7 +296,7 @@ fn walk_line(
         return;
     }
     let direction = to_target.map(|c| c / length);
-    let line = Line::new(p, target);
+    let line = Line::new(p, target, extent);
     let mut current = start;
     let mut entry: Option<usize> = None;
     let mut through: Option<Passage> = None;
@@ -372,9 +374,10 @@ fn walk_line(
             return;
         }
         // Without branches, for the same reason as the exit.
-        let back: usize = (0..4)
-            .map(|k| k * usize::from(next_tet.neighbours[k] == current))
-            .sum();
+        let n = &next_tet.neighbours;
+        let back = usize::from(n[1] == current)
+            + 2 * usize::from(n[2] == current)
+            + 3 * usize::from(n[3] == current);
         entry = Some(back);
         entered_at = left_at;
         current = next;
@@ -438,7 +441,8 @@ fn exit_by_edges(
     // Face opposite a (b, c, d): edges b→c (σ), c→d and d→b on the same side; likewise
     // for the faces opposite b and c.
     let (xa, xb, xc) = (side(a), side(b), side(c));
-    if xa == 0.0 || xb == 0.0 || xc == 0.0 {
+    // Exact zeros are rare; a product that underflows only sends the step the long way.
+    if xa * xb * xc == 0.0 {
         return None;
     }
     // With xa > 0 the face opposite c is out (it needs d→a on σ's side): opposite b where
@@ -449,8 +453,11 @@ fn exit_by_edges(
     // 0: opposite a, 1: opposite b, 2: opposite c.
     let choice = [[0, 2], [0, 1]][usize::from(past_a)][usize::from(second)];
     let exit = [ia, ib, ic][choice];
-    // The exit face keeps the entry face's edge it shares, so its cycle runs on with d.
-    let cycle = [[vb, vc, vd], [vc, va, vd], [va, vb, vd]][choice];
+    // The exit face keeps the entry face's edge it shares, so its cycle runs on with d:
+    // (b, c, d), (c, a, d) or (a, b, d).
+    let first = [vb, vc, va][choice];
+    let second = [vc, va, vb][choice];
+    let cycle = [first, second, vd];
     Some((exit, Passage { cycle, sign: sigma }))
 }
 
@@ -487,12 +494,32 @@ pub enum Start<'a> {
 /// Each cast records the tetrahedra it met (behind ones marked [`BEHIND`]), so that an
 /// update can walk again exactly the stretches that cross a re-triangulated region.
 pub struct Caster<'a> {
-    pub delaunay: &'a Delaunay3,
-    pub sigma: f64,
-    pub only: Option<&'a [bool]>,
+    delaunay: &'a Delaunay3,
+    sigma: f64,
+    only: Option<&'a [bool]>,
+    /// The largest extent of the points along an axis.
+    extent: f64,
 }
 
-impl Caster<'_> {
+impl<'a> Caster<'a> {
+    pub fn new(delaunay: &'a Delaunay3, sigma: f64, only: Option<&'a [bool]>) -> Self {
+        let mut min = [f64::INFINITY; 3];
+        let mut max = [f64::NEG_INFINITY; 3];
+        for p in delaunay.points() {
+            for k in 0..3 {
+                min[k] = min[k].min(p[k]);
+                max[k] = max[k].max(p[k]);
+            }
+        }
+        let extent = (0..3).map(|k| max[k] - min[k]).fold(0.0, f64::max);
+        Caster {
+            delaunay,
+            sigma,
+            only,
+            extent,
+        }
+    }
+
     fn counts(&self, t: u32) -> bool {
         self.only.is_none_or(|marked| marked[t as usize])
     }
@@ -551,7 +578,9 @@ impl Caster<'_> {
             &behind,
             cell,
             0.0,
+            self.extent,
             None,
+            #[inline(always)]
             |met| match met {
                 Met::Tet(t, _) => {
                     path.push(t | BEHIND);
@@ -601,7 +630,9 @@ impl Caster<'_> {
             centre,
             centre_cell,
             near,
+            self.extent,
             self.only,
+            #[inline(always)]
             |met| match met {
                 Met::Tet(t, at) => {
                     if self.counts(t) {
@@ -655,6 +686,32 @@ mod tests {
     }
 
     #[test]
+    fn the_line_orientation_agrees_with_the_exact_one() {
+        let mut rng = Pcg32::new(6, 6);
+        for _ in 0..20_000 {
+            let mut q = [[0.0; 3]; 4];
+            for c in &mut q {
+                *c = [rng.uniform(), rng.uniform(), rng.uniform()];
+            }
+            let [p, target, x, off] = q;
+            // y on the plane of p, target and x up to rounding, or anywhere.
+            let (u, v) = (rng.range(-2.0, 2.0), rng.range(-2.0, 2.0));
+            let on = [0, 1, 2].map(|k| p[k] + u * (target[k] - p[k]) + v * (x[k] - p[k]));
+            for y in [off, on] {
+                let extent = [p, x, y]
+                    .iter()
+                    .flat_map(|a| [p, x, y].map(|b| max_abs(&[0, 1, 2].map(|k| a[k] - b[k]))))
+                    .fold(0.0, f64::max);
+                let line = Line::new(&p, &target, extent);
+                assert_eq!(
+                    line.side(&x, &line.towards(&y)).signum(),
+                    orient(&p, &target, &x, &y).signum()
+                );
+            }
+        }
+    }
+
+    #[test]
     fn a_ray_votes_exactly_the_tetrahedra_along_its_segment() {
         let mut rng = Pcg32::new(1, 1);
         let points: Vec<[f64; 3]> = (0..500)
@@ -677,11 +734,7 @@ mod tests {
             let mut votes = Votes::new(tets.len());
             let star = delaunay.star(vertex);
             let cell = TargetCell::locate(&delaunay, 0, &centre);
-            let caster = Caster {
-                delaunay: &delaunay,
-                sigma: 1e-12,
-                only: None,
-            };
+            let caster = Caster::new(&delaunay, 1e-12, None);
             let mut path = Vec::new();
             caster.cast(&star, vertex, &centre, cell, &mut votes, &mut path);
             let in_front: Vec<usize> = path
