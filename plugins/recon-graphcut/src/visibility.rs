@@ -375,9 +375,11 @@ fn walk_line(
         }
         // Without branches, for the same reason as the exit.
         let n = &next_tet.neighbours;
-        let back = usize::from(n[1] == current)
-            + 2 * usize::from(n[2] == current)
-            + 3 * usize::from(n[3] == current);
+        let at = u32::from(n[0] == current)
+            | u32::from(n[1] == current) << 1
+            | u32::from(n[2] == current) << 2
+            | u32::from(n[3] == current) << 3;
+        let back = (at.trailing_zeros() as usize).min(3);
         entry = Some(back);
         entered_at = left_at;
         current = next;
@@ -400,12 +402,25 @@ impl Passage {
     fn side(&self, x: u32, y: u32) -> f64 {
         let [a, b, c] = self.cycle;
         let forward = ((x == a) & (y == b)) | ((x == b) & (y == c)) | ((x == c) & (y == a));
-        [-self.sign, self.sign][usize::from(forward)]
+        // The sign flipped unless forward, by its sign bit.
+        f64::from_bits(self.sign.to_bits() ^ (u64::from(!forward) << 63))
     }
 }
 
 /// The other three vertex slots of a tetrahedron, per face (the slot opposite it), in order.
 const OTHER_SLOTS: [[usize; 3]; 4] = [[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]];
+
+/// `at_b` or `at_c` where those hold (never both), else `otherwise`: plain selects, which
+/// compile without branches.
+#[inline(always)]
+fn pick<T: Copy>(b: bool, c: bool, at_b: T, at_c: T, otherwise: T) -> T {
+    let x = if b { at_b } else { otherwise };
+    if c {
+        at_c
+    } else {
+        x
+    }
+}
 
 /// The face a line through `p` and `target` leaves `tet` by, having entered through face
 /// `entry` (passed as `through`, when known): of the three faces at the vertex opposite the
@@ -449,15 +464,16 @@ fn exit_by_edges(
     // xc < 0, else opposite a; with xa < 0, opposite c where xb > 0, else opposite a.
     // Chosen by table rather than branch, the exit being as good as random to a predictor.
     let past_a = xa > 0.0;
-    let second = (past_a & (xc < 0.0)) | (!past_a & (xb > 0.0));
-    // 0: opposite a, 1: opposite b, 2: opposite c.
-    let choice = [[0, 2], [0, 1]][usize::from(past_a)][usize::from(second)];
-    let exit = [ia, ib, ic][choice];
+    let opposite_b = past_a & (xc < 0.0);
+    let opposite_c = !past_a & (xb > 0.0);
+    let exit = pick(opposite_b, opposite_c, ib, ic, ia);
     // The exit face keeps the entry face's edge it shares, so its cycle runs on with d:
-    // (b, c, d), (c, a, d) or (a, b, d).
-    let first = [vb, vc, va][choice];
-    let second = [vc, va, vb][choice];
-    let cycle = [first, second, vd];
+    // (c, a, d), (a, b, d) or (b, c, d).
+    let cycle = [
+        pick(opposite_b, opposite_c, vc, va, vb),
+        pick(opposite_b, opposite_c, va, vb, vc),
+        vd,
+    ];
     Some((exit, Passage { cycle, sign: sigma }))
 }
 
