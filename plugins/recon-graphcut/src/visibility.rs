@@ -299,7 +299,6 @@ fn walk_line(
     let line = Line::new(p, target, extent);
     let mut current = start;
     let mut entry: Option<usize> = None;
-    let mut through: Option<Passage> = None;
     let mut entered_at = 0.0;
     // A segment crosses each tetrahedron once; the bound only guards against a broken mesh.
     for _ in 0..tets.len() {
@@ -308,9 +307,7 @@ fn walk_line(
             return;
         }
         let tet = tets[current as usize];
-        let by_edges = entry.and_then(|f| exit_by_edges(&tet, points, f, through, &line));
-        through = by_edges.map(|(_, passage)| passage);
-        let by_edges = by_edges.map(|(exit, _)| exit);
+        let by_edges = entry.and_then(|f| exit_by_edges(&tet, points, f, &line));
         // The segment leaves through a face the target lies beyond; when several, the one
         // whose triangle it passes through.
         let mut candidates = [0usize; 4];
@@ -386,27 +383,6 @@ fn walk_line(
     }
 }
 
-/// The face the line passes through in a tetrahedron it entered through another: its
-/// vertices in the order whose edges the line passes on side `sign` (±1). It is the next
-/// tetrahedron's entry face, so the line's side of its edges is known without a test.
-#[derive(Clone, Copy, Debug)]
-struct Passage {
-    cycle: [u32; 3],
-    sign: f64,
-}
-
-impl Passage {
-    /// The line's side (±1) of the edge x→y of the face, whose vertices both are. Without
-    /// branches: which way round the edge runs is data the predictor cannot learn.
-    #[inline(always)]
-    fn side(&self, x: u32, y: u32) -> f64 {
-        let [a, b, c] = self.cycle;
-        let forward = ((x == a) & (y == b)) | ((x == b) & (y == c)) | ((x == c) & (y == a));
-        // The sign flipped unless forward, by its sign bit.
-        f64::from_bits(self.sign.to_bits() ^ (u64::from(!forward) << 63))
-    }
-}
-
 /// The other three vertex slots of a tetrahedron, per face (the slot opposite it), in order.
 const OTHER_SLOTS: [[usize; 3]; 4] = [[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]];
 
@@ -422,35 +398,31 @@ fn pick<T: Copy>(b: bool, c: bool, at_b: T, at_c: T, otherwise: T) -> T {
     }
 }
 
-/// The face a line through `p` and `target` leaves `tet` by, having entered through face
-/// `entry` (passed as `through`, when known): of the three faces at the vertex opposite the
-/// entry, the one whose edges the line passes on the same side as the entry face's
-/// (orientations of the line against the edges to that vertex). `None` where the line meets
-/// an edge or a vertex (a zero orientation); the caller then tests the faces one by one.
+/// The side orient3d(p, target, a, b) of a line entering a tetrahedron through the face
+/// opposite slot `entry`, whose other slots are a < b < c: the line passes that face's edges
+/// a→b, b→c, c→a all on one side, the side of the face's orientation against the line's
+/// direction, which the tetrahedron's positive orientation fixes with the parity of the
+/// slot order (a, b, c, entry).
 #[inline(always)]
-fn exit_by_edges(
-    tet: &Tet,
-    points: &[[f64; 3]],
-    entry: usize,
-    through: Option<Passage>,
-    line: &Line,
-) -> Option<(usize, Passage)> {
+fn entry_side(entry: usize) -> f64 {
+    if entry & 1 == 1 {
+        1.0
+    } else {
+        -1.0
+    }
+}
+
+/// The face a line through `p` and `target` leaves `tet` by, having entered through face
+/// `entry`: of the three faces at the vertex opposite the entry, the one whose edges the
+/// line passes on the same side as the entry face's (orientations of the line against the
+/// edges to that vertex). `None` where the line meets an edge or a vertex (a zero
+/// orientation); the caller then tests the faces one by one.
+#[inline(always)]
+fn exit_by_edges(tet: &Tet, points: &[[f64; 3]], entry: usize, line: &Line) -> Option<usize> {
     let [ia, ib, ic] = OTHER_SLOTS[entry];
-    let ids = tet.vertices;
-    let (va, vb, vc, vd) = (ids[ia], ids[ib], ids[ic], ids[entry]);
-    let vertex = |v: u32| &points[v as usize];
-    let (a, b, c, d) = (vertex(va), vertex(vb), vertex(vc), vertex(vd));
-    // The line passes the entry face's edges a→b, b→c, c→a on one side, σ.
-    let sigma = match through {
-        Some(face) => face.side(va, vb),
-        None => {
-            let side = line.side(a, &line.towards(b));
-            if side == 0.0 {
-                return None;
-            }
-            side.signum()
-        }
-    };
+    let vertex = |k: usize| &points[tet.vertices[k] as usize];
+    let (a, b, c, d) = (vertex(ia), vertex(ib), vertex(ic), vertex(entry));
+    let sigma = entry_side(entry);
     let towards_d = line.towards(d);
     let side = |x: &[f64; 3]| line.side(x, &towards_d) * sigma;
     // Face opposite a (b, c, d): edges b→c (σ), c→d and d→b on the same side; likewise
@@ -466,15 +438,7 @@ fn exit_by_edges(
     let past_a = xa > 0.0;
     let opposite_b = past_a & (xc < 0.0);
     let opposite_c = !past_a & (xb > 0.0);
-    let exit = pick(opposite_b, opposite_c, ib, ic, ia);
-    // The exit face keeps the entry face's edge it shares, so its cycle runs on with d:
-    // (c, a, d), (a, b, d) or (b, c, d).
-    let cycle = [
-        pick(opposite_b, opposite_c, vc, va, vb),
-        pick(opposite_b, opposite_c, va, vb, vc),
-        vd,
-    ];
-    Some((exit, Passage { cycle, sign: sigma }))
+    Some(pick(opposite_b, opposite_c, ib, ic, ia))
 }
 
 /// Marks the tetrahedra of a ray's path that lie behind its point (on its extension).
@@ -725,6 +689,45 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn a_line_entering_a_tetrahedron_sees_its_entry_face_by_the_slot_parity() {
+        let mut rng = Pcg32::new(3, 3);
+        let points: Vec<[f64; 3]> = (0..200)
+            .map(|_| [rng.uniform(), rng.uniform(), rng.uniform()])
+            .collect();
+        let delaunay = Delaunay3::new(&points).unwrap();
+        let (tets, points) = (delaunay.slots(), delaunay.points());
+        let mut checked = 0;
+        for (_, tet) in delaunay.finite_tets() {
+            let corner = |k: usize| points[tet.vertices[k] as usize];
+            for (entry, others) in OTHER_SLOTS.iter().enumerate() {
+                let [a, b, c] = others.map(corner);
+                // From outside the entry face, through a point of it, into the tetrahedron.
+                let (u, v) = (rng.uniform(), rng.uniform());
+                let (u, v) = if u + v > 1.0 {
+                    (1.0 - u, 1.0 - v)
+                } else {
+                    (u, v)
+                };
+                let on = [0, 1, 2].map(|k| a[k] + u * (b[k] - a[k]) + v * (c[k] - a[k]));
+                let inside = [0, 1, 2]
+                    .map(|k| (corner(0)[k] + corner(1)[k] + corner(2)[k] + corner(3)[k]) / 4.0);
+                let p = [0, 1, 2].map(|k| on[k] - (inside[k] - on[k]));
+                let target = [0, 1, 2].map(|k| on[k] + 2.0 * (inside[k] - on[k]));
+                let side = orient(&p, &target, &a, &b);
+                if side != 0.0 {
+                    assert_eq!(
+                        side.signum(),
+                        entry_side(entry),
+                        "{tet:?} entered by {entry}"
+                    );
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked > 1000 && tets.len() > 500);
     }
 
     #[test]
