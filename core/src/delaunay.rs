@@ -616,7 +616,7 @@ impl Delaunay3 {
                 .min()
                 .unwrap_or(0)
         };
-        order.sort_by_key(|&t| (lowest(t), t));
+        order.sort_unstable_by_key(|&t| (lowest(t), t));
         self.renumber(&order)
     }
 

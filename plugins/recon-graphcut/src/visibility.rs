@@ -281,7 +281,7 @@ enum Met {
 fn walk_line(
     tets: &[Tet],
     points: &[[f64; 3]],
-    p: &[f64; 3],
+    vertex: u32,
     start: u32,
     target: &[f64; 3],
     cell: TargetCell,
@@ -290,6 +290,7 @@ fn walk_line(
     stay_in: Option<&[bool]>,
     mut met: impl FnMut(Met),
 ) {
+    let p = &points[vertex as usize];
     let to_target = [target[0] - p[0], target[1] - p[1], target[2] - p[2]];
     let length = (to_target[0].powi(2) + to_target[1].powi(2) + to_target[2].powi(2)).sqrt();
     if length == 0.0 {
@@ -307,7 +308,13 @@ fn walk_line(
             return;
         }
         let tet = tets[current as usize];
-        let by_edges = entry.and_then(|f| exit_by_edges(&tet, points, f, &line));
+        let by_edges = match entry {
+            Some(f) => exit_by_edges(&tet, points, f, &line),
+            // A tetrahedron at the point holds the segment's start in its corner there
+            // (no other one at the point can meet it), so the segment leaves it through
+            // the face opposite the point.
+            None => tet.vertices.iter().position(|&v| v == vertex),
+        };
         // The segment leaves through a face the target lies beyond; when several, the one
         // whose triangle it passes through.
         let mut candidates = [0usize; 4];
@@ -553,7 +560,7 @@ impl<'a> Caster<'a> {
         walk_line(
             tets,
             points,
-            &p,
+            vertex,
             cone,
             &behind,
             cell,
@@ -589,7 +596,6 @@ impl<'a> Caster<'a> {
         path: &mut Vec<u32>,
     ) {
         let (tets, points) = (self.delaunay.slots(), self.delaunay.points());
-        let p = points[vertex as usize];
         let first = match start {
             Start::AtPoint(star) => {
                 let Some(cone) = cone_containing(tets, points, star, vertex, centre) else {
@@ -605,7 +611,7 @@ impl<'a> Caster<'a> {
         walk_line(
             tets,
             points,
-            &p,
+            vertex,
             first,
             centre,
             centre_cell,
