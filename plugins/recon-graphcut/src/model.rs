@@ -227,13 +227,15 @@ impl Model {
         let slots = self.delaunay.slots().len();
         let centres = &self.centres;
         let size = chunk_size(paths.len());
-        // Per chunk: its votes and its rays' new paths (ray, end in the chunk's buffer).
-        type Rewalked = (visibility::Votes, Vec<(usize, usize)>, Vec<u32>, usize);
+        // Per chunk: its votes, its rays' new paths (with the index of each ray) and how many
+        // were walked only away from their point.
+        type Rewalked = (visibility::Votes, Paths, Vec<usize>, usize);
         let chunks: Vec<Rewalked> = (0..paths.len().div_ceil(size))
             .into_par_iter()
             .map(|c| {
                 let mut votes = visibility::Votes::new(slots);
-                let (mut ends, mut buffer, mut partly) = (Vec::new(), Vec::new(), 0);
+                let (mut new_paths, mut rays, mut partly) = (Paths::default(), Vec::new(), 0);
+                let mut path = Vec::new();
                 for k in c * size..((c + 1) * size).min(paths.len()) {
                     let was = paths.path(k);
                     if !was.iter().any(is_destroyed) {
@@ -251,21 +253,19 @@ impl Model {
                         star: star_of(vertex),
                     };
                     partly += usize::from(!restarts_at_point(was, &is_destroyed));
-                    walk.splice(was, &is_destroyed, &mut votes, &mut buffer);
-                    ends.push((k, buffer.len()));
+                    path.clear();
+                    walk.splice(was, &is_destroyed, &mut votes, &mut path);
+                    new_paths.push((vertex, id), &path);
+                    rays.push(k);
                 }
-                (votes, ends, buffer, partly)
+                (votes, new_paths, rays, partly)
             })
             .collect();
         let (mut rewalked, mut partly) = (0, 0);
-        for (votes, ends, buffer, p) in chunks {
+        for (votes, new_paths, rays, p) in chunks {
             self.votes.add(&votes);
-            let mut start = 0;
-            for (k, end) in ends {
-                self.paths.replace(k, &buffer[start..end]);
-                start = end;
-                rewalked += 1;
-            }
+            rewalked += rays.len();
+            self.paths.replace(&rays, new_paths);
             partly += p;
         }
         self.paths.compact_if_sparse();
@@ -480,10 +480,16 @@ impl Paths {
         self.spans.push(span);
     }
 
-    fn replace(&mut self, k: usize, path: &[u32]) {
-        let (_, start, end) = self.spans[k];
-        self.unused += (end - start) as usize;
-        self.spans[k] = self.store(path);
+    /// Gives rays `rays` the paths of `new` (in that order), taking over its blocks.
+    fn replace(&mut self, rays: &[usize], new: Paths) {
+        let offset = self.blocks.len() as u32;
+        for (&k, &(block, start, end)) in rays.iter().zip(&new.spans) {
+            let (_, old_start, old_end) = self.spans[k];
+            self.unused += (old_end - old_start) as usize;
+            self.spans[k] = (block + offset, start, end);
+        }
+        self.blocks.extend(new.blocks);
+        self.stored += new.stored;
     }
 
     fn compact_if_sparse(&mut self) {
