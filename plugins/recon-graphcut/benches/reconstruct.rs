@@ -49,6 +49,7 @@ fn main() {
         );
     }
     if builds_only {
+        print_peak_rss();
         return;
     }
     println!();
@@ -107,5 +108,13 @@ fn main() {
                 update_s / rebuild_s
             );
         }
+    }
+    print_peak_rss();
+}
+
+/// The process's peak resident memory (maps, models with their ray paths, meshes).
+fn print_peak_rss() {
+    if let Some(bytes) = remar_core::metrics::peak_rss_bytes() {
+        println!("\npeak RSS {:.0} MiB", bytes as f64 / (1024.0 * 1024.0));
     }
 }
