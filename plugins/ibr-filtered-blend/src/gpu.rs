@@ -124,6 +124,19 @@ impl Gpu {
         }))
         .map_err(|e| Unavailable(format!("no GPU adapter: {e}")))?;
         let adapter_name = adapter.get_info().name;
+        // The surface pass writes depth to an R32Float colour target, which some adapters
+        // (OpenGL ES ones, when no Vulkan driver is installed) cannot render to; such an
+        // adapter is as good as none, rather than a validation panic later.
+        let depth_target = adapter.get_texture_format_features(wgpu::TextureFormat::R32Float);
+        if !depth_target
+            .allowed_usages
+            .contains(wgpu::TextureUsages::RENDER_ATTACHMENT)
+        {
+            return Err(Unavailable(format!(
+                "adapter {adapter_name} ({:?}) cannot render to R32Float, the surface pass's depth target",
+                adapter.get_info().backend
+            )));
+        }
         let (device, queue) = pollster::block_on(
             adapter.request_device(&wgpu::DeviceDescriptor {
                 label: Some("filtered-blend"),
