@@ -169,16 +169,22 @@ pub fn reconstruct(map: &SceneMap, options: &Options) -> Result<Reconstruction, 
     Ok(surface_of(&model, options, start.elapsed().as_secs_f64()))
 }
 
-/// The bounding-box diagonal of the map's points.
-fn diagonal(map: &SceneMap) -> f64 {
+/// The corners (lowest, highest) of the points' bounding box.
+pub(crate) fn bounds<'a>(points: impl IntoIterator<Item = &'a [f64; 3]>) -> ([f64; 3], [f64; 3]) {
     let mut min = [f64::INFINITY; 3];
     let mut max = [f64::NEG_INFINITY; 3];
-    for p in map.points.iter() {
+    for p in points {
         for k in 0..3 {
-            min[k] = min[k].min(p.position[k]);
-            max[k] = max[k].max(p.position[k]);
+            min[k] = min[k].min(p[k]);
+            max[k] = max[k].max(p[k]);
         }
     }
+    (min, max)
+}
+
+/// The bounding-box diagonal of the map's points.
+fn diagonal(map: &SceneMap) -> f64 {
+    let (min, max) = bounds(map.points.iter().map(|p| &p.position));
     (0..3)
         .map(|k| (max[k] - min[k]).powi(2))
         .sum::<f64>()

@@ -366,10 +366,28 @@ fn chunk_size(rays: usize) -> usize {
 /// first in front of it, or one of the markers of where it left the hull at the point, is
 /// destroyed.
 fn restarts_at_point(path: &[u32], is_destroyed: &impl Fn(&u32) -> bool) -> bool {
-    let split = path.iter().take_while(|t| *t & BEHIND != 0).count();
-    let (behind, front) = path.split_at(split);
-    let markers = front.iter().take_while(|t| *t & HULL != 0).count().max(1);
-    behind.iter().any(is_destroyed) || front[..markers.min(front.len())].iter().any(is_destroyed)
+    let (behind, front) = split_path(path);
+    behind.iter().any(is_destroyed) || front_restarts(front, is_destroyed)
+}
+
+/// A path's tetrahedra behind its point, and those in front.
+fn split_path(path: &[u32]) -> (&[u32], &[u32]) {
+    path.split_at(path.iter().take_while(|t| *t & BEHIND != 0).count())
+}
+
+/// How many markers of where the ray left the hull at its point lead the front (where
+/// there are any, the front is only those).
+fn point_markers(front: &[u32]) -> usize {
+    front.iter().take_while(|t| *t & HULL != 0).count()
+}
+
+/// Whether the front must be walked again from the point: its first tetrahedron, or one of
+/// its point markers, was destroyed.
+fn front_restarts(front: &[u32], is_destroyed: &impl Fn(&u32) -> bool) -> bool {
+    match point_markers(front) {
+        0 => front.first().is_some_and(is_destroyed),
+        markers => front[..markers].iter().any(is_destroyed),
+    }
 }
 
 /// One ray walked again after an update.
@@ -394,23 +412,16 @@ impl RayWalk<'_> {
         out: &mut Vec<u32>,
     ) {
         let (caster, vertex, centre, cell) = (self.caster, self.vertex, self.centre, self.cell);
-        let split = was.iter().take_while(|t| *t & BEHIND != 0).count();
-        let (behind, front) = was.split_at(split);
+        let (behind, front) = split_path(was);
         if behind.iter().any(is_destroyed) {
             caster.behind(self.star, vertex, centre, votes, out);
         } else {
             out.extend_from_slice(behind);
         }
-        // Where the ray left the hull at its point, the front is only markers of that.
-        let markers = front.iter().take_while(|t| *t & HULL != 0).count();
         let mut i = 0;
-        let restart = match markers {
-            0 => front.first().is_some_and(is_destroyed),
-            _ => front.iter().any(is_destroyed),
-        };
-        if restart {
+        if front_restarts(front, is_destroyed) {
             caster.front(Start::AtPoint(self.star), vertex, centre, cell, votes, out);
-            i = markers;
+            i = point_markers(front);
             while i < front.len() && is_destroyed(&front[i]) {
                 i += 1;
             }

@@ -490,14 +490,7 @@ pub struct Caster<'a> {
 
 impl<'a> Caster<'a> {
     pub fn new(delaunay: &'a Delaunay3, sigma: f64, only: Option<&'a [bool]>) -> Self {
-        let mut min = [f64::INFINITY; 3];
-        let mut max = [f64::NEG_INFINITY; 3];
-        for p in delaunay.points() {
-            for k in 0..3 {
-                min[k] = min[k].min(p[k]);
-                max[k] = max[k].max(p[k]);
-            }
-        }
+        let (min, max) = crate::bounds(delaunay.points());
         let extent = (0..3).map(|k| max[k] - min[k]).fold(0.0, f64::max);
         Caster {
             delaunay,
@@ -650,15 +643,16 @@ mod tests {
     use super::*;
     use remar_core::rng::Pcg32;
 
+    /// Four points in the unit cube.
+    fn four_points(rng: &mut Pcg32) -> [[f64; 3]; 4] {
+        [(); 4].map(|_| [rng.uniform(), rng.uniform(), rng.uniform()])
+    }
+
     #[test]
     fn the_filtered_orientation_agrees_with_the_exact_one() {
         let mut rng = Pcg32::new(5, 5);
         for _ in 0..20_000 {
-            let mut p = [[0.0; 3]; 4];
-            for q in &mut p {
-                *q = [rng.uniform(), rng.uniform(), rng.uniform()];
-            }
-            let [a, b, c, off_plane] = p;
+            let [a, b, c, off_plane] = four_points(&mut rng);
             // Near-degenerate too: d on the plane of a, b, c up to rounding.
             let (u, v) = (rng.uniform(), rng.uniform());
             let on_plane = [0, 1, 2].map(|k| a[k] + u * (b[k] - a[k]) + v * (c[k] - a[k]));
@@ -675,11 +669,7 @@ mod tests {
     fn the_line_orientation_agrees_with_the_exact_one() {
         let mut rng = Pcg32::new(6, 6);
         for _ in 0..20_000 {
-            let mut q = [[0.0; 3]; 4];
-            for c in &mut q {
-                *c = [rng.uniform(), rng.uniform(), rng.uniform()];
-            }
-            let [p, target, x, off] = q;
+            let [p, target, x, off] = four_points(&mut rng);
             // y on the plane of p, target and x up to rounding, or anywhere.
             let (u, v) = (rng.range(-2.0, 2.0), rng.range(-2.0, 2.0));
             let on = [0, 1, 2].map(|k| p[k] + u * (target[k] - p[k]) + v * (x[k] - p[k]));
