@@ -158,6 +158,11 @@ pub trait IbrBackend: Plugin {
     fn bake(&mut self) -> Result<TexturedMesh, PluginError> {
         Err(PluginError::unsupported("bake"))
     }
+    /// Which executor rendered the last view, for the report: `cpu (…)`, `gpu (ADAPTER)`;
+    /// empty when the plugin has one executor and nothing to say.
+    fn executor(&self) -> String {
+        String::new()
+    }
 }
 
 pub trait DisplayBackend: Plugin {
@@ -187,5 +192,9 @@ pub trait DisplayBackend: Plugin {
             time_s,
             Some(&view.depth),
         )
+    }
+    /// Which executor drew the last frame, for the report, as `IbrBackend::executor`.
+    fn executor(&self) -> String {
+        String::new()
     }
 }

@@ -164,6 +164,7 @@ pub fn read_again(dataset: Dataset) -> impl Iterator<Item = Result<SeenFrame, St
 pub struct OverlayPass {
     pub frames_drawn: usize,
     pub draw_ms: Option<Summary>,
+    pub executor: Option<String>,
 }
 
 /// Draws the elements over every tracked frame of the re-opened sequence, hidden where the
@@ -238,9 +239,14 @@ pub fn overlay_pass(
     }
     #[cfg(not(feature = "opencv"))]
     let _ = (written, span_s);
+    let executor = match display.executor() {
+        Ok(e) => Some(e).filter(|e| !e.is_empty()),
+        Err(e) => return Ok(Err(e.to_string())),
+    };
     Ok(Ok(OverlayPass {
         frames_drawn: draw_ms.len(),
         draw_ms: Summary::of(&draw_ms),
+        executor,
     }))
 }
 

@@ -109,6 +109,7 @@ pub fn evaluate(
         ssim: mean(&ssim),
         coverage: mean(&coverage).unwrap_or(0.0),
         render_ms: metrics::Summary::of(&render_ms),
+        executor: Some(ibr.executor()?).filter(|e| !e.is_empty()),
         bake_ms: None,
     })
 }

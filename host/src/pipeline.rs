@@ -476,6 +476,7 @@ pub fn run(
             part_px: part_offsets(&camera, elements, reference.as_ref(), &evaluated_pairs),
             frames_drawn: done.frames_drawn,
             draw_ms: done.draw_ms,
+            executor: done.executor.clone(),
             textured: done.textured,
             model_views: done.model_views,
         }
@@ -586,6 +587,7 @@ struct DisplayInputs<'a> {
 struct DisplayDone {
     frames_drawn: usize,
     draw_ms: Option<metrics::Summary>,
+    executor: Option<String>,
     textured: usize,
     model_views: usize,
 }
@@ -688,6 +690,7 @@ fn run_display(
             Ok(pass) => {
                 done.frames_drawn = pass.frames_drawn;
                 done.draw_ms = pass.draw_ms;
+                done.executor = pass.executor;
             }
             Err(message) => errors.push(note("display", message)),
         }

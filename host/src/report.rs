@@ -101,6 +101,9 @@ pub struct IbrSection {
     /// Mean share of the image the rendering covers.
     pub coverage: f64,
     pub render_ms: Option<Summary>,
+    /// Which executor rendered the last frame (`gpu (ADAPTER)`, `cpu (why)`), where the
+    /// plugin says.
+    pub executor: Option<String>,
     /// Baking the textured model (`model.glb`), where the plugin bakes.
     pub bake_ms: Option<f64>,
 }
@@ -119,6 +122,8 @@ pub struct OverlaySection {
     /// Frames the display drew over, and its time per frame (ms).
     pub frames_drawn: usize,
     pub draw_ms: Option<Summary>,
+    /// Which executor drew the last frame, where the plugin says.
+    pub executor: Option<String>,
     /// Elements given a texture cut from the model in this run.
     pub textured: usize,
     /// Animated views of the elements on the model (`model-views/`).
@@ -241,6 +246,9 @@ impl Report {
             if let Some(r) = i.render_ms {
                 md += &format!("; render ms median {:.1}, max {:.1}", r.median, r.max);
             }
+            if let Some(e) = &i.executor {
+                md += &format!(" on `{e}`");
+            }
             if let Some(b) = i.bake_ms {
                 md += &format!("; baked `model.glb` in {b:.0} ms");
             }
@@ -270,6 +278,9 @@ impl Report {
                 );
                 if let Some(d) = o.draw_ms {
                     md += &format!(" at median {:.2} ms, p95 {:.2} ms a frame", d.median, d.p95);
+                }
+                if let Some(e) = &o.executor {
+                    md += &format!(" on `{e}`");
                 }
             }
             if o.textured > 0 {

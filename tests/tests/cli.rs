@@ -135,6 +135,15 @@ fn the_built_in_default_is_the_synthetic_scene_through_the_oracle_and_graphcut()
         .len();
     assert_eq!(json["bytes"]["model"], model, "{}", json["bytes"]);
     assert!(ibr["bake_ms"].as_f64().is_some(), "{ibr}");
+    // The report says which executor rendered; where the GPU is required, it is the GPU.
+    let executor = ibr["executor"].as_str().unwrap_or_default();
+    let gpu_required = std::env::var("REMAR_REQUIRE_GPU").is_ok_and(|v| v == "1");
+    let expected = if gpu_required { "gpu (" } else { "" };
+    assert!(
+        (executor.starts_with("gpu (") || executor.starts_with("cpu"))
+            && executor.starts_with(expected),
+        "{ibr}"
+    );
 }
 
 #[test]

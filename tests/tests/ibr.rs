@@ -542,11 +542,7 @@ fn gpu_executor_matches_the_cpu_reference() {
             };
             let a = cpu.render(&camera, &pose).unwrap();
             let b = gpu.render(&camera, &pose).unwrap();
-            assert!(
-                gpu.last_executor().starts_with("gpu"),
-                "{}",
-                gpu.last_executor()
-            );
+            assert!(gpu.executor().starts_with("gpu"), "{}", gpu.executor());
             for i in 0..a.coverage.data().len() {
                 let (ca, cb) = (a.coverage.data()[i] > 0, b.coverage.data()[i] > 0);
                 either += usize::from(ca || cb);
@@ -565,7 +561,7 @@ fn gpu_executor_matches_the_cpu_reference() {
         let disagreement = disagree as f64 / either as f64;
         eprintln!(
             "{name}: {} against CPU: mean absolute difference {mad:.3} grey levels, coverage differs on {:.3} % of pixels",
-            gpu.last_executor(),
+            gpu.executor(),
             disagreement * 100.0
         );
         assert!(mad < 1.0, "{name}: mean absolute difference {mad}");

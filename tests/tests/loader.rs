@@ -27,7 +27,9 @@ fn other_abi_major_version_is_refused_naming_both_versions() {
     assert!(matches!(error, LoadError::AbiVersion { .. }), "{error}");
     let message = error.to_string();
     assert!(
-        message.contains("2.0.0") && message.contains("1.0.0") && message.contains("rebuild"),
+        message.contains("2.0.0")
+            && message.contains(remar_core::abi::ABI_VERSION)
+            && message.contains("rebuild"),
         "{message}"
     );
 }

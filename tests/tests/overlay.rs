@@ -85,6 +85,13 @@ fn the_overlay_draws_moving_elements_over_every_tracked_frame_and_on_the_model()
     assert_eq!(overlay["frames_drawn"], FRAMES, "{overlay}");
     assert_eq!(overlay["textured"], 5, "{overlay}");
     assert_eq!(overlay["model_views"], 3, "{overlay}");
+    // Which executor drew is in the report (the CPU where the only adapter is a software
+    // one, even under REMAR_REQUIRE_GPU: the plugin's own tests run its GPU path).
+    let executor = overlay["executor"].as_str().unwrap_or_default();
+    assert!(
+        executor.starts_with("gpu (") || executor.starts_with("cpu ("),
+        "{overlay}"
+    );
     // The oracle's poses are the truth: anchors land where the truth puts them.
     let p95 = overlay["reprojection_px"]["p95"].as_f64().unwrap();
     assert!(p95 <= 0.5, "{overlay}");

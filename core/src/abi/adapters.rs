@@ -134,6 +134,9 @@ impl<B: IbrBackend> FfiIbr for IbrAdapter<B> {
     fn bake(&mut self) -> RResult<TexturedMesh, PluginError> {
         guard(|| self.0.bake())
     }
+    fn executor(&self) -> RResult<RString, PluginError> {
+        guard(|| Ok(self.0.executor().into()))
+    }
 }
 
 impl<B: DisplayBackend> FfiDisplay for DisplayAdapter<B> {
@@ -174,6 +177,9 @@ impl<B: DisplayBackend> FfiDisplay for DisplayAdapter<B> {
             self.0
                 .draw_over_view(view, camera, world_from_camera, time_s)
         })
+    }
+    fn executor(&self) -> RResult<RString, PluginError> {
+        guard(|| Ok(self.0.executor().into()))
     }
 }
 

@@ -107,6 +107,10 @@ impl IbrHandle {
     pub fn bake(&mut self) -> Result<TexturedMesh, PluginError> {
         self.inner.bake().into_result()
     }
+    /// Which executor rendered last; empty where the plugin does not say.
+    pub fn executor(&self) -> Result<String, PluginError> {
+        self.inner.executor().into_result().map(|s| s.into_string())
+    }
 }
 
 pub struct DisplayHandle {
@@ -152,5 +156,9 @@ impl DisplayHandle {
         self.inner
             .draw_over_view(view, camera, world_from_camera, time_s)
             .into_result()
+    }
+    /// Which executor drew last; empty where the plugin does not say.
+    pub fn executor(&self) -> Result<String, PluginError> {
+        self.inner.executor().into_result().map(|s| s.into_string())
     }
 }

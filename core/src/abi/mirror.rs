@@ -2,7 +2,7 @@
 #![allow(clippy::too_many_arguments)]
 use abi_stable::{
     sabi_trait,
-    std_types::{RBox, ROption, RResult, RSlice, RStr},
+    std_types::{RBox, ROption, RResult, RSlice, RStr, RString},
 };
 
 use crate::{
@@ -44,6 +44,11 @@ pub trait FfiIbr: Send {
     ) -> RResult<RenderedView, PluginError>;
     #[sabi(last_prefix_field)]
     fn bake(&mut self) -> RResult<TexturedMesh, PluginError>;
+    /// Appended in ABI 1.0.1: which executor rendered last (`IbrBackend::executor`). A 1.0.0
+    /// plugin has no entry for it, and the default here answers for it.
+    fn executor(&self) -> RResult<RString, PluginError> {
+        RResult::ROk(RString::new())
+    }
 }
 
 #[sabi_trait]
@@ -66,6 +71,10 @@ pub trait FfiDisplay: Send {
         world_from_camera: &Se3,
         time_s: f64,
     ) -> RResult<RgbImage, PluginError>;
+    /// Appended in ABI 1.0.1: which executor drew last (`DisplayBackend::executor`).
+    fn executor(&self) -> RResult<RString, PluginError> {
+        RResult::ROk(RString::new())
+    }
 }
 
 pub type FfiSlamBox = FfiSlam_TO<'static, RBox<()>>;

@@ -34,14 +34,17 @@ pub use mirror::{
 use crate::{error::PluginError, roles::Role};
 
 /// The ABI version of this interface. The major number changes when a change is not an
-/// append; a host refuses plugins of another major version.
+/// append; a host refuses plugins of another major version. Every appended method has a
+/// default that answers for plugins built before it, so an append moves only the patch
+/// number: abi_stable would refuse libraries of an older minor version. 1.0.1 appended
+/// `executor` to the IBR and display traits.
 pub const ABI_VERSION: &str = crate::abi_version!();
 
 /// The ABI version as a literal, for `concat!`.
 #[macro_export]
 macro_rules! abi_version {
     () => {
-        "1.0.0"
+        "1.0.1"
     };
 }
 

@@ -146,7 +146,7 @@ fn main() {
             at(1.0)
         );
         if executor == Executor::Gpu {
-            println!("          on {}", ibr.last_executor());
+            println!("          on {}", ibr.executor());
         }
     }
 }

@@ -34,6 +34,8 @@ pub struct Gpu {
     /// The ray table of the last camera rendered (cameras rarely change between frames).
     rays: Mutex<Option<(Camera, wgpu::TextureView)>>,
     pub adapter_name: String,
+    /// The adapter is a software rasteriser (Mesa's lavapipe), slower than the CPU path.
+    pub software: bool,
 }
 
 /// The scene as the GPU holds it.
@@ -124,6 +126,7 @@ impl Gpu {
         }))
         .map_err(|e| Unavailable(format!("no GPU adapter: {e}")))?;
         let adapter_name = adapter.get_info().name;
+        let software = adapter.get_info().device_type == wgpu::DeviceType::Cpu;
         // The surface pass writes depth to an R32Float colour target, which some adapters
         // (OpenGL ES ones, when no Vulkan driver is installed) cannot render to; such an
         // adapter is as good as none, rather than a validation panic later.
@@ -300,6 +303,7 @@ impl Gpu {
             sampler,
             rays: Mutex::new(None),
             adapter_name,
+            software,
         })
     }
 

@@ -38,11 +38,6 @@ fn gpu_required() -> bool {
 }
 
 impl FilteredBlend {
-    /// `gpu (ADAPTER)` or `cpu` (with the reason the GPU was not used) for the last render.
-    pub fn last_executor(&self) -> &str {
-        &self.last_executor
-    }
-
     /// Uploads the scene to the GPU where the options and the scene allow.
     fn prepare_gpu(&mut self) -> Result<(), PluginError> {
         self.gpu_scene = None;
@@ -55,6 +50,9 @@ impl FilteredBlend {
         let gpu = self.gpu.get_or_insert_with(gpu::Gpu::new);
         let must = self.options.executor == Executor::Gpu;
         match gpu {
+            Ok(gpu) if gpu.software && self.options.executor == Executor::Auto && !gpu_required() => {
+                Ok(())
+            }
             Ok(gpu) => match gpu::Gpu::unsupported(scene) {
                 Some(reason) if must => Err(PluginError::input(format!(
                     "executor = \"gpu\" cannot render this scene: {reason}"
@@ -132,6 +130,10 @@ impl IbrBackend for FilteredBlend {
             self.last_executor = match (&self.options.executor, &self.gpu) {
                 (Executor::Cpu, _) => "cpu (executor = \"cpu\")".into(),
                 (_, Some(Err(gpu::Unavailable(reason)))) => format!("cpu ({reason})"),
+                (_, Some(Ok(gpu))) if gpu.software => format!(
+                    "cpu ({} is a software rasteriser, slower than the CPU path)",
+                    gpu.adapter_name
+                ),
                 _ => "cpu (the scene is not one the GPU executor renders)".into(),
             };
         }
@@ -145,6 +147,11 @@ impl IbrBackend for FilteredBlend {
             ));
         };
         bake::bake(scene, &self.options)
+    }
+
+    /// `gpu (ADAPTER)` or `cpu` (with the reason the GPU was not used) for the last render.
+    fn executor(&self) -> String {
+        self.last_executor.clone()
     }
 }
 

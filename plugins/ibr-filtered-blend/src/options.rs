@@ -33,7 +33,8 @@ pub enum Footprint {
 #[serde(rename_all = "kebab-case")]
 pub enum Executor {
     /// The GPU when an adapter is found and the input views share one size, else the CPU.
-    /// `REMAR_REQUIRE_GPU=1` makes a missing adapter an error.
+    /// A software rasteriser (Mesa's lavapipe) is passed over for the CPU, which is faster
+    /// than it, unless `REMAR_REQUIRE_GPU=1`, which also makes a missing adapter an error.
     Auto,
     /// The CPU reference (rayon).
     Cpu,

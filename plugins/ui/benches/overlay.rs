@@ -79,7 +79,7 @@ fn main() -> Result<(), String> {
         instructions.elements.len(),
         camera.width,
         camera.height,
-        overlay.last_executor(),
+        overlay.executor(),
         at(0.5),
         at(0.95),
         at(1.0),

@@ -31,13 +31,6 @@ fn gpu_required() -> bool {
     std::env::var("REMAR_REQUIRE_GPU").is_ok_and(|v| v == "1")
 }
 
-impl Overlay {
-    /// `gpu (ADAPTER)` or `cpu (why)` for the last frame drawn.
-    pub fn last_executor(&self) -> &str {
-        &self.last_executor
-    }
-}
-
 impl Describe for Overlay {
     const ID: &'static str = "overlay";
     const VERSION: &'static str = env!("CARGO_PKG_VERSION");
@@ -174,6 +167,11 @@ impl DisplayBackend for Overlay {
             depth,
         );
         Ok(out)
+    }
+
+    /// `gpu (ADAPTER)` or `cpu (why)` for the last frame drawn.
+    fn executor(&self) -> String {
+        self.last_executor.clone()
     }
 }
 

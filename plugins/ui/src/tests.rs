@@ -389,11 +389,7 @@ fn the_gpu_path_matches_the_cpu_path() {
                 let b = gpu.draw_over_frame(&frame, &camera, &pose, t, Some(&depth)).unwrap_or_else(|e| {
                     panic!("{e} (without a GPU, install Mesa's lavapipe: apt-get install mesa-vulkan-drivers)")
                 });
-                assert!(
-                    gpu.last_executor().starts_with("gpu"),
-                    "{}",
-                    gpu.last_executor()
-                );
+                assert!(gpu.executor().starts_with("gpu"), "{}", gpu.executor());
                 for ((p, q), r) in a.data().iter().zip(b.data()).zip(frame.data()) {
                     if p == r && q == r {
                         continue;
