@@ -214,6 +214,37 @@ fn a_weak_two_view_fit_does_not_initialise() {
     );
 }
 
+/// fr1_rpy turns far more than it moves: the keyframe nearest to a new one (PTAM's only
+/// partner for new points) often looks elsewhere, the map stops growing where the camera
+/// looks, and tracking is lost. Searching new points in the keyframes that share the most
+/// points as well keeps every frame after initialisation tracked.
+#[test]
+fn new_points_from_overlapping_keyframes_keep_a_turning_camera_tracked() {
+    let path = support::shared_dataset("tum_fr1_rpy_330_529");
+    let config = |partners: usize| {
+        format!(
+            "[dataset]\nkind = \"tum\"\npath = {:?}\n[slam.ptam]\nnew_point_partners = {partners}\n",
+            path.display().to_string()
+        )
+    };
+    let nearest_only = run(&config(0)).slam.unwrap();
+    let overlapping = run(&config(2)).slam.unwrap();
+    let start = overlapping
+        .initialised_at_frame
+        .expect("fr1_rpy initialises");
+    assert_eq!(
+        overlapping.frames_tracked as u64,
+        200 - start,
+        "initialised at {start}"
+    );
+    assert!(
+        nearest_only.frames_tracked + 20 < overlapping.frames_tracked,
+        "the nearest keyframe only: {} frames tracked, against {}",
+        nearest_only.frames_tracked,
+        overlapping.frames_tracked
+    );
+}
+
 /// A saved map loads into a fresh instance, which relocalises into it on the next frames;
 /// a damaged manifest is refused naming the file.
 #[test]

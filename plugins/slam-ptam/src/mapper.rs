@@ -1,7 +1,8 @@
 //! Map making: a keyframe joins with what the tracker found in it; new points come from
-//! FAST corners matched along the epipolar curve in the nearest keyframe; points are
-//! re-found in further keyframes; bundle adjustment, local after each keyframe and global
-//! at the end, moves keyframes and points; points the tracker keeps missing retire.
+//! FAST corners matched along the epipolar curve in the nearest keyframe, else in those
+//! sharing the most points with it; points are re-found in further keyframes; bundle
+//! adjustment, local after each keyframe and global at the end, moves keyframes and points;
+//! points the tracker keeps missing retire.
 use std::collections::{BTreeSet, HashSet};
 
 use remar_core::{
@@ -70,30 +71,70 @@ pub fn find_in_keyframe(
     })
 }
 
-/// New points from the corners of keyframe `keyframe`, matched in its nearest keyframe.
-pub fn add_new_points(map: &mut Map, camera: &Camera, keyframe: usize, options: &Options) -> usize {
-    let centre = map.keyframes[keyframe].centre();
-    let Some(&partner) = map
-        .nearest_keyframes(&centre)
+/// The keyframes new points of `keyframe` are searched in, in order: its nearest (PTAM's
+/// choice), then up to `extra` of those sharing the most points with it (their views
+/// overlap; under rotation the nearest may look elsewhere) with a baseline of at least
+/// `min_baseline_ratio` of the scene depth.
+fn partners(
+    map: &Map,
+    keyframe: usize,
+    nearest: usize,
+    depth: f64,
+    extra: usize,
+    min_baseline_ratio: f64,
+) -> Vec<usize> {
+    let kf = &map.keyframes[keyframe];
+    let centre = kf.centre();
+    let mut ranked: Vec<(usize, f64, usize)> = map
+        .keyframes
         .iter()
-        .find(|&&k| k != keyframe)
-    else {
+        .enumerate()
+        .filter(|(k, _)| *k != keyframe && *k != nearest)
+        .map(|(k, other)| {
+            let shared = kf
+                .measurements
+                .keys()
+                .filter(|p| other.measurements.contains_key(p))
+                .count();
+            (shared, (other.centre() - centre).norm(), k)
+        })
+        .filter(|(shared, baseline, _)| *shared > 0 && *baseline >= min_baseline_ratio * depth)
+        .collect();
+    ranked.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.total_cmp(&b.1)).then(a.2.cmp(&b.2)));
+    std::iter::once(nearest)
+        .chain(ranked.into_iter().take(extra).map(|(_, _, k)| k))
+        .collect()
+}
+
+/// New points from the corners of keyframe `keyframe`, each matched along its epipolar
+/// curve in the first of its partner keyframes where it is found.
+pub fn add_new_points(map: &mut Map, camera: &Camera, keyframe: usize, options: &Options) -> usize {
+    let first_partner = map
+        .nearest_keyframes(&map.keyframes[keyframe].centre())
+        .into_iter()
+        .find(|&k| k != keyframe);
+    let Some(nearest) = first_partner else {
         return 0;
     };
     let depth = map
         .median_depth(keyframe)
-        .or_else(|| map.median_depth(partner))
+        .or_else(|| map.median_depth(nearest))
         .unwrap_or(1.0);
+    let partners = partners(
+        map,
+        keyframe,
+        nearest,
+        depth,
+        options.new_point_partners,
+        options.new_point_min_baseline_ratio,
+    );
     let kf = &map.keyframes[keyframe];
-    let other = &map.keyframes[partner];
     let occupied: HashSet<(i64, i64)> = kf
         .measurements
         .values()
         .map(|m| ((m.pixel.x / 8.0) as i64, (m.pixel.y / 8.0) as i64))
         .collect();
-    let other_from_this = other.camera_from_world * kf.camera_from_world.inverse();
     let world_from_this = kf.camera_from_world.inverse();
-    let world_from_other = other.camera_from_world.inverse();
     let mut made = Vec::new();
     for level in 0..kf.frame.levels.len().min(4) {
         let scale = f64::from(1u32 << level);
@@ -131,58 +172,54 @@ pub fn add_new_points(map: &mut Map, camera: &Camera, keyframe: usize, options: 
         };
         for corner in corners {
             let pixel_level = Point2::new(f64::from(corner.x), f64::from(corner.y));
-            let Some(found) = epipolar::search(
-                image,
-                &level_camera,
-                pixel_level,
-                &other.frame.level(level).image,
-                &level_camera,
-                &other_from_this,
-                &search_options,
-            ) else {
+            let pixel = from_level(pixel_level, level);
+            let Some((partner, other_pixel, point)) = partners.iter().find_map(|&partner| {
+                let other = &map.keyframes[partner];
+                let other_from_this = other.camera_from_world * kf.camera_from_world.inverse();
+                let world_from_other = other.camera_from_world.inverse();
+                let found = epipolar::search(
+                    image,
+                    &level_camera,
+                    pixel_level,
+                    &other.frame.level(level).image,
+                    &level_camera,
+                    &other_from_this,
+                    &search_options,
+                )?;
+                let other_pixel = from_level(found.pixel, level);
+                let ray = camera.unproject(&pixel)?;
+                let other_ray = camera.unproject(&other_pixel)?;
+                let t = triangulate::midpoint(
+                    &Point3::from(world_from_this.translation.vector),
+                    &(world_from_this.rotation * ray),
+                    &Point3::from(world_from_other.translation.vector),
+                    &(world_from_other.rotation * other_ray),
+                )?;
+                if t.parallax_deg < 0.5 {
+                    return None;
+                }
+                let reprojects = |pose: &Isometry3<f64>, measured: &Point2<f64>| {
+                    camera
+                        .project(&(pose * t.point).coords)
+                        .is_some_and(|p| (p - measured).norm() < 2.0 * scale)
+                };
+                (reprojects(&kf.camera_from_world, &pixel)
+                    && reprojects(&other.camera_from_world, &other_pixel))
+                .then_some((partner, other_pixel, t.point))
+            }) else {
                 continue;
             };
-            let (pixel, other_pixel) = (
-                from_level(pixel_level, level),
-                from_level(found.pixel, level),
-            );
-            let (Some(ray), Some(other_ray)) =
-                (camera.unproject(&pixel), camera.unproject(&other_pixel))
-            else {
-                continue;
-            };
-            let Some(t) = triangulate::midpoint(
-                &Point3::from(world_from_this.translation.vector),
-                &(world_from_this.rotation * ray),
-                &Point3::from(world_from_other.translation.vector),
-                &(world_from_other.rotation * other_ray),
-            ) else {
-                continue;
-            };
-            if t.parallax_deg < 0.5 {
-                continue;
-            }
-            let reprojects = |pose: &Isometry3<f64>, measured: &Point2<f64>| {
-                camera
-                    .project(&(pose * t.point).coords)
-                    .is_some_and(|p| (p - measured).norm() < 2.0 * scale)
-            };
-            if !reprojects(&kf.camera_from_world, &pixel)
-                || !reprojects(&other.camera_from_world, &other_pixel)
-            {
-                continue;
-            }
             let colour = *kf
                 .image
                 .get(pixel.x.round() as u32, pixel.y.round() as u32)
                 .unwrap_or(&[0, 0, 0]);
-            made.push((t.point.coords, level, pixel, other_pixel, colour));
+            made.push((point.coords, level, pixel, partner, other_pixel, colour));
         }
     }
     let count = made.len();
     let revision = map.bump();
     let timestamp = map.keyframes[keyframe].timestamp;
-    for (position, level, pixel, other_pixel, colour) in made {
+    for (position, level, pixel, partner, other_pixel, colour) in made {
         let index = map.points.len();
         map.points.push(PointData {
             id: index as u64,

@@ -52,6 +52,12 @@ pub struct Options {
     /// least this Shi–Tomasi score (smaller eigenvalue of the 8×8 structure tensor / 64).
     pub new_point_cell_px: u32,
     pub min_shi_tomasi: f64,
+    /// New points are searched in the nearest keyframe (as PTAM does) and then in at most
+    /// this many more, those that share the most points with the new one (under rotation
+    /// the nearest may not see the same part of the scene; 0 is PTAM's rule)…
+    pub new_point_partners: usize,
+    /// …with a baseline of at least this share of the scene depth.
+    pub new_point_min_baseline_ratio: f64,
     /// Local bundle adjustment: the new keyframe and this many nearest ones move.
     pub local_ba_neighbours: usize,
     pub ba_iterations: usize,
@@ -94,6 +100,8 @@ impl Default for Options {
             keyframe_distance_ratio: 0.1,
             new_point_cell_px: 10,
             min_shi_tomasi: 30.0,
+            new_point_partners: 2,
+            new_point_min_baseline_ratio: 0.02,
             local_ba_neighbours: 4,
             ba_iterations: 10,
             global_ba_when_idle: true,
@@ -126,6 +134,10 @@ impl Options {
             ("quality_lost", self.quality_lost),
             ("velocity_decay", self.velocity_decay),
             ("init_min_inlier_share", self.init_min_inlier_share),
+            (
+                "new_point_min_baseline_ratio",
+                self.new_point_min_baseline_ratio,
+            ),
         ])?;
         if self.quality_lost > self.quality_good {
             return Err(PluginError::config(format!(
