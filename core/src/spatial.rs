@@ -30,19 +30,25 @@ impl<'a> PointGrid<'a> {
         }
     }
 
-    /// A cell size for about `per_cell` points per occupied cell, from the bounding box.
+    /// A cell size for about `per_cell` points per occupied cell, from the extent of the
+    /// middle 96 % of the points along each axis: a few far outliers (a SLAM map has them)
+    /// would otherwise make the cells so large that every query sorts the whole cloud.
     pub fn suggested_cell(points: &[Point3<f64>], per_cell: f64) -> f64 {
         if points.len() < 2 {
             return 1.0;
         }
-        let (mut min, mut max) = (points[0].coords, points[0].coords);
-        for p in points {
-            min = min.inf(&p.coords);
-            max = max.sup(&p.coords);
-        }
-        let extent = max - min;
+        let spread = |axis: usize| {
+            let mut values: Vec<f64> = points.iter().map(|p| p[axis]).collect();
+            let last = values.len() - 1;
+            let (low, high) = (last / 50, last - last / 50);
+            let (_, &mut high_value, _) = values.select_nth_unstable_by(high, f64::total_cmp);
+            let (_, &mut low_value, _) = values.select_nth_unstable_by(low, f64::total_cmp);
+            high_value - low_value
+        };
+        let extent = [spread(0), spread(1), spread(2)];
         // Points of a scan lie on surfaces: their density is per area, not per volume.
-        let area = (extent.x * extent.y + extent.y * extent.z + extent.x * extent.z).max(1e-12);
+        let area =
+            (extent[0] * extent[1] + extent[1] * extent[2] + extent[0] * extent[2]).max(1e-12);
         (area * per_cell / points.len() as f64).sqrt().max(1e-9)
     }
 
@@ -83,8 +89,13 @@ impl<'a> PointGrid<'a> {
         let centre = Self::key(query, self.cell);
         let mut found: Vec<(usize, f64)> = Vec::new();
         let total = self.points.len() - usize::from(exclude.is_some());
-        let mut ring = 0;
+        let mut ring: i64 = 0;
         loop {
+            // A query far from the cloud (an outlier) would walk rings of empty cells; once
+            // a ring has more cells than are occupied, look at every point instead.
+            if ring > 0 && 24 * ring * ring + 2 > self.cells.len() as i64 {
+                return self.k_nearest_of_all(query, k, exclude);
+            }
             self.visit_shell(centre, ring, |i| {
                 if Some(i as usize) != exclude {
                     found.push((i as usize, (self.points[i as usize] - query).norm()));
@@ -100,6 +111,25 @@ impl<'a> PointGrid<'a> {
             }
             ring += 1;
         }
+    }
+
+    fn k_nearest_of_all(
+        &self,
+        query: &Point3<f64>,
+        k: usize,
+        exclude: Option<usize>,
+    ) -> Vec<(usize, f64)> {
+        let mut found: Vec<(usize, f64)> = (0..self.points.len())
+            .filter(|&i| Some(i) != exclude)
+            .map(|i| (i, (self.points[i] - query).norm()))
+            .collect();
+        let order = |a: &(usize, f64), b: &(usize, f64)| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0));
+        if k < found.len() {
+            found.select_nth_unstable_by(k, order);
+            found.truncate(k);
+        }
+        found.sort_by(order);
+        found
     }
 
     /// Every point within `radius` of `query` (itself included when it is one of them).
@@ -159,6 +189,31 @@ mod tests {
                 assert_eq!(grid.within(&query, 0.2), near);
             }
         }
+    }
+
+    /// One point a kilometre off must not make the cells huge (every query would sort the
+    /// whole cloud), and its own query must not walk rings of empty cells out to the cloud.
+    #[test]
+    fn a_far_outlier_keeps_the_cells_small_and_is_answered_exactly() {
+        let mut rng = Pcg32::new(3, 3);
+        let mut points: Vec<Point3<f64>> = (0..2000)
+            .map(|_| Point3::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), 0.0))
+            .collect();
+        let without = PointGrid::suggested_cell(&points, 4.0);
+        points.push(Point3::new(1000.0, 0.0, 0.0));
+        let with = PointGrid::suggested_cell(&points, 4.0);
+        assert!(
+            (with / without - 1.0).abs() < 0.1,
+            "{without} against {with}"
+        );
+        let grid = PointGrid::new(&points, with);
+        let outlier = points.len() - 1;
+        let mut brute: Vec<(usize, f64)> = (0..outlier)
+            .map(|i| (i, (points[i] - points[outlier]).norm()))
+            .collect();
+        brute.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+        brute.truncate(8);
+        assert_eq!(grid.k_nearest(&points[outlier], 8, Some(outlier)), brute);
     }
 
     #[test]
