@@ -74,7 +74,8 @@ impl FilteredBlend {
 impl Describe for FilteredBlend {
     const ID: &'static str = "filtered-blend";
     const VERSION: &'static str = env!("CARGO_PKG_VERSION");
-    const CAPABILITIES: &'static [&'static str] = &["bake"];
+    /// A wgpu executor beside the CPU reference, and the baked model.
+    const CAPABILITIES: &'static [&'static str] = &["gpu", "bake"];
 }
 
 impl Plugin for FilteredBlend {
