@@ -204,11 +204,27 @@ fn bad_options_name_the_key() {
     assert!(error.message().contains("huber"), "{}", error.message());
 }
 
+/// A blank stretch, a stretch of another scene and a 0.5 s gap: lost where the scene is
+/// not there, back by relocalising within five frames once it is.
 #[test]
-fn a_blank_stretch_is_lost_and_tracking_resumes_by_relocalising() {
+fn interruptions_are_lost_and_tracking_resumes_by_relocalising() {
     let sequence = short_sequence(120);
-    let mut direct = Direct::new(DirectOptions::default()).unwrap();
-    support::assert_relocalises_after_a_blank_stretch(&mut direct, &sequence, 120, 75, 80..85, 5);
+    for (interruption, stretch) in [
+        (support::Interruption::Blank, 80..85),
+        (support::Interruption::OtherScene, 80..85),
+        (support::Interruption::Gap, 80..95),
+    ] {
+        let mut direct = Direct::new(DirectOptions::default()).unwrap();
+        support::assert_relocalises_after(
+            &mut direct,
+            &sequence,
+            120,
+            75,
+            stretch,
+            interruption,
+            5,
+        );
+    }
 }
 
 /// fr1_rpy is a hand-held rotation with little translation: the run ends, most frames are

@@ -166,15 +166,23 @@ fn bad_options_name_the_key() {
     );
 }
 
+/// A blank stretch, a stretch of another scene and a 0.5 s gap: lost where the scene is
+/// not there, back by relocalising within five frames once it is.
 #[test]
-fn a_blank_frame_is_lost_and_tracking_resumes_by_relocalising() {
+fn interruptions_are_lost_and_tracking_resumes_by_relocalising() {
     let sequence = SyntheticSequence::new(SyntheticOptions {
         frames: 120,
         ..Default::default()
     })
     .unwrap();
-    let mut ptam = Ptam::new(PtamOptions::default()).unwrap();
-    support::assert_relocalises_after_a_blank_stretch(&mut ptam, &sequence, 120, 60, 70..75, 5);
+    for (interruption, stretch) in [
+        (support::Interruption::Blank, 70..75),
+        (support::Interruption::OtherScene, 70..75),
+        (support::Interruption::Gap, 70..85),
+    ] {
+        let mut ptam = Ptam::new(PtamOptions::default()).unwrap();
+        support::assert_relocalises_after(&mut ptam, &sequence, 120, 60, stretch, interruption, 5);
+    }
 }
 
 /// On the first 60 frames of fr1_rpy (a nearly pure rotation), an early two-view fit

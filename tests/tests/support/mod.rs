@@ -265,52 +265,108 @@ pub fn validate_glb(path: &Path) -> serde_json::Value {
     serde_json::from_slice(&output.stdout).unwrap()
 }
 
-/// Feeds `frames` synthetic frames to `slam` (without ground truth or depth), the frames in
-/// `blank` replaced by flat grey, and asserts what every relocalising backend must do:
-/// tracked at `tracked_before`, lost on every blank frame, then back by relocalising at
-/// most `max_frames_to_return` frames after the blank stretch.
-pub fn assert_relocalises_after_a_blank_stretch(
+/// What happens to the frames of a stretch of the sequence.
+pub enum Interruption {
+    /// Flat grey, as from a covered lens.
+    Blank,
+    /// A frame from another scene in place of each (the TUM desk in the synthetic panel).
+    OtherScene,
+    /// No frames at all: the camera has moved on when they come back.
+    Gap,
+}
+
+/// A frame from fr1_rpy, the other scene of `Interruption::OtherScene`, at `width`×`height`.
+fn other_scene(width: u32, height: u32) -> remar_core::image::RgbImage {
+    let dir = shared_dataset("tum_fr1_rpy_330_529").join("rgb");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    let image = remar_core::image::RgbImage::read(&files[0]).expect("a TUM frame");
+    assert_eq!(
+        (image.width(), image.height()),
+        (width, height),
+        "the other scene must have the sequence's size"
+    );
+    image
+}
+
+/// Feeds `frames` synthetic frames to `slam` (without ground truth or depth), with the
+/// frames in `stretch` interrupted, and asserts what every relocalising backend must do:
+/// tracked at `tracked_before`, lost on every frame of a blank or foreign stretch, then
+/// back at most `max_frames_to_return` frames after the stretch, by relocalising where it
+/// was lost.
+pub fn assert_relocalises_after(
     slam: &mut impl remar_core::roles::SlamBackend,
     sequence: &remar_core::synthetic::SyntheticSequence,
     frames: usize,
     tracked_before: usize,
-    blank: std::ops::Range<usize>,
+    stretch: std::ops::Range<usize>,
+    interruption: Interruption,
     max_frames_to_return: usize,
 ) {
     slam.start(&sequence.camera).expect("start");
+    let foreign = matches!(interruption, Interruption::OtherScene)
+        .then(|| other_scene(sequence.camera.width, sequence.camera.height));
     let mut states = Vec::new();
     for index in 0..frames {
         let mut frame: remar_core::map::Frame = sequence.render(index);
         frame.ground_truth = None.into();
         frame.depth = None.into();
-        if blank.contains(&index) {
-            frame.image = remar_core::image::RgbImage::filled(
-                frame.image.width(),
-                frame.image.height(),
-                [128, 128, 128],
-            );
+        if stretch.contains(&index) {
+            match (&interruption, &foreign) {
+                (Interruption::Gap, _) => {
+                    states.push(None);
+                    continue;
+                }
+                (Interruption::OtherScene, Some(image)) => frame.image = image.clone(),
+                _ => {
+                    frame.image = remar_core::image::RgbImage::filled(
+                        frame.image.width(),
+                        frame.image.height(),
+                        [128, 128, 128],
+                    )
+                }
+            }
         }
-        states.push(slam.track(&frame).expect("track"));
+        states.push(Some(slam.track(&frame).expect("track")));
+    }
+    let state = |i: usize| states[i].as_ref().expect("a tracked frame");
+    assert!(
+        state(tracked_before).state.is_tracked(),
+        "tracking before the interruption"
+    );
+    if !matches!(interruption, Interruption::Gap) {
+        assert!(
+            stretch
+                .clone()
+                .all(|i| state(i).state == remar_core::roles::TrackingState::Lost),
+            "interrupted frames are lost"
+        );
+    }
+    let back = (stretch.end..frames)
+        .find(|&i| state(i).state.is_tracked())
+        .expect("tracking resumes");
+    eprintln!(
+        "{}: tracked again at frame {back}, relocalised: {}",
+        match interruption {
+            Interruption::Blank => "blank",
+            Interruption::OtherScene => "other scene",
+            Interruption::Gap => "gap",
+        },
+        state(back).relocalised
+    );
+    // After a blank or foreign stretch, or lost frames after a gap, the way back is by
+    // relocalising; across a gap the tracker may also just go on.
+    if !matches!(interruption, Interruption::Gap) || back > stretch.end {
+        assert!(
+            state(back).relocalised,
+            "frame {back} resumes by relocalising"
+        );
     }
     assert!(
-        states[tracked_before].state.is_tracked(),
-        "tracking before the blank frames"
-    );
-    assert!(
-        blank
-            .clone()
-            .all(|i| states[i].state == remar_core::roles::TrackingState::Lost),
-        "blank frames are lost"
-    );
-    let back = (blank.end..frames)
-        .find(|&i| states[i].state.is_tracked())
-        .expect("tracking resumes");
-    assert!(
-        states[back].relocalised,
-        "frame {back} resumes by relocalising"
-    );
-    assert!(
-        back <= blank.end + max_frames_to_return,
+        back <= stretch.end + max_frames_to_return,
         "relocalised only at frame {back}"
     );
 }
