@@ -135,6 +135,19 @@ pub fn add_new_points(map: &mut Map, camera: &Camera, keyframe: usize, options: 
         .map(|m| ((m.pixel.x / 8.0) as i64, (m.pixel.y / 8.0) as i64))
         .collect();
     let world_from_this = kf.camera_from_world.inverse();
+    // Each partner with its pose relative to this keyframe and in the world, once, not per
+    // corner.
+    let partner_poses: Vec<(usize, Isometry3<f64>, Isometry3<f64>)> = partners
+        .iter()
+        .map(|&partner| {
+            let other = &map.keyframes[partner];
+            (
+                partner,
+                other.camera_from_world * kf.camera_from_world.inverse(),
+                other.camera_from_world.inverse(),
+            )
+        })
+        .collect();
     let mut made = Vec::new();
     for level in 0..kf.frame.levels.len().min(4) {
         let scale = f64::from(1u32 << level);
@@ -173,40 +186,44 @@ pub fn add_new_points(map: &mut Map, camera: &Camera, keyframe: usize, options: 
         for corner in corners {
             let pixel_level = Point2::new(f64::from(corner.x), f64::from(corner.y));
             let pixel = from_level(pixel_level, level);
-            let Some((partner, other_pixel, point)) = partners.iter().find_map(|&partner| {
-                let other = &map.keyframes[partner];
-                let other_from_this = other.camera_from_world * kf.camera_from_world.inverse();
-                let world_from_other = other.camera_from_world.inverse();
-                let found = epipolar::search(
-                    image,
-                    &level_camera,
-                    pixel_level,
-                    &other.frame.level(level).image,
-                    &level_camera,
-                    &other_from_this,
-                    &search_options,
-                )?;
-                let other_pixel = from_level(found.pixel, level);
-                let ray = camera.unproject(&pixel)?;
-                let other_ray = camera.unproject(&other_pixel)?;
-                let t = triangulate::midpoint(
-                    &Point3::from(world_from_this.translation.vector),
-                    &(world_from_this.rotation * ray),
-                    &Point3::from(world_from_other.translation.vector),
-                    &(world_from_other.rotation * other_ray),
-                )?;
-                if t.parallax_deg < 0.5 {
-                    return None;
-                }
-                let reprojects = |pose: &Isometry3<f64>, measured: &Point2<f64>| {
-                    camera
-                        .project(&(pose * t.point).coords)
-                        .is_some_and(|p| (p - measured).norm() < 2.0 * scale)
-                };
-                (reprojects(&kf.camera_from_world, &pixel)
-                    && reprojects(&other.camera_from_world, &other_pixel))
-                .then_some((partner, other_pixel, t.point))
-            }) else {
+            let Some(ray) = camera.unproject(&pixel) else {
+                continue;
+            };
+            let found_in_partner =
+                partner_poses
+                    .iter()
+                    .find_map(|(partner, other_from_this, world_from_other)| {
+                        let other = &map.keyframes[*partner];
+                        let found = epipolar::search(
+                            image,
+                            &level_camera,
+                            pixel_level,
+                            &other.frame.level(level).image,
+                            &level_camera,
+                            other_from_this,
+                            &search_options,
+                        )?;
+                        let other_pixel = from_level(found.pixel, level);
+                        let other_ray = camera.unproject(&other_pixel)?;
+                        let t = triangulate::midpoint(
+                            &Point3::from(world_from_this.translation.vector),
+                            &(world_from_this.rotation * ray),
+                            &Point3::from(world_from_other.translation.vector),
+                            &(world_from_other.rotation * other_ray),
+                        )?;
+                        if t.parallax_deg < 0.5 {
+                            return None;
+                        }
+                        let reprojects = |pose: &Isometry3<f64>, measured: &Point2<f64>| {
+                            camera
+                                .project(&(pose * t.point).coords)
+                                .is_some_and(|p| (p - measured).norm() < 2.0 * scale)
+                        };
+                        (reprojects(&kf.camera_from_world, &pixel)
+                            && reprojects(&other.camera_from_world, &other_pixel))
+                        .then_some((*partner, other_pixel, t.point))
+                    });
+            let Some((partner, other_pixel, point)) = found_in_partner else {
                 continue;
             };
             let colour = *kf
