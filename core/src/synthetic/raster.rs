@@ -139,7 +139,8 @@ type Projected = [[f64; 5]; 3];
 /// image are dropped.
 fn project_triangles(
     in_camera: &[Vector3<f64>],
-    triangles: impl Iterator<Item = ([u32; 3], [[f64; 2]; 3])>,
+    count: usize,
+    triangle: impl Fn(usize) -> ([u32; 3], [[f64; 2]; 3]) + Sync,
     camera: &Pinhole,
 ) -> Vec<(Projected, u32)> {
     let project = |c: &ClipVertex| {
@@ -165,26 +166,26 @@ fn project_triangles(
         }
         x1 >= 0.0 && y1 >= 0.0 && x0 <= w - 1.0 && y0 <= h - 1.0
     };
-    let mut prepared = Vec::new();
-    for (index, (vertices, uvs)) in triangles.enumerate() {
+    let project_one = |index: usize, prepared: &mut Vec<(Projected, u32)>| {
+        let (vertices, uvs) = triangle(index);
         let corners = [0, 1, 2].map(|i| ClipVertex {
             position: in_camera[vertices[i] as usize],
             uv: uvs[i],
         });
         let in_front = corners.iter().filter(|c| c.position.z >= NEAR).count();
         if in_front == 0 {
-            continue;
+            return;
         }
         if in_front == 3 {
             let t = corners.map(|c| project(&c));
             if on_screen(&t) {
                 prepared.push((t, index as u32));
             }
-            continue;
+            return;
         }
         let polygon = clip_near(&corners);
         if polygon.len() < 3 {
-            continue;
+            return;
         }
         let projected: Vec<[f64; 5]> = polygon.iter().map(project).collect();
         for k in 1..projected.len() - 1 {
@@ -193,9 +194,24 @@ fn project_triangles(
                 prepared.push((t, index as u32));
             }
         }
-    }
-    prepared
+    };
+    // Chunks in order, so the result is the serial one whatever the thread count.
+    let chunks: Vec<Vec<(Projected, u32)>> = (0..count.div_ceil(PROJECT_CHUNK))
+        .into_par_iter()
+        .map(|chunk| {
+            let first = chunk * PROJECT_CHUNK;
+            let mut prepared = Vec::with_capacity(PROJECT_CHUNK);
+            for index in first..(first + PROJECT_CHUNK).min(count) {
+                project_one(index, &mut prepared);
+            }
+            prepared
+        })
+        .collect();
+    chunks.concat()
 }
+
+/// Triangles per parallel task of [`project_triangles`].
+const PROJECT_CHUNK: usize = 4096;
 
 /// For each band of rows, the prepared triangles that reach into it, in order.
 fn bin_by_band(prepared: &[(Projected, u32)], height: usize) -> Vec<Vec<u32>> {
@@ -241,12 +257,13 @@ pub fn render(
     let mut inverse_depth = vec![0.0f64; w * h];
     let in_camera: Vec<Vector3<f64>> = scene
         .vertices
-        .iter()
+        .par_iter()
         .map(|v| (camera_from_world * Point3::from(*v)).coords)
         .collect();
     let prepared = project_triangles(
         &in_camera,
-        scene.triangles.iter().map(|t| (t.vertices, t.uvs)),
+        scene.triangles.len(),
+        |i| (scene.triangles[i].vertices, scene.triangles[i].uvs),
         camera,
     );
     let bins = bin_by_band(&prepared, h);
@@ -298,7 +315,8 @@ pub fn render_depth_and_ids(
         .collect();
     let prepared = project_triangles(
         &in_camera,
-        triangles.iter().map(|t| (*t, [[0.0; 2]; 3])),
+        triangles.len(),
+        |i| (triangles[i], [[0.0; 2]; 3]),
         camera,
     );
     let bins = bin_by_band(&prepared, h);
@@ -314,7 +332,7 @@ pub fn render_depth_and_ids(
             }
         });
     let depth = inverse_depth
-        .iter()
+        .par_iter()
         .map(|iz| if *iz > 0.0 { (1.0 / iz) as f32 } else { 0.0 })
         .collect();
     let depth = DepthImage::from_vec(camera.width, camera.height, depth)

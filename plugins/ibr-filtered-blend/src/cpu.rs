@@ -51,6 +51,7 @@ pub fn render(
         .zip(depth.par_chunks_mut(w))
         .enumerate()
         .for_each(|(y, ((colour, coverage), depth))| {
+            let mut ranked = Vec::with_capacity(candidates.len());
             let mut seen = Vec::with_capacity(candidates.len());
             let mut chosen = Vec::with_capacity(options.blended_views());
             for x in 0..w {
@@ -64,6 +65,7 @@ pub fn render(
                     &frame,
                     &point,
                     &candidates,
+                    &mut ranked,
                     &mut seen,
                     &mut chosen,
                 ) {
@@ -173,8 +175,8 @@ pub fn candidate_views(
 fn sight(
     view: &View,
     index: usize,
+    penalty: f64,
     point: &SurfacePoint,
-    frame: &VirtualView<'_>,
     options: &Options,
 ) -> Option<Candidate> {
     let projected = view.projection * point.world.to_homogeneous();
@@ -212,12 +214,7 @@ fn sight(
     };
     Some(Candidate {
         view: index,
-        penalty: weights::penalty(
-            &point.world,
-            &frame.centre,
-            &view.centre,
-            options.resolution_weight,
-        ),
+        penalty,
         fade,
         pixel: [pixel.x, pixel.y],
         depth: z,
@@ -231,13 +228,32 @@ fn shade(
     frame: &VirtualView<'_>,
     point: &SurfacePoint,
     candidates: &[usize],
+    ranked: &mut Vec<(f64, usize)>,
     seen: &mut Vec<Candidate>,
     chosen: &mut Vec<(Candidate, f64)>,
 ) -> Option<[u8; 3]> {
+    // Penalties need only the point. Sorted, they say which views' depth maps are worth
+    // reading: `choose` uses the k + 1 best views that see the point, and no others.
+    ranked.clear();
+    ranked.extend(candidates.iter().map(|&index| {
+        let view = &scene.views[index];
+        let p = weights::penalty(
+            &point.world,
+            &frame.centre,
+            &view.centre,
+            options.resolution_weight,
+        );
+        (p, index)
+    }));
+    ranked.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
     seen.clear();
-    for &index in candidates {
-        if let Some(c) = sight(&scene.views[index], index, point, frame, options) {
+    let wanted = options.blended_views() + 1;
+    for &(penalty, index) in ranked.iter() {
+        if let Some(c) = sight(&scene.views[index], index, penalty, point, options) {
             seen.push(c);
+            if seen.len() == wanted {
+                break;
+            }
         }
     }
     weights::choose(
