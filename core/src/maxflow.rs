@@ -2,6 +2,12 @@
 //! from the terminals, augmentation along the path where they meet, and adoption of the
 //! orphans the augmentation leaves, with the trees kept from one augmentation to the next.
 //! Capacities are f64; terminal capacities are given per node.
+//!
+//! After a solve, capacities may change and nodes be added; `maxflow_reusing_trees` then
+//! resumes from the previous flow and search trees (Kohli & Torr 2005, as in Kolmogorov's
+//! maxflow 3): a lowered capacity below its arc's flow is repaired by moving the excess onto
+//! the terminal links, and only the trees around the changed nodes are rebuilt.
+use std::collections::VecDeque;
 
 const NONE: usize = usize::MAX;
 /// Marks a node whose parent is a terminal.
@@ -22,6 +28,8 @@ struct Node {
     /// Residual terminal capacity: > 0 to the source, < 0 to the sink.
     terminal: f64,
     active: bool,
+    /// Changed since the last solve: restarts the search there.
+    marked: bool,
     /// Distance to the terminal and when it was last computed (for the adoption heuristic).
     dist: usize,
     stamp: usize,
@@ -32,31 +40,66 @@ struct Arc {
     head: usize,
     next: usize,
     residual: f64,
+    /// As given, for changing it later.
+    capacity: f64,
+}
+
+/// An edge added by [`Graph::add_edge`]: its forward arc.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub struct EdgeId(usize);
+
+impl EdgeId {
+    /// Its place in the order edges were added.
+    pub fn index(self) -> usize {
+        self.0 / 2
+    }
 }
 
 pub struct Graph {
     nodes: Vec<Node>,
     arcs: Vec<Arc>,
     flow: f64,
+    /// Nodes changed since the last solve, in order.
+    marked: Vec<usize>,
+    /// Adoption clock; kept across solves so that old distance stamps stay stale.
+    time: usize,
 }
+
+const FREE_NODE: Node = Node {
+    first: NONE,
+    parent: NONE,
+    tree: Tree::Free,
+    terminal: 0.0,
+    active: false,
+    marked: false,
+    dist: 0,
+    stamp: 0,
+};
 
 impl Graph {
     pub fn new(nodes: usize) -> Self {
         Graph {
-            nodes: vec![
-                Node {
-                    first: NONE,
-                    parent: NONE,
-                    tree: Tree::Free,
-                    terminal: 0.0,
-                    active: false,
-                    dist: 0,
-                    stamp: 0
-                };
-                nodes
-            ],
+            nodes: vec![FREE_NODE; nodes],
             arcs: Vec::new(),
             flow: 0.0,
+            marked: Vec::new(),
+            time: 0,
+        }
+    }
+
+    pub fn node_count(&self) -> usize {
+        self.nodes.len()
+    }
+
+    /// Appends nodes without capacities; they are numbered on from the last.
+    pub fn add_nodes(&mut self, count: usize) {
+        self.nodes.resize(self.nodes.len() + count, FREE_NODE);
+    }
+
+    fn mark(&mut self, node: usize) {
+        if !self.nodes[node].marked {
+            self.nodes[node].marked = true;
+            self.marked.push(node);
         }
     }
 
@@ -71,29 +114,110 @@ impl Graph {
         };
         self.flow += source.min(sink);
         self.nodes[node].terminal = source - sink;
+        self.mark(node);
+    }
+
+    /// Changes `node`'s terminal capacities from (`old_source`, `old_sink`), which must be
+    /// what was added so far, to (`source`, `sink`).
+    pub fn set_terminal(
+        &mut self,
+        node: usize,
+        (old_source, old_sink): (f64, f64),
+        (source, sink): (f64, f64),
+    ) {
+        // A node's terminal costs enter the cut additively: the difference is added, and a
+        // lowered capacity below its flow shows as flow taken back.
+        if source != old_source || sink != old_sink {
+            self.add_terminal(node, source - old_source, sink - old_sink);
+        }
     }
 
     /// Adds an edge with capacity `forward` from a to b and `backward` from b to a.
-    pub fn add_edge(&mut self, a: usize, b: usize, forward: f64, backward: f64) {
+    pub fn add_edge(&mut self, a: usize, b: usize, forward: f64, backward: f64) -> EdgeId {
         let i = self.arcs.len();
         self.arcs.push(Arc {
             head: b,
             next: self.nodes[a].first,
             residual: forward,
+            capacity: forward,
         });
         self.arcs.push(Arc {
             head: a,
             next: self.nodes[b].first,
             residual: backward,
+            capacity: backward,
         });
         self.nodes[a].first = i;
         self.nodes[b].first = i + 1;
+        self.mark(a);
+        self.mark(b);
+        EdgeId(i)
     }
 
-    /// Runs the algorithm; returns the maximum flow (= the minimum cut's capacity).
+    pub fn edge_count(&self) -> usize {
+        self.arcs.len() / 2
+    }
+
+    /// The `index`-th edge added.
+    pub fn edge(&self, index: usize) -> EdgeId {
+        EdgeId(2 * index)
+    }
+
+    /// The edge's end nodes (a, b) and capacities (a → b, b → a).
+    pub fn edge_ends(&self, edge: EdgeId) -> ((usize, usize), (f64, f64)) {
+        let (forward, backward) = (&self.arcs[edge.0], &self.arcs[edge.0 ^ 1]);
+        (
+            (backward.head, forward.head),
+            (forward.capacity, backward.capacity),
+        )
+    }
+
+    /// Changes an edge's capacities, keeping the flow found so far where it fits.
+    pub fn set_edge(&mut self, edge: EdgeId, forward: f64, backward: f64) {
+        let (f, b) = (edge.0, edge.0 ^ 1);
+        let (old_forward, old_backward) = (self.arcs[f].capacity, self.arcs[b].capacity);
+        if forward == old_forward && backward == old_backward {
+            return;
+        }
+        let (tail, head) = (self.arcs[b].head, self.arcs[f].head);
+        self.arcs[f].capacity = forward;
+        self.arcs[b].capacity = backward;
+        self.arcs[f].residual += forward - old_forward;
+        self.arcs[b].residual += backward - old_backward;
+        // More flow than the new capacity: take the excess e back off the arc. Cut-wise,
+        // -e·[tail ∈ S, head ∈ T] = -e + e·[tail ∈ T] + e·[head ∈ S] - e·[head ∈ S, tail ∈ T]:
+        // the reverse arc loses e, tail gains e from the source, head e to the sink.
+        let excess = -self.arcs[f].residual;
+        if excess > 0.0 {
+            self.arcs[f].residual = 0.0;
+            self.arcs[b].residual -= excess;
+            self.flow -= excess;
+            self.add_terminal(tail, excess, 0.0);
+            self.add_terminal(head, 0.0, excess);
+        }
+        let excess = -self.arcs[b].residual;
+        if excess > 0.0 {
+            self.arcs[b].residual = 0.0;
+            self.arcs[f].residual -= excess;
+            self.flow -= excess;
+            self.add_terminal(head, excess, 0.0);
+            self.add_terminal(tail, 0.0, excess);
+        }
+        self.mark(tail);
+        self.mark(head);
+    }
+
+    /// Runs the algorithm from fresh search trees (keeping any flow already found); returns
+    /// the maximum flow (= the minimum cut's capacity).
     pub fn maxflow(&mut self) -> f64 {
-        let mut active: std::collections::VecDeque<usize> = std::collections::VecDeque::new();
+        for i in std::mem::take(&mut self.marked) {
+            self.nodes[i].marked = false;
+        }
+        let mut active = VecDeque::new();
         for (i, node) in self.nodes.iter_mut().enumerate() {
+            node.parent = NONE;
+            node.tree = Tree::Free;
+            node.active = false;
             if node.terminal != 0.0 {
                 node.tree = if node.terminal > 0.0 {
                     Tree::Source
@@ -106,8 +230,80 @@ impl Graph {
                 active.push_back(i);
             }
         }
-        let mut time = 0usize;
-        let mut orphans: Vec<usize> = Vec::new();
+        self.run(active, Vec::new())
+    }
+
+    /// Resumes after capacities changed or nodes were added since the last solve: the search
+    /// trees are kept except around the changed nodes. Returns the new maximum flow.
+    pub fn maxflow_reusing_trees(&mut self) -> f64 {
+        self.time += 1;
+        let time = self.time;
+        let mut active = VecDeque::new();
+        let mut orphans = Vec::new();
+        let marked = std::mem::take(&mut self.marked);
+        for &i in &marked {
+            self.nodes[i].marked = false;
+            self.activate(i, &mut active);
+            let terminal = self.nodes[i].terminal;
+            if terminal == 0.0 {
+                if self.nodes[i].parent != NONE {
+                    self.nodes[i].parent = NONE;
+                    orphans.push(i);
+                }
+                continue;
+            }
+            // A changed node with terminal capacity left is a root of that terminal's
+            // tree. Where it changes tree its children lose their parent, and the other
+            // tree's passive nodes with open arcs towards it must look again: the search
+            // never left them with an open arc to anything but their own tree.
+            let tree = if terminal > 0.0 {
+                Tree::Source
+            } else {
+                Tree::Sink
+            };
+            if self.nodes[i].tree != tree || self.nodes[i].parent == NONE {
+                let mut a = self.nodes[i].first;
+                while a != NONE {
+                    let j = self.arcs[a].head;
+                    if !self.nodes[j].marked {
+                        if self.nodes[j].parent == (a ^ 1) {
+                            self.nodes[j].parent = NONE;
+                            orphans.push(j);
+                        }
+                        // Source → sink direction: i → j when i is a source root.
+                        let open = match tree {
+                            Tree::Source => self.arcs[a].residual,
+                            _ => self.arcs[a ^ 1].residual,
+                        };
+                        let other = self.nodes[j].tree;
+                        if other != Tree::Free && other != tree && open > 0.0 {
+                            self.activate(j, &mut active);
+                        }
+                    }
+                    a = self.arcs[a].next;
+                }
+            }
+            let node = &mut self.nodes[i];
+            node.tree = tree;
+            node.parent = TERMINAL;
+            node.stamp = time;
+            node.dist = 1;
+        }
+        while let Some(o) = orphans.pop() {
+            self.adopt(o, time, &mut orphans, &mut active);
+        }
+        self.run(active, orphans)
+    }
+
+    fn activate(&mut self, i: usize, active: &mut VecDeque<usize>) {
+        if !self.nodes[i].active {
+            self.nodes[i].active = true;
+            active.push_back(i);
+        }
+    }
+
+    /// Growth, augmentation and adoption until the trees no longer meet.
+    fn run(&mut self, mut active: VecDeque<usize>, mut orphans: Vec<usize>) -> f64 {
         loop {
             // Growth: find an arc joining the two trees.
             let mut meeting = None;
@@ -150,7 +346,8 @@ impl Graph {
                 self.nodes[i].active = false;
             }
             let Some(middle) = meeting else { break };
-            time += 1;
+            self.time += 1;
+            let time = self.time;
             self.augment(middle, &mut orphans);
             // Adoption.
             while let Some(o) = orphans.pop() {
@@ -233,7 +430,7 @@ impl Graph {
         o: usize,
         time: usize,
         orphans: &mut Vec<usize>,
-        active: &mut std::collections::VecDeque<usize>,
+        active: &mut VecDeque<usize>,
     ) {
         let tree = self.nodes[o].tree;
         let mut best: Option<(usize, usize)> = None;
@@ -445,6 +642,111 @@ mod tests {
                 (cut - flow).abs() < 1e-9,
                 "seed {seed}: cut {cut} vs flow {flow}"
             );
+        }
+    }
+
+    /// The capacity of the cut the graph's labels make.
+    fn cut_of(
+        graph: &Graph,
+        source: &[f64],
+        sink: &[f64],
+        edges: &[(usize, usize, f64, f64)],
+    ) -> f64 {
+        let side: Vec<bool> = (0..source.len()).map(|i| graph.is_source_side(i)).collect();
+        let mut cut = 0.0;
+        for i in 0..source.len() {
+            cut += if side[i] { sink[i] } else { source[i] };
+        }
+        for &(a, b, f, r) in edges {
+            if side[a] && !side[b] {
+                cut += f;
+            }
+            if side[b] && !side[a] {
+                cut += r;
+            }
+        }
+        cut
+    }
+
+    #[test]
+    fn reusing_the_trees_after_changes_finds_the_new_maximum_flow() {
+        for seed in 0..200 {
+            let mut rng = Pcg32::new(seed, 7);
+            let mut n = 3 + rng.below(30) as usize;
+            let capacity = |rng: &mut Pcg32| {
+                if rng.uniform() < 0.4 {
+                    rng.range(0.0, 5.0)
+                } else {
+                    0.0
+                }
+            };
+            let mut source: Vec<f64> = (0..n).map(|_| capacity(&mut rng)).collect();
+            let mut sink: Vec<f64> = (0..n).map(|_| capacity(&mut rng)).collect();
+            let mut edges: Vec<(usize, usize, f64, f64)> = Vec::new();
+            let mut graph = Graph::new(n);
+            for i in 0..n {
+                graph.add_terminal(i, source[i], sink[i]);
+            }
+            for _ in 0..n * 3 {
+                let (a, b) = (rng.below(n as u32) as usize, rng.below(n as u32) as usize);
+                if a != b {
+                    let (f, r) = (rng.range(0.0, 3.0), rng.range(0.0, 3.0));
+                    graph.add_edge(a, b, f, r);
+                    edges.push((a, b, f, r));
+                }
+            }
+            graph.maxflow();
+            for round in 0..5 {
+                // Raise and lower terminal and edge capacities (some to zero, as a removed
+                // tetrahedron's), and grow the graph.
+                for i in 0..n {
+                    if rng.uniform() < 0.3 {
+                        let old = (source[i], sink[i]);
+                        (source[i], sink[i]) = (capacity(&mut rng), capacity(&mut rng));
+                        graph.set_terminal(i, old, (source[i], sink[i]));
+                    }
+                }
+                for (k, edge) in edges.iter_mut().enumerate() {
+                    if rng.uniform() < 0.3 {
+                        let zero = rng.uniform() < 0.3;
+                        edge.2 = if zero { 0.0 } else { rng.range(0.0, 3.0) };
+                        edge.3 = if zero { 0.0 } else { rng.range(0.0, 3.0) };
+                        graph.set_edge(graph.edge(k), edge.2, edge.3);
+                        assert_eq!(
+                            graph.edge_ends(graph.edge(k)),
+                            ((edge.0, edge.1), (edge.2, edge.3))
+                        );
+                    }
+                }
+                let added = rng.below(4) as usize;
+                graph.add_nodes(added);
+                for _ in 0..added {
+                    source.push(capacity(&mut rng));
+                    sink.push(capacity(&mut rng));
+                    graph.add_terminal(n, source[n], sink[n]);
+                    n += 1;
+                }
+                for _ in 0..rng.below(6) {
+                    let (a, b) = (rng.below(n as u32) as usize, rng.below(n as u32) as usize);
+                    if a != b {
+                        let (f, r) = (rng.range(0.0, 3.0), rng.range(0.0, 3.0));
+                        graph.add_edge(a, b, f, r);
+                        edges.push((a, b, f, r));
+                    }
+                }
+                assert_eq!(graph.node_count(), n);
+                let flow = graph.maxflow_reusing_trees();
+                let expected = reference(n, &source, &sink, &edges);
+                assert!(
+                    (flow - expected).abs() < 1e-9,
+                    "seed {seed} round {round}: {flow} vs {expected}"
+                );
+                let cut = cut_of(&graph, &source, &sink, &edges);
+                assert!(
+                    (cut - flow).abs() < 1e-9,
+                    "seed {seed} round {round}: cut {cut} vs flow {flow}"
+                );
+            }
         }
     }
 

@@ -1,5 +1,6 @@
 //! Reconstruction timings on SLAM-like maps of the synthetic panel: a full build per size
-//! (and its steps), and an update adding 5 % new points against a rebuild.
+//! (and its steps), and an update adding 5 % new points against a rebuild, with the max-flow
+//! share of each (the update's resumes from the earlier flow).
 //! `cargo bench -p remar-plugin-recon-graphcut [-- POINTS…] [-- build]` (`build`: the builds only)
 mod panel;
 
@@ -53,7 +54,7 @@ fn main() {
         return;
     }
     println!();
-    println!("points  new_points  update_s  rebuild_s  ratio  rewalked_rays");
+    println!("points  new_points  update_s  rebuild_s  ratio  update_maxflow_s  rebuild_maxflow_s  rewalked_rays");
     for &n in &sizes {
         let full = panel::panel_map(n, RAYS, 1);
         // An earlier snapshot of the same map without 5 % of its points: either spread over
@@ -86,12 +87,12 @@ fn main() {
                 continue;
             }
             let start = Instant::now();
-            let Ok(_) = incremental.update_reconstruction(&full) else {
+            let Ok(updated) = incremental.update_reconstruction(&full) else {
                 continue;
             };
             let update_s = start.elapsed().as_secs_f64();
             let start = Instant::now();
-            let Ok(_) = fresh.build_reconstruction(&full) else {
+            let Ok(rebuilt) = fresh.build_reconstruction(&full) else {
                 continue;
             };
             let rebuild_s = start.elapsed().as_secs_f64();
@@ -104,8 +105,10 @@ fn main() {
                 other => format!("{other:?}"),
             };
             println!(
-                "{n:>6} {kind:>11} {update_s:>9.3} {rebuild_s:>10.3} {:>6.2} {rewalked:>22}",
-                update_s / rebuild_s
+                "{n:>6} {kind:>11} {update_s:>9.3} {rebuild_s:>10.3} {:>6.2} {:>17.3} {:>18.3} {rewalked:>22}",
+                update_s / rebuild_s,
+                updated.timings.maxflow_s,
+                rebuilt.timings.maxflow_s,
             );
         }
     }

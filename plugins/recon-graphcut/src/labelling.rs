@@ -3,7 +3,10 @@
 //! touch the rest only along an edge or at a vertex are carved free.
 use std::collections::BTreeMap;
 
-use remar_core::{delaunay::Delaunay3, maxflow::Graph};
+use remar_core::{
+    delaunay::Delaunay3,
+    maxflow::{EdgeId, Graph},
+};
 
 use crate::{
     visibility::{TetVotes, Votes},
@@ -21,45 +24,102 @@ pub struct Labels {
     pub carved: usize,
 }
 
-pub fn solve(delaunay: &Delaunay3, votes: &Votes, options: &Options) -> Labels {
-    let tets = delaunay.slots();
-    let mut graph = Graph::new(tets.len());
-    for (t, tet) in delaunay.tets() {
-        let t = t as usize;
-        let source = if tet.is_infinite() {
-            FORCED
-        } else {
-            options.alpha_free * TetVotes::rays(votes.tets[t].crossed)
-        };
-        graph.add_terminal(
-            t,
-            source,
-            options.alpha_occ * TetVotes::rays(votes.tets[t].behind),
-        );
-    }
-    for (t, tet) in delaunay.tets() {
-        let t = t as usize;
-        for face in 0..4 {
-            let n = tet.neighbours[face] as usize;
-            if n <= t {
-                continue;
-            }
-            // The rays crossing the facet are the ones leaving either side through it.
-            let back = tets[n].neighbours.iter().position(|&m| m as usize == t);
-            let leaving_n = back.map_or(0, |b| votes.tets[n].exits[b]);
-            let crossings = TetVotes::rays(votes.tets[t].exits[face].saturating_add(leaving_n));
-            let weight = options.beta_init + options.beta_vis * crossings;
-            graph.add_edge(t, n, weight, weight);
+/// The s-t graph of the last labelling, kept so that the labelling after an update resumes
+/// from its flow and search trees instead of starting over: nodes are tetrahedron slots,
+/// edges their shared facets.
+#[derive(Default)]
+pub struct Solver {
+    graph: Option<Graph>,
+    /// Per slot: the (source, sink) capacities the graph holds.
+    terminals: Vec<(f64, f64)>,
+    /// Per slot and face: the graph edge of that facet, held by the lower-numbered slot.
+    edges: Vec<[Option<EdgeId>; 4]>,
+}
+
+impl Solver {
+    /// Labels the tetrahedra by a minimum cut; after the first call, only what changed in the
+    /// triangulation and votes is changed in the graph, and the flow is resumed.
+    pub fn solve(&mut self, delaunay: &Delaunay3, votes: &Votes, options: &Options) -> Labels {
+        let tets = delaunay.slots();
+        let live_edges = 2 * delaunay.tets().count();
+        // Edges of facets that are gone stay in the graph with no capacity; once they
+        // outnumber the live ones, a fresh graph is cheaper to search.
+        if self
+            .graph
+            .as_ref()
+            .is_some_and(|g| g.edge_count() > 2 * live_edges)
+        {
+            *self = Solver::default();
         }
-    }
-    let flow = graph.maxflow();
-    let occupied = (0..tets.len())
-        .map(|t| delaunay.is_alive(t as u32) && !graph.is_source_side(t))
-        .collect();
-    Labels {
-        occupied,
-        flow,
-        carved: 0,
+        let fresh = self.graph.is_none();
+        let graph = self.graph.get_or_insert_with(|| Graph::new(0));
+        if graph.node_count() < tets.len() {
+            graph.add_nodes(tets.len() - graph.node_count());
+            self.terminals.resize(tets.len(), (0.0, 0.0));
+            self.edges.resize(tets.len(), [None; 4]);
+        }
+        for (t, tet) in tets.iter().enumerate() {
+            let wanted = if !delaunay.is_alive(t as u32) {
+                (0.0, 0.0)
+            } else if tet.is_infinite() {
+                (
+                    FORCED,
+                    options.alpha_occ * TetVotes::rays(votes.tets[t].behind),
+                )
+            } else {
+                (
+                    options.alpha_free * TetVotes::rays(votes.tets[t].crossed),
+                    options.alpha_occ * TetVotes::rays(votes.tets[t].behind),
+                )
+            };
+            if fresh {
+                graph.add_terminal(t, wanted.0, wanted.1);
+            } else {
+                graph.set_terminal(t, self.terminals[t], wanted);
+            }
+            self.terminals[t] = wanted;
+        }
+        let mut used = vec![false; graph.edge_count()];
+        for (t, tet) in delaunay.tets() {
+            let t = t as usize;
+            for face in 0..4 {
+                let n = tet.neighbours[face] as usize;
+                if n <= t {
+                    continue;
+                }
+                // The rays crossing the facet are the ones leaving either side through it.
+                let back = tets[n].neighbours.iter().position(|&m| m as usize == t);
+                let leaving_n = back.map_or(0, |b| votes.tets[n].exits[b]);
+                let crossings = TetVotes::rays(votes.tets[t].exits[face].saturating_add(leaving_n));
+                let weight = options.beta_init + options.beta_vis * crossings;
+                match self.edges[t][face] {
+                    Some(edge) if graph.edge_ends(edge).0 == (t, n) && !used[edge.index()] => {
+                        graph.set_edge(edge, weight, weight);
+                        used[edge.index()] = true;
+                    }
+                    _ => {
+                        self.edges[t][face] = Some(graph.add_edge(t, n, weight, weight));
+                        used.push(true);
+                    }
+                }
+            }
+        }
+        for (index, _) in used.iter().enumerate().filter(|(_, used)| !**used) {
+            graph.set_edge(graph.edge(index), 0.0, 0.0);
+        }
+        let flow = if fresh {
+            graph.maxflow()
+        } else {
+            graph.maxflow_reusing_trees()
+        };
+        let occupied = (0..tets.len())
+            .map(|t| delaunay.is_alive(t as u32) && !graph.is_source_side(t))
+            .collect();
+        Labels {
+            occupied,
+            flow,
+            carved: 0,
+        }
     }
 }
 

@@ -20,6 +20,7 @@ use remar_core::{
 };
 use serde::{Deserialize, Serialize};
 
+pub use labelling::Solver;
 pub use model::{Model, Update};
 pub use surface::Cleanup;
 
@@ -73,6 +74,8 @@ impl Default for Options {
 pub struct GraphCut {
     options: Options,
     model: Option<Model>,
+    /// The last labelling's graph, which an update's labelling resumes from.
+    solver: Solver,
     /// How the last `update` went (for tests and reports).
     pub last_update: Option<Update>,
 }
@@ -105,6 +108,7 @@ impl Plugin for GraphCut {
         Ok(GraphCut {
             options,
             model: None,
+            solver: Solver::default(),
             last_update: None,
         })
     }
@@ -133,10 +137,16 @@ pub struct Reconstruction {
     pub timings: Timings,
 }
 
-/// Labels the model's tetrahedra and extracts the surface.
-pub fn surface_of(model: &Model, options: &Options, model_s: f64) -> Reconstruction {
+/// Labels the model's tetrahedra and extracts the surface; `solver` holds the last
+/// labelling's graph of this model, if any, to resume from.
+pub fn surface_of(
+    model: &Model,
+    solver: &mut Solver,
+    options: &Options,
+    model_s: f64,
+) -> Reconstruction {
     let start = Instant::now();
-    let mut labels = labelling::solve(&model.delaunay, &model.votes, options);
+    let mut labels = solver.solve(&model.delaunay, &model.votes, options);
     let maxflow_s = start.elapsed().as_secs_f64();
     let start = Instant::now();
     if options.manifold {
@@ -166,7 +176,13 @@ pub fn surface_of(model: &Model, options: &Options, model_s: f64) -> Reconstruct
 pub fn reconstruct(map: &SceneMap, options: &Options) -> Result<Reconstruction, PluginError> {
     let start = Instant::now();
     let model = Model::build(map, options.sigma_spacing)?;
-    Ok(surface_of(&model, options, start.elapsed().as_secs_f64()))
+    let mut solver = Solver::default();
+    Ok(surface_of(
+        &model,
+        &mut solver,
+        options,
+        start.elapsed().as_secs_f64(),
+    ))
 }
 
 /// The corners (lowest, highest) of the points' bounding box.
@@ -195,9 +211,15 @@ impl GraphCut {
     /// The full result of a build.
     pub fn build_reconstruction(&mut self, map: &SceneMap) -> Result<Reconstruction, PluginError> {
         self.model = None;
+        self.solver = Solver::default();
         let start = Instant::now();
         let model = Model::build(map, self.options.sigma_spacing)?;
-        let result = surface_of(&model, &self.options, start.elapsed().as_secs_f64());
+        let result = surface_of(
+            &model,
+            &mut self.solver,
+            &self.options,
+            start.elapsed().as_secs_f64(),
+        );
         self.model = Some(model);
         Ok(result)
     }
@@ -214,7 +236,12 @@ impl GraphCut {
         if let Update::NeedsRebuild(_) = update {
             return self.build_reconstruction(map);
         }
-        let result = surface_of(&model, &self.options, start.elapsed().as_secs_f64());
+        let result = surface_of(
+            &model,
+            &mut self.solver,
+            &self.options,
+            start.elapsed().as_secs_f64(),
+        );
         self.model = Some(model);
         Ok(result)
     }
@@ -401,6 +428,9 @@ mod tests {
         earlier.keyframes = full.keyframes[..last as usize].to_vec().into();
         let mut model = Model::build(&earlier, 1.0).unwrap();
         let sigma = model.sigma;
+        let options = Options::default();
+        let mut solver = Solver::default();
+        solver.solve(&model.delaunay, &model.votes, &options);
         let update = model.update(full, 1e-9).unwrap();
         // Each ray's kept path is where it runs in the updated triangulation.
         let stale = model.stale_paths();
@@ -423,6 +453,15 @@ mod tests {
                 "{key:?}: (crossed, behind) of update, rebuild"
             );
         }
+        // The labelling resumed from the earlier flow finds the rebuild's minimum cut.
+        let resumed = solver.solve(&model.delaunay, &model.votes, &options);
+        let fresh = Solver::default().solve(&rebuilt.delaunay, &rebuilt.votes, &options);
+        assert!(
+            (resumed.flow - fresh.flow).abs() <= 1e-9 * fresh.flow,
+            "flow resumed {} vs fresh {}",
+            resumed.flow,
+            fresh.flow
+        );
         // A moved point is not an extension: the update asks for a rebuild.
         let mut moved = full.clone();
         moved.points[0].position[0] += 0.5;
