@@ -235,16 +235,12 @@ fn shade(
     // Penalties need only the point. Sorted, they say which views' depth maps are worth
     // reading: `choose` uses the k + 1 best views that see the point, and no others.
     ranked.clear();
-    ranked.extend(candidates.iter().map(|&index| {
-        let view = &scene.views[index];
-        let p = weights::penalty(
-            &point.world,
-            &frame.centre,
-            &view.centre,
-            options.resolution_weight,
-        );
-        (p, index)
-    }));
+    let penalties = weights::Penalties::at(&point.world, &frame.centre, options.resolution_weight);
+    ranked.extend(
+        candidates
+            .iter()
+            .map(|&index| (penalties.of(&scene.views[index].centre), index)),
+    );
     ranked.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
     seen.clear();
     let wanted = options.blended_views() + 1;
@@ -273,7 +269,8 @@ fn shade(
             sum[c] += weight * f64::from(sample[c]);
         }
     }
-    Some(sum.map(|v| v.round().clamp(0.0, 255.0) as u8))
+    // Rounds half up, as `round` would here (the sum is not negative), without its libm call.
+    Some(sum.map(|v| (v.clamp(0.0, 255.0) + 0.5) as u8))
 }
 
 /// Samples one view at its candidate pixel with the filter the mode asks for.

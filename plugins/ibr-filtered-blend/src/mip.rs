@@ -37,21 +37,26 @@ impl MipChain {
     pub fn sample(&self, x: f64, y: f64, level: f64) -> [f32; 3] {
         let top = (self.levels.len() - 1) as f64;
         let level = level.clamp(0.0, top);
-        let lower = level.floor();
-        let t = (level - lower) as f32;
-        let a = self.bilinear(lower as usize, x, y);
+        // `level` is not negative: truncation is its floor, without the libm call.
+        let lower = level as usize;
+        let t = (level - lower as f64) as f32;
+        let a = self.bilinear(lower, x, y);
         if t <= 0.0 {
             return a;
         }
-        let b = self.bilinear((lower as usize + 1).min(self.levels.len() - 1), x, y);
+        let b = self.bilinear((lower + 1).min(self.levels.len() - 1), x, y);
         [0, 1, 2].map(|c| a[c] + (b[c] - a[c]) * t)
     }
 
     /// Bilinear sample of one level, clamped at the edges.
     fn bilinear(&self, level: usize, x: f64, y: f64) -> [f32; 3] {
         let image = &self.levels[level];
-        let scale = f64::from(1u32 << level.min(31));
-        let (xl, yl) = ((x + 0.5) / scale - 0.5, (y + 0.5) / scale - 0.5);
+        // A power of two: multiplying by its inverse is exactly the division.
+        let inverse_scale = 1.0 / f64::from(1u32 << level.min(31));
+        let (xl, yl) = (
+            (x + 0.5) * inverse_scale - 0.5,
+            (y + 0.5) * inverse_scale - 0.5,
+        );
         let (w, h) = (image.width() as i64, image.height() as i64);
         let (x0, y0) = (floor(xl), floor(yl));
         let (fx, fy) = ((xl - x0 as f64) as f32, (yl - y0 as f64) as f32);

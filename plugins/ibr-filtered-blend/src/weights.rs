@@ -27,16 +27,46 @@ pub fn penalty(
     view_centre: &Point3<f64>,
     resolution_weight: f64,
 ) -> f64 {
-    let to_virtual: Vector3<f64> = virtual_centre - point;
-    let to_view: Vector3<f64> = view_centre - point;
-    let (dv, di) = (to_virtual.norm(), to_view.norm());
-    if dv <= 0.0 || di <= 0.0 {
-        return 0.0;
+    Penalties::at(point, virtual_centre, resolution_weight).of(view_centre)
+}
+
+/// [`penalty`] of many views at one point: the virtual ray, the same for all of them, is
+/// measured once.
+pub struct Penalties<'a> {
+    point: &'a Point3<f64>,
+    to_virtual: Vector3<f64>,
+    dv: f64,
+    resolution_weight: f64,
+}
+
+impl<'a> Penalties<'a> {
+    pub fn at(
+        point: &'a Point3<f64>,
+        virtual_centre: &Point3<f64>,
+        resolution_weight: f64,
+    ) -> Self {
+        let to_virtual = virtual_centre - point;
+        Penalties {
+            point,
+            to_virtual,
+            dv: to_virtual.norm(),
+            resolution_weight,
+        }
     }
-    let cosine = (to_virtual.dot(&to_view) / (dv * di)).clamp(-1.0, 1.0);
-    let angle = fast_acos(cosine);
-    let resolution = (di / dv - 1.0).max(0.0);
-    (1.0 - resolution_weight) * angle + resolution_weight * resolution
+
+    pub fn of(&self, view_centre: &Point3<f64>) -> f64 {
+        let (to_virtual, dv, resolution_weight) =
+            (&self.to_virtual, self.dv, self.resolution_weight);
+        let to_view: Vector3<f64> = view_centre - self.point;
+        let di = to_view.norm();
+        if dv <= 0.0 || di <= 0.0 {
+            return 0.0;
+        }
+        let cosine = (to_virtual.dot(&to_view) / (dv * di)).clamp(-1.0, 1.0);
+        let angle = fast_acos(cosine);
+        let resolution = (di / dv - 1.0).max(0.0);
+        (1.0 - resolution_weight) * angle + resolution_weight * resolution
+    }
 }
 
 /// acos within 7e-5 rad (Abramowitz & Stegun 4.4.45), exact at 1: the penalty is computed
