@@ -187,24 +187,23 @@ impl Graph {
         // More flow than the new capacity: take the excess e back off the arc. Cut-wise,
         // -e·[tail ∈ S, head ∈ T] = -e + e·[tail ∈ T] + e·[head ∈ S] - e·[head ∈ S, tail ∈ T]:
         // the reverse arc loses e, tail gains e from the source, head e to the sink.
-        let excess = -self.arcs[f].residual;
-        if excess > 0.0 {
-            self.arcs[f].residual = 0.0;
-            self.arcs[b].residual -= excess;
-            self.flow -= excess;
-            self.add_terminal(tail, excess, 0.0);
-            self.add_terminal(head, 0.0, excess);
-        }
-        let excess = -self.arcs[b].residual;
-        if excess > 0.0 {
-            self.arcs[b].residual = 0.0;
-            self.arcs[f].residual -= excess;
-            self.flow -= excess;
-            self.add_terminal(head, excess, 0.0);
-            self.add_terminal(tail, 0.0, excess);
-        }
+        self.return_excess(f, b, tail, head);
+        self.return_excess(b, f, head, tail);
         self.mark(tail);
         self.mark(head);
+    }
+
+    /// Takes the flow above arc `arc`'s capacity (from `from` to `to`, reverse `reverse`)
+    /// back off it, through the terminals as `set_edge` explains.
+    fn return_excess(&mut self, arc: usize, reverse: usize, from: usize, to: usize) {
+        let excess = -self.arcs[arc].residual;
+        if excess > 0.0 {
+            self.arcs[arc].residual = 0.0;
+            self.arcs[reverse].residual -= excess;
+            self.flow -= excess;
+            self.add_terminal(from, excess, 0.0);
+            self.add_terminal(to, 0.0, excess);
+        }
     }
 
     /// Runs the algorithm from fresh search trees (keeping any flow already found); returns
