@@ -229,7 +229,7 @@ impl Graph {
                 active.push_back(i);
             }
         }
-        self.run(active, Vec::new())
+        self.run(active)
     }
 
     /// Resumes after capacities changed or nodes were added since the last solve: the search
@@ -291,7 +291,7 @@ impl Graph {
         while let Some(o) = orphans.pop() {
             self.adopt(o, time, &mut orphans, &mut active);
         }
-        self.run(active, orphans)
+        self.run(active)
     }
 
     fn activate(&mut self, i: usize, active: &mut VecDeque<usize>) {
@@ -302,7 +302,8 @@ impl Graph {
     }
 
     /// Growth, augmentation and adoption until the trees no longer meet.
-    fn run(&mut self, mut active: VecDeque<usize>, mut orphans: Vec<usize>) -> f64 {
+    fn run(&mut self, mut active: VecDeque<usize>) -> f64 {
+        let mut orphans = Vec::new();
         loop {
             // Growth: find an arc joining the two trees.
             let mut meeting = None;
