@@ -122,7 +122,9 @@ impl GrayImage {
         if !(x >= 0.0 && y >= 0.0) || x > (self.width - 1) as f64 || y > (self.height - 1) as f64 {
             return None;
         }
-        let (x0, y0) = (x.floor() as u32, y.floor() as u32);
+        // Non-negative, so truncation is the floor, without the libm call that `floor` is on
+        // baseline x86-64.
+        let (x0, y0) = (x as u32, y as u32);
         let (x1, y1) = ((x0 + 1).min(self.width - 1), (y0 + 1).min(self.height - 1));
         let (fx, fy) = (x - x0 as f64, y - y0 as f64);
         let at = |xx: u32, yy: u32| f64::from(self.data[self.index(xx, yy)]);
@@ -164,10 +166,11 @@ impl GrayImage {
                 origin[1] + j as f64 * step_y[1],
             );
             for value in &mut out[j * cols..(j + 1) * cols] {
-                // Rounding could carry a corner-checked sample just past the last pixel.
+                // Rounding could carry a corner-checked sample just past the last pixel, or
+                // just below 0, where the cast saturates to 0 as the floor would.
                 let (x0, y0) = (
-                    (x.floor() as usize).min(width - 2),
-                    (y.floor() as usize).min(self.height as usize - 2),
+                    (x as usize).min(width - 2),
+                    (y as usize).min(self.height as usize - 2),
                 );
                 let (fx, fy) = (x - x0 as f64, y - y0 as f64);
                 let top = &self.data[y0 * width + x0..][..2];
@@ -198,7 +201,7 @@ impl GrayImage {
         if !(x >= 0.0 && y >= 0.0) || out.len() < cols * rows {
             return None;
         }
-        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+        let (x0, y0) = (x as usize, y as usize);
         let (width, height) = (self.width as usize, self.height as usize);
         // The right and bottom neighbours must exist for every sample: else sample by sample.
         if x0 + cols >= width || y0 + rows >= height {
@@ -235,6 +238,32 @@ impl GrayImage {
     /// Half resolution by 2×2 box averaging (odd last rows and columns are dropped).
     pub fn half_sample(&self) -> GrayImage {
         let (w, h) = ((self.width / 2).max(1), (self.height / 2).max(1));
+        if self.width >= 2 && self.height >= 2 {
+            // Every output pixel has its full 2×2 block: pair the rows and columns directly,
+            // which the compiler vectorises.
+            let mut data = Vec::with_capacity(w as usize * h as usize);
+            for y in 0..h {
+                let top = &self.row(2 * y)[..2 * w as usize];
+                let bottom = &self.row(2 * y + 1)[..2 * w as usize];
+                data.extend(
+                    top.chunks_exact(2)
+                        .zip(bottom.chunks_exact(2))
+                        .map(|(t, b)| {
+                            ((u16::from(t[0])
+                                + u16::from(t[1])
+                                + u16::from(b[0])
+                                + u16::from(b[1])
+                                + 2)
+                                / 4) as u8
+                        }),
+                );
+            }
+            return Image {
+                width: w,
+                height: h,
+                data: RVec::from(data),
+            };
+        }
         let mut data = Vec::with_capacity(w as usize * h as usize);
         for y in 0..h {
             let (r0, r1) = (
@@ -266,11 +295,19 @@ impl GrayImage {
     }
 }
 
+/// `weighted / 1000` for every weighted sum of an RGB pixel (at most 255,500), without the
+/// division: `⌊⌊v / 8⌋ / 125⌋ = ⌊v / 1000⌋`, and the multiply-shift is exact for
+/// `v / 8 < 2¹⁵` (checked over the whole range in the tests). It keeps the conversion in
+/// 32-bit lanes, which vectorise.
+fn luma_601(weighted: u32) -> u8 {
+    (((weighted >> 3) * 33_555) >> 22) as u8
+}
+
 impl RgbImage {
     /// Luma by the Rec. 601 weights, as OpenCV's RGB→grey conversion.
     pub fn to_gray(&self) -> GrayImage {
         self.map(|&[r, g, b]| {
-            ((299 * u32::from(r) + 587 * u32::from(g) + 114 * u32::from(b) + 500) / 1000) as u8
+            luma_601(299 * u32::from(r) + 587 * u32::from(g) + 114 * u32::from(b) + 500)
         })
     }
 
@@ -457,6 +494,40 @@ mod tests {
     }
 
     #[test]
+    fn half_sample_averages_each_two_by_two_block_and_drops_odd_edges() {
+        let mut rng = crate::rng::Pcg32::new(3, 0);
+        for (width, height) in [(7u32, 5u32), (8, 6), (1, 4), (5, 1)] {
+            let mut image = GrayImage::filled(width, height, 0);
+            for y in 0..height {
+                for x in 0..width {
+                    image.set(x, y, rng.range(0.0, 255.0) as u8);
+                }
+            }
+            let half = image.half_sample();
+            assert_eq!(
+                (half.width(), half.height()),
+                ((width / 2).max(1), (height / 2).max(1))
+            );
+            for y in 0..half.height() {
+                for x in 0..half.width() {
+                    let at = |xx: u32, yy: u32| {
+                        u32::from(*image.get(xx.min(width - 1), yy.min(height - 1)).unwrap())
+                    };
+                    let sum = at(2 * x, 2 * y)
+                        + at(2 * x + 1, 2 * y)
+                        + at(2 * x, 2 * y + 1)
+                        + at(2 * x + 1, 2 * y + 1);
+                    assert_eq!(
+                        u32::from(*half.get(x, y).unwrap()),
+                        (sum + 2) / 4,
+                        "{width}×{height} at ({x}, {y})"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
     fn pyramid_of_640_by_480_has_four_levels_down_to_80_by_60() {
         let pyramid = Pyramid::new(GrayImage::filled(640, 480, 7), 4);
         let sizes: Vec<_> = pyramid
@@ -487,5 +558,8 @@ mod tests {
     fn grey_conversion_uses_rec601_weights() {
         let image = RgbImage::filled(1, 1, [255, 0, 0]);
         assert_eq!(image.to_gray().data()[0], 76);
+        for weighted in 0..=255_500u32 {
+            assert_eq!(u32::from(luma_601(weighted)), weighted / 1000, "{weighted}");
+        }
     }
 }

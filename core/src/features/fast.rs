@@ -30,28 +30,79 @@ const CIRCLE: [(i32, i32); 16] = [
     (-1, -3),
 ];
 
-/// For every 16-bit ring mask, whether it holds an arc of nine: one bit per mask.
-static ARCS_OF_NINE: [u64; 1024] = {
-    let mut table = [0u64; 1024];
-    let mut mask = 0u32;
-    while mask < 1 << 16 {
-        let doubled = mask | (mask << 16);
-        let mut run = doubled;
-        let mut shift = 1;
-        while shift < 9 {
-            run &= doubled >> shift;
-            shift += 1;
-        }
-        if run != 0 {
-            table[(mask >> 6) as usize] |= 1 << (mask & 63);
-        }
-        mask += 1;
-    }
-    table
-};
+/// Bit k set where ring pixels k … k + 8 (around the circle) are all set: nonzero exactly
+/// when the mask holds an arc of nine. Rotations and ands only, so a row of masks vectorises.
+fn arcs_of_nine(mask: u16) -> u16 {
+    let two = mask & mask.rotate_right(1);
+    let four = two & two.rotate_right(2);
+    let eight = four & four.rotate_right(4);
+    eight & mask.rotate_right(8)
+}
 
-fn holds_arc_of_nine(mask: u16) -> bool {
-    ARCS_OF_NINE[usize::from(mask >> 6)] & (1 << (mask & 63)) != 0
+/// Pixels per pass of the segment test: the byte masks of 32 pixels fill two SSE2
+/// registers each (measured faster than 8 or 16 on a textured 640×480 frame).
+const LANES: usize = 32;
+
+/// The segment test for the `L` pixels from index `first`: bit l set where pixel
+/// `first + l` has an arc of nine ring pixels all brighter or all darker than it by more
+/// than `threshold`. The fixed-size
+/// lanes keep the masks in registers and let the compiler vectorise every step; all the
+/// ring pixels must lie inside `data`.
+#[inline(always)]
+fn segment_test<const L: usize>(
+    data: &[u8],
+    first: usize,
+    offsets: &[isize; 16],
+    threshold: u8,
+) -> u32 {
+    let centres = &data[first..first + L];
+    let (mut high, mut low) = ([0u8; L], [0u8; L]);
+    for l in 0..L {
+        high[l] = centres[l].saturating_add(threshold);
+        low[l] = centres[l].saturating_sub(threshold);
+    }
+    // Every arc of nine holds ring pixel 0 or 8, and 4 or 12: those four reads reject most
+    // pixels, and the whole test runs only where some lane survives them.
+    let ring = |k: usize| {
+        let start = (first as isize + offsets[k]) as usize;
+        &data[start..start + L]
+    };
+    let (up, right, down, left) = (ring(0), ring(4), ring(8), ring(12));
+    let mut any = false;
+    for l in 0..L {
+        let (p0, p4, p8, p12) = (up[l], right[l], down[l], left[l]);
+        let (hi, lo) = (high[l], low[l]);
+        let bright = ((p0 > hi) | (p8 > hi)) & ((p4 > hi) | (p12 > hi));
+        let dark = ((p0 < lo) | (p8 < lo)) & ((p4 < lo) | (p12 < lo));
+        any |= bright | dark;
+    }
+    if !any {
+        return 0;
+    }
+    // Ring pixels 0–7 and 8–15 in separate byte masks, sixteen lanes per SSE2 register;
+    // one loop per half keeps each mask in a register across its loop.
+    let half_masks = |ring_pixels: std::ops::Range<usize>| {
+        let (mut brighter, mut darker) = ([0u8; L], [0u8; L]);
+        for k in ring_pixels {
+            let start = (first as isize + offsets[k]) as usize;
+            let ring = &data[start..start + L];
+            let bit = 1u8 << (k % 8);
+            for l in 0..L {
+                brighter[l] |= if ring[l] > high[l] { bit } else { 0 };
+                darker[l] |= if ring[l] < low[l] { bit } else { 0 };
+            }
+        }
+        (brighter, darker)
+    };
+    let (brighter_low, darker_low) = half_masks(0..8);
+    let (brighter_high, darker_high) = half_masks(8..16);
+    let mut passed = 0u32;
+    for l in 0..L {
+        let brighter = u16::from(brighter_low[l]) | u16::from(brighter_high[l]) << 8;
+        let darker = u16::from(darker_low[l]) | u16::from(darker_high[l]) << 8;
+        passed |= u32::from((arcs_of_nine(brighter) | arcs_of_nine(darker)) != 0) << l;
+    }
+    passed
 }
 
 /// The largest threshold for which it stays a corner: over every arc of 9 and both
@@ -87,101 +138,71 @@ fn score(ring: &[i16; 16], centre: i16) -> u16 {
 /// Corners with score above `threshold` (grey levels), at least 3 pixels from the border,
 /// after 3×3 non-maximum suppression, in row-major order.
 pub fn detect(image: &GrayImage, threshold: u8) -> Vec<Corner> {
-    let (w, h) = (image.width() as i32, image.height() as i32);
+    let (w, h) = (image.width() as usize, image.height() as usize);
     if w < 7 || h < 7 {
         return Vec::new();
     }
-    let scores = corner_scores(image, threshold);
-    suppress_non_maxima(&scores, w, h)
+    let (scores, corners) = corner_scores(image, threshold);
+    suppress_non_maxima(&scores, &corners, w)
 }
 
-/// Per pixel, row-major: its score where it is a corner at `threshold`, else 0. The image
-/// is at least 7×7.
-fn corner_scores(image: &GrayImage, threshold: u8) -> Vec<u16> {
-    let (w, h) = (image.width() as i32, image.height() as i32);
+/// Per pixel, row-major: its score where it is a corner at `threshold`, else 0; and the
+/// indices of the corners, in row-major order. The image is at least 7×7.
+fn corner_scores(image: &GrayImage, threshold: u8) -> (Vec<u16>, Vec<usize>) {
+    let (width, height) = (image.width() as usize, image.height() as usize);
     let data = image.data();
-    let offsets: [isize; 16] = CIRCLE.map(|(dx, dy)| (dy * w + dx) as isize);
-    let mut scores = vec![0u16; (w * h) as usize];
-    let width = w as usize;
-    let mut candidates = vec![false; width];
-    for y in 3..h as usize - 3 {
-        // Every arc of 9 holds ring pixel 0 or 8, and 4 or 12: a branch-free pass over the
-        // row (in u8, so it vectorises) rejects most pixels on those four reads.
-        let (above, row, below) = (
-            &data[(y - 3) * width..(y - 2) * width],
-            &data[y * width..(y + 1) * width],
-            &data[(y + 3) * width..(y + 4) * width],
-        );
-        // Equal-length slices, so the compiler drops the bounds checks and vectorises.
-        let n = width - 6;
-        let (centres, up, down) = (&row[3..][..n], &above[3..][..n], &below[3..][..n]);
-        let (right, left) = (&row[6..][..n], &row[..n]);
-        let flags = &mut candidates[3..][..n];
-        for x in 0..n {
-            let centre = centres[x];
-            let (high, low) = (
-                centre.saturating_add(threshold),
-                centre.saturating_sub(threshold),
-            );
-            let (p0, p4, p8, p12) = (up[x], right[x], down[x], left[x]);
-            let bright = ((p0 > high) | (p8 > high)) & ((p4 > high) | (p12 > high));
-            let dark = ((p0 < low) | (p8 < low)) & ((p4 < low) | (p12 < low));
-            flags[x] = bright | dark;
-        }
-        for x in 3..width - 3 {
-            if !candidates[x] {
-                continue;
+    let mut scores = vec![0u16; width * height];
+    let mut corners = Vec::new();
+    let offsets: [isize; 16] = CIRCLE.map(|(dx, dy)| dy as isize * width as isize + dx as isize);
+    let n = width - 6;
+    for y in 3..height - 3 {
+        let row = y * width + 3;
+        // `LANES` pixels at a time, then one at a time for the rest of the row.
+        let mut x = 0;
+        while x < n {
+            let (mut passed, lanes) = if x + LANES <= n {
+                (
+                    segment_test::<LANES>(data, row + x, &offsets, threshold),
+                    LANES,
+                )
+            } else {
+                (segment_test::<1>(data, row + x, &offsets, threshold), 1)
+            };
+            while passed != 0 {
+                let i = row + x + passed.trailing_zeros() as usize;
+                passed &= passed - 1;
+                let ring = offsets.map(|offset| i16::from(data[(i as isize + offset) as usize]));
+                scores[i] = score(&ring, i16::from(data[i]));
+                corners.push(i);
             }
-            let i = (y * width + x) as isize;
-            let centre = row[x];
-            let (high, low) = (
-                centre.saturating_add(threshold),
-                centre.saturating_sub(threshold),
-            );
-            let (mut brighter, mut darker) = (0u16, 0u16);
-            for (k, offset) in offsets.iter().enumerate() {
-                let v = data[(i + offset) as usize];
-                brighter |= u16::from(v > high) << k;
-                darker |= u16::from(v < low) << k;
-            }
-            if holds_arc_of_nine(brighter) || holds_arc_of_nine(darker) {
-                let ring = offsets.map(|offset| i16::from(data[(i + offset) as usize]));
-                scores[i as usize] = score(&ring, i16::from(centre));
-            }
+            x += lanes;
         }
     }
-    scores
+    (scores, corners)
 }
 
-fn suppress_non_maxima(scores: &[u16], w: i32, h: i32) -> Vec<Corner> {
-    let mut corners = Vec::new();
-    for y in 3..h - 3 {
-        for x in 3..w - 3 {
-            let s = scores[(y * w + x) as usize];
-            if s == 0 {
-                continue;
-            }
-            let mut is_max = true;
-            'window: for dy in -1..=1 {
-                for dx in -1..=1 {
-                    let other = scores[((y + dy) * w + x + dx) as usize];
+/// The corners that no neighbour in their 3×3 window outscores.
+fn suppress_non_maxima(scores: &[u16], corners: &[usize], width: usize) -> Vec<Corner> {
+    corners
+        .iter()
+        .filter_map(|&i| {
+            let s = scores[i];
+            for dy in -1isize..=1 {
+                for dx in -1isize..=1 {
+                    let other = scores[(i as isize + dy * width as isize + dx) as usize];
                     // Ties go to the first in row-major order, so a plateau keeps one corner.
                     if other > s || (other == s && (dy < 0 || (dy == 0 && dx < 0))) {
-                        is_max = false;
-                        break 'window;
+                        return None;
                     }
                 }
             }
-            if is_max {
-                corners.push(Corner {
-                    x: x as u32,
-                    y: y as u32,
-                    score: s,
-                });
-            }
-        }
-    }
-    corners
+            Some(Corner {
+                x: (i % width) as u32,
+                y: (i / width) as u32,
+                score: s,
+            })
+        })
+        .collect()
 }
 
 /// The best corners, at most `per_cell` in each `cell`×`cell` block, so they spread over the image.
@@ -276,7 +297,7 @@ mod tests {
             }
         }
         for threshold in [5u8, 20, 60] {
-            let scores = corner_scores(&image, threshold);
+            let (scores, listed) = corner_scores(&image, threshold);
             let mut corners = 0;
             for y in 3..37 {
                 for x in 3..45 {
@@ -290,6 +311,29 @@ mod tests {
                 }
             }
             assert!(corners > 0, "no corner at threshold {threshold}");
+            assert_eq!(listed.len(), corners, "the list holds every scored pixel");
+            assert!(listed.iter().all(|&i| scores[i] > 0));
+            // Non-maximum suppression straight from its definition, over the whole image.
+            let expected: Vec<(u32, u32)> = (3..37i32)
+                .flat_map(|y| (3..45i32).map(move |x| (x, y)))
+                .filter(|&(x, y)| {
+                    let s = scores[(y * 48 + x) as usize];
+                    s > 0
+                        && (-1..=1).all(|dy| {
+                            (-1..=1).all(|dx| {
+                                let other = scores[((y + dy) * 48 + x + dx) as usize];
+                                let earlier = dy < 0 || (dy == 0 && dx < 0);
+                                other < s || (other == s && !earlier)
+                            })
+                        })
+                })
+                .map(|(x, y)| (x as u32, y as u32))
+                .collect();
+            let detected: Vec<(u32, u32)> = detect(&image, threshold)
+                .iter()
+                .map(|c| (c.x, c.y))
+                .collect();
+            assert_eq!(detected, expected, "threshold {threshold}");
         }
     }
 

@@ -51,7 +51,7 @@ impl Undistorter {
                 if !(sx >= 0.0 && sy >= 0.0 && sx <= (w - 1) as f32 && sy <= (h - 1) as f32) {
                     return [0, 0, 0];
                 }
-                let (x0, y0) = (sx.floor() as u32, sy.floor() as u32);
+                let (x0, y0) = (sx as u32, sy as u32);
                 let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
                 let (ax, ay) = (sx - x0 as f32, sy - y0 as f32);
                 let at = |x: u32, y: u32| data[(y * w + x) as usize];
