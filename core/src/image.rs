@@ -189,13 +189,15 @@ impl GrayImage {
     /// Bilinear intensities on the unit grid from (x, y): `out[j * cols + i]` at
     /// (x + i, y + j). The samples share one set of weights, so this costs a fraction of
     /// `cols × rows` calls of [`GrayImage::bilinear`]; `None` where any sample falls outside.
+    /// In `f32`, which the grid's arithmetic vectorises in twice as many lanes; grey levels
+    /// need no more.
     pub fn bilinear_grid(
         &self,
         x: f64,
         y: f64,
         cols: usize,
         rows: usize,
-        out: &mut [f64],
+        out: &mut [f32],
     ) -> Option<()> {
         let (last_x, last_y) = (x + (cols as f64 - 1.0), y + (rows as f64 - 1.0));
         if !(x >= 0.0 && y >= 0.0) || out.len() < cols * rows {
@@ -210,12 +212,12 @@ impl GrayImage {
             }
             for j in 0..rows {
                 for i in 0..cols {
-                    out[j * cols + i] = self.bilinear(x + i as f64, y + j as f64)?;
+                    out[j * cols + i] = self.bilinear(x + i as f64, y + j as f64)? as f32;
                 }
             }
             return Some(());
         }
-        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+        let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
         let weights = [
             (1.0 - fx) * (1.0 - fy),
             fx * (1.0 - fy),
@@ -226,10 +228,10 @@ impl GrayImage {
             let top = &self.data[(y0 + j) * width + x0..][..cols + 1];
             let bottom = &self.data[(y0 + j + 1) * width + x0..][..cols + 1];
             for i in 0..cols {
-                out[j * cols + i] = weights[0] * f64::from(top[i])
-                    + weights[1] * f64::from(top[i + 1])
-                    + weights[2] * f64::from(bottom[i])
-                    + weights[3] * f64::from(bottom[i + 1]);
+                out[j * cols + i] = weights[0] * f32::from(top[i])
+                    + weights[1] * f32::from(top[i + 1])
+                    + weights[2] * f32::from(bottom[i])
+                    + weights[3] * f32::from(bottom[i + 1]);
             }
         }
         Some(())
@@ -421,6 +423,10 @@ impl Pyramid {
         &self.levels
     }
 
+    pub fn into_levels(self) -> Vec<GrayImage> {
+        self.levels
+    }
+
     pub fn level(&self, i: usize) -> Option<&GrayImage> {
         self.levels.get(i)
     }
@@ -438,15 +444,16 @@ mod tests {
                 image.set(x, y, ((x * 37 + y * 91) % 251) as u8);
             }
         }
-        let mut out = [0.0; 12];
+        let mut out = [0f32; 12];
         // Inside, against the right edge (sample by sample), and beyond it.
         for (x, y) in [(2.3, 1.7), (0.0, 0.0), (7.6, 6.2), (8.0, 7.0)] {
             image.bilinear_grid(x, y, 4, 3, &mut out).unwrap();
             for j in 0..3 {
                 for i in 0..4 {
                     let expected = image.bilinear(x + i as f64, y + j as f64).unwrap();
+                    // f32 against f64 on grey levels up to 255.
                     assert!(
-                        (out[j * 4 + i] - expected).abs() < 1e-9,
+                        (f64::from(out[j * 4 + i]) - expected).abs() < 1e-4,
                         "({x}, {y}) + ({i}, {j})"
                     );
                 }

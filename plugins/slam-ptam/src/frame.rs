@@ -66,12 +66,18 @@ impl TrackingFrame {
     pub fn new(image: &RgbImage, fast_thresholds: &[u8; 4]) -> TrackingFrame {
         let pyramid = Pyramid::new(image.to_gray(), 4);
         let levels: Vec<Level> = pyramid
-            .levels()
-            .iter()
+            .into_levels()
+            .into_iter()
             .enumerate()
-            .map(|(l, level)| Level::new(level.clone(), fast_thresholds[l.min(3)]))
+            .map(|(l, level)| Level::new(level, fast_thresholds[l.min(3)]))
             .collect();
-        let (sbi, sbi_size) = small_blurry_image(&levels[0].image);
+        // The pyramid holds the first halvings the small image needs: start from the first
+        // level small enough, or go on from the coarsest.
+        let start = levels
+            .iter()
+            .position(|l| !needs_halving(&l.image))
+            .unwrap_or(levels.len() - 1);
+        let (sbi, sbi_size) = small_blurry_image(&levels[start].image);
         TrackingFrame {
             levels,
             sbi,
@@ -84,10 +90,14 @@ impl TrackingFrame {
     }
 }
 
+fn needs_halving(image: &GrayImage) -> bool {
+    image.width() >= 2 * SBI_WIDTH && image.height() >= 16
+}
+
 /// Box-downsampled to about 40 pixels wide, blurred by a Gaussian of σ = 2.5 px, zero mean.
 fn small_blurry_image(image: &GrayImage) -> (Vec<f32>, (u32, u32)) {
     let mut small = image.clone();
-    while small.width() >= 2 * SBI_WIDTH && small.height() >= 16 {
+    while needs_halving(&small) {
         small = small.half_sample();
     }
     let (w, h) = (small.width() as usize, small.height() as usize);

@@ -63,6 +63,8 @@ pub struct Ptam {
     state: TrackingState,
     camera_from_world: Option<Isometry3<f64>>,
     velocity: Vector6<f64>,
+    /// The tracker's templates, kept between frames.
+    templates: tracker::Templates,
     last_keyframe_frame: u64,
     pub relocalisations: usize,
     timings: Timings,
@@ -89,6 +91,7 @@ impl Plugin for Ptam {
             state: TrackingState::Initialising,
             camera_from_world: None,
             velocity: Vector6::zeros(),
+            templates: tracker::Templates::default(),
             last_keyframe_frame: 0,
             relocalisations: 0,
             timings: Timings::default(),
@@ -379,7 +382,15 @@ impl SlamBackend for Ptam {
         } else {
             (lie::exp(&self.velocity) * previous, 1.0)
         };
-        let tracked = tracker::track(&map, &camera, &tracking, prior, radius_scale, &self.options);
+        let tracked = tracker::track(
+            &map,
+            &mut self.templates,
+            &camera,
+            &tracking,
+            prior,
+            radius_scale,
+            &self.options,
+        );
         let Some(tracked) = tracked.filter(|t| t.quality >= self.options.quality_lost) else {
             if !lost {
                 verbose(&format!("ptam: lost at frame {}", frame.index));

@@ -3,7 +3,7 @@
 //! small radius), the pose by robust Gauss–Newton after each; tracking quality from the
 //! share of points found; relocalisation by small blurry images when lost.
 use remar_core::{
-    nalgebra::{Isometry3, Point2, Point3, UnitQuaternion, Vector3, Vector6},
+    nalgebra::{Isometry3, Matrix2, Point2, Point3, UnitQuaternion, Vector3, Vector6},
     Camera,
 };
 
@@ -58,7 +58,7 @@ fn candidates(
                 return None;
             }
             let in_camera = camera_from_world * Point3::from(p.position);
-            let predicted = camera.project(&in_camera.coords)?;
+            let (predicted, jacobian) = camera.project_with_jacobian(&in_camera.coords)?;
             let inside = predicted.x >= margin
                 && predicted.y >= margin
                 && predicted.x < f64::from(camera.width) - margin
@@ -67,7 +67,13 @@ fn candidates(
                 return None;
             }
             let source = map.source_of(i);
-            let warp = search::warp(camera, &source, &p.position, camera_from_world)?;
+            let warp = search::warp_with_jacobian(
+                camera,
+                &source,
+                &p.position,
+                camera_from_world,
+                &jacobian,
+            )?;
             let level = warp.search_level.min(frame.levels.len() - 1);
             Some(Candidate {
                 point: i,
@@ -77,6 +83,58 @@ fn candidates(
             })
         })
         .collect()
+}
+
+/// The templates of earlier frames, as PTAM's patch finders keep theirs: a point's template
+/// is sampled again only when its search level or its warp has changed noticeably since.
+#[derive(Default)]
+pub struct Templates {
+    by_point: Vec<Option<CachedTemplate>>,
+}
+
+struct CachedTemplate {
+    /// The point's id, so an entry never outlives its point (a reset or a loaded map
+    /// reuses indices).
+    point_id: u64,
+    level: usize,
+    source_from_current: Matrix2<f64>,
+    /// `None` where the warped patch was too flat to search for.
+    template: Option<Template>,
+}
+
+/// A template is stale once the warp has moved one of its samples by more than this (source
+/// pixels).
+const STALE_SAMPLE_SHIFT_PX: f64 = 0.05;
+
+impl Templates {
+    /// The point's template for this candidate's warp, sampled again where stale.
+    fn get(&mut self, map: &Map, candidate: &Candidate) -> Option<&Template> {
+        if self.by_point.len() < map.points.len() {
+            self.by_point.resize_with(map.points.len(), || None);
+        }
+        let point_id = map.points[candidate.point].id;
+        let warp = &candidate.warp;
+        let entry = &mut self.by_point[candidate.point];
+        let fresh = entry.as_ref().is_some_and(|cached| {
+            // The outermost samples lie (PATCH − 1) / 2 template pixels from the centre, each
+            // 2^level current pixels.
+            let change = cached.source_from_current - warp.source_from_current;
+            let reach = search::HALF * f64::from(1u32 << warp.search_level);
+            let shift = reach * (change.column(0).norm() + change.column(1).norm());
+            cached.point_id == point_id
+                && cached.level == warp.search_level
+                && shift <= STALE_SAMPLE_SHIFT_PX
+        });
+        if !fresh {
+            *entry = Some(CachedTemplate {
+                point_id,
+                level: warp.search_level,
+                source_from_current: warp.source_from_current,
+                template: Template::new(&map.source_of(candidate.point), warp),
+            });
+        }
+        entry.as_ref().and_then(|cached| cached.template.as_ref())
+    }
 }
 
 /// An even choice of at most `n` of `items`, keeping their order.
@@ -95,9 +153,10 @@ fn choose<T>(items: Vec<T>, n: usize) -> Vec<T> {
         .collect()
 }
 
-/// Searches for the chosen candidates; templates are made for these only.
+/// Searches for the chosen candidates; templates are made (or refreshed) for these only.
 fn search_all(
     map: &Map,
+    templates: &mut Templates,
     candidates: &[Candidate],
     frame: &TrackingFrame,
     radius_px: f64,
@@ -107,8 +166,7 @@ fn search_all(
     candidates
         .iter()
         .filter_map(|c| {
-            let source = map.source_of(c.point);
-            let template = Template::new(&source, &c.warp)?;
+            let template = templates.get(map, c)?;
             let radius = (radius_px / f64::from(1u32 << c.level)).max(2.0);
             let (found, _) = template.find(
                 frame.level(c.level),
@@ -142,6 +200,7 @@ fn matches(map: &Map, found: &[(usize, Measurement)]) -> Vec<Match> {
 /// (relocalisation).
 pub fn track(
     map: &Map,
+    templates: &mut Templates,
     camera: &Camera,
     frame: &TrackingFrame,
     prior: Isometry3<f64>,
@@ -159,6 +218,7 @@ pub fn track(
     let coarse = choose(coarse, options.coarse_points);
     let coarse_found = search_all(
         map,
+        templates,
         &coarse,
         frame,
         options.coarse_radius_px * radius_scale,
@@ -178,6 +238,7 @@ pub fn track(
     let attempted: Vec<usize> = fine.iter().map(|c| c.point).collect();
     let found = search_all(
         map,
+        templates,
         &fine,
         frame,
         options.fine_radius_px * radius_scale,
@@ -318,4 +379,98 @@ pub fn update_velocity(
 ) -> Vector6<f64> {
     let motion = lie::log(&(current * previous.inverse()));
     (motion * 0.5 + velocity * 0.5) * decay
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::map::{KeyframeData, PointData};
+    use remar_core::{
+        abi_stable::std_types::RArc,
+        synthetic::texture::{make_texture, Material},
+    };
+
+    fn map_with_one_point(point_id: u64) -> Map {
+        let image = make_texture(
+            96,
+            Material {
+                dark: [20.0; 3],
+                light: [230.0; 3],
+                mark_density: 20.0,
+            },
+            5,
+        );
+        let keyframe = KeyframeData {
+            id: 0,
+            timestamp: 0.0,
+            camera_from_world: Isometry3::identity(),
+            frame: TrackingFrame::new(&image, &[10, 15, 15, 10]),
+            image: RArc::new(image),
+            revision: 1,
+            measurements: Default::default(),
+        };
+        let point = PointData {
+            id: point_id,
+            position: Vector3::new(0.0, 0.0, 2.0),
+            source: 0,
+            source_level: 0,
+            source_pixel: Point2::new(47.3, 51.8),
+            colour: [0; 3],
+            inliers: 0,
+            outliers: 0,
+            created_at: 0.0,
+            revision: 1,
+            bad: false,
+        };
+        Map {
+            keyframes: vec![keyframe],
+            points: vec![point],
+            ..Map::default()
+        }
+    }
+
+    fn candidate(source_from_current: Matrix2<f64>) -> Candidate {
+        Candidate {
+            point: 0,
+            predicted: Point2::new(48.0, 48.0),
+            level: 0,
+            warp: search::Warp {
+                source_from_current,
+                search_level: 0,
+            },
+        }
+    }
+
+    #[test]
+    fn a_template_is_kept_until_its_warp_moves_a_sample_by_a_twentieth_of_a_pixel() {
+        let map = map_with_one_point(7);
+        let fresh = |m: Matrix2<f64>| Template::new(&map.source_of(0), &candidate(m).warp);
+        let mut templates = Templates::default();
+        let first = Matrix2::new(1.0, 0.1, -0.1, 1.0);
+        let kept = templates.get(&map, &candidate(first)).cloned();
+        assert!(kept.is_some() && kept == fresh(first));
+        // 0.01 in one column moves the outermost sample (3.5 px out) by 0.035 px: kept.
+        let nudged = first + Matrix2::new(0.01, 0.0, 0.0, 0.0);
+        assert_ne!(fresh(nudged), kept, "the nudge changes a fresh template");
+        assert_eq!(templates.get(&map, &candidate(nudged)).cloned(), kept);
+        // 0.02 moves it by 0.07 px: sampled again.
+        let moved = first + Matrix2::new(0.02, 0.0, 0.0, 0.0);
+        assert_eq!(
+            templates.get(&map, &candidate(moved)).cloned(),
+            fresh(moved)
+        );
+        // Another point at the same index (a reset map) gets its own entry.
+        let other = map_with_one_point(8);
+        assert_eq!(
+            templates.get(&other, &candidate(moved)).cloned(),
+            fresh(moved)
+        );
+        assert_eq!(templates.by_point[0].as_ref().map(|c| c.point_id), Some(8));
+        // So does another search level.
+        let mut coarser = candidate(moved);
+        coarser.warp.search_level = 1;
+        let expected = Template::new(&other.source_of(0), &coarser.warp);
+        assert_ne!(expected, fresh(moved));
+        assert_eq!(templates.get(&other, &coarser).cloned(), expected);
+    }
 }
