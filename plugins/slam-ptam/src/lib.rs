@@ -121,6 +121,8 @@ impl Ptam {
     fn replace_map(&mut self, map: Map) -> Result<(), PluginError> {
         let camera = self.camera()?;
         self.mapping = None;
+        // Point ids restart with the map: no template may carry over.
+        self.templates = tracker::Templates::default();
         self.map = std::sync::Arc::new(std::sync::Mutex::new(map));
         self.mapping = Some(Mapping::new(
             self.map.clone(),
@@ -209,7 +211,7 @@ impl Ptam {
             id: first.index,
             timestamp: first.timestamp,
             camera_from_world: Isometry3::identity(),
-            frame: first.frame,
+            frame: std::sync::Arc::new(first.frame),
             image: first_colour,
             revision,
             measurements: Default::default(),
@@ -218,7 +220,7 @@ impl Ptam {
             id: frame.index,
             timestamp: frame.timestamp,
             camera_from_world: second_from_first,
-            frame: tracking,
+            frame: std::sync::Arc::new(tracking),
             image: RArc::new(frame.image.clone()),
             revision,
             measurements: Default::default(),
@@ -318,7 +320,7 @@ impl Ptam {
             id: frame.index,
             timestamp: frame.timestamp,
             camera_from_world,
-            frame: tracking,
+            frame: std::sync::Arc::new(tracking),
             image: RArc::new(frame.image.clone()),
             revision: 0,
             measurements: found.iter().copied().collect(),

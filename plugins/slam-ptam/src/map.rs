@@ -24,7 +24,8 @@ pub struct KeyframeData {
     pub id: u64,
     pub timestamp: f64,
     pub camera_from_world: Isometry3<f64>,
-    pub frame: TrackingFrame,
+    /// Shared, so the mapper's searches can read it without holding the map's lock.
+    pub frame: std::sync::Arc<TrackingFrame>,
     pub image: RArc<RgbImage>,
     pub revision: u64,
     /// Point index → where this keyframe saw it.

@@ -222,7 +222,7 @@ pub fn load(dir: &Path, camera: &Camera, fast_thresholds: &[u8; 4]) -> Result<Ma
             id: saved.id,
             timestamp: saved.timestamp,
             camera_from_world: saved.camera_from_world.to_isometry(),
-            frame: TrackingFrame::new(&image, fast_thresholds),
+            frame: std::sync::Arc::new(TrackingFrame::new(&image, fast_thresholds)),
             image: RArc::new(image),
             revision: manifest.revision,
             measurements,

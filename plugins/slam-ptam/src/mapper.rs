@@ -3,21 +3,26 @@
 //! sharing the most points with it; points are re-found in further keyframes; bundle
 //! adjustment, local after each keyframe and global at the end, moves keyframes and points;
 //! points the tracker keeps missing retire.
-use std::collections::{BTreeSet, HashSet};
+use std::{
+    collections::{BTreeSet, HashSet},
+    sync::Arc,
+};
 
 use remar_core::{
+    abi_stable::std_types::RArc,
     features::{
         epipolar::{self, EpipolarOptions},
         fast::{self, Corner},
         triangulate,
     },
-    image::GrayImage,
-    nalgebra::{Isometry3, Point2, Point3},
+    image::{GrayImage, RgbImage},
+    nalgebra::{Isometry3, Point2, Point3, Vector3},
     Camera,
 };
 
 use crate::{
     bundle::{self, Problem},
+    frame::TrackingFrame,
     map::{Map, Measurement, PointData},
     options::Options,
     search::{self, from_level, to_level, Template},
@@ -109,134 +114,223 @@ fn partners(
 /// New points from the corners of keyframe `keyframe`, each matched along its epipolar
 /// curve in the first of its partner keyframes where it is found.
 pub fn add_new_points(map: &mut Map, camera: &Camera, keyframe: usize, options: &Options) -> usize {
-    let first_partner = map
-        .nearest_keyframes(&map.keyframes[keyframe].centre())
+    match NewPointSearch::plan(map, keyframe, options) {
+        Some(search) => {
+            let found = search.run(camera, options);
+            add_points(map, found)
+        }
+        None => 0,
+    }
+}
+
+/// What the search for a keyframe's new points reads, taken from the map (the pyramids
+/// shared, not copied) so that the search, the costly part of a keyframe's insertion, runs
+/// without holding the map's lock while the tracker waits for it.
+pub struct NewPointSearch {
+    keyframe: usize,
+    frame: Arc<TrackingFrame>,
+    image: RArc<RgbImage>,
+    camera_from_world: Isometry3<f64>,
+    timestamp: f64,
+    /// The 8×8 cells that already hold a point the tracker measured.
+    occupied: HashSet<(i64, i64)>,
+    depth: f64,
+    partners: Vec<Partner>,
+}
+
+/// A partner keyframe: its pyramid, its pose relative to the new keyframe and in the world.
+struct Partner {
+    index: usize,
+    frame: Arc<TrackingFrame>,
+    camera_from_world: Isometry3<f64>,
+    other_from_this: Isometry3<f64>,
+}
+
+/// The points a search found in the new keyframe.
+pub struct NewPoints {
+    keyframe: usize,
+    timestamp: f64,
+    made: Vec<NewPoint>,
+}
+
+struct NewPoint {
+    position: Vector3<f64>,
+    level: usize,
+    /// Level-0 pixel in the new keyframe.
+    pixel: Point2<f64>,
+    /// The partner keyframe it was found in, and where.
+    partner: usize,
+    partner_pixel: Point2<f64>,
+    colour: [u8; 3],
+}
+
+impl NewPointSearch {
+    /// `None` when the map holds no other keyframe to match in.
+    pub fn plan(map: &Map, keyframe: usize, options: &Options) -> Option<NewPointSearch> {
+        let nearest = map
+            .nearest_keyframes(&map.keyframes[keyframe].centre())
+            .into_iter()
+            .find(|&k| k != keyframe)?;
+        let depth = map
+            .median_depth(keyframe)
+            .or_else(|| map.median_depth(nearest))
+            .unwrap_or(1.0);
+        let kf = &map.keyframes[keyframe];
+        let partners = partners(
+            map,
+            keyframe,
+            nearest,
+            depth,
+            options.new_point_partners,
+            options.new_point_min_baseline_ratio,
+        )
         .into_iter()
-        .find(|&k| k != keyframe);
-    let Some(nearest) = first_partner else {
-        return 0;
-    };
-    let depth = map
-        .median_depth(keyframe)
-        .or_else(|| map.median_depth(nearest))
-        .unwrap_or(1.0);
-    let partners = partners(
-        map,
-        keyframe,
-        nearest,
-        depth,
-        options.new_point_partners,
-        options.new_point_min_baseline_ratio,
-    );
-    let kf = &map.keyframes[keyframe];
-    let occupied: HashSet<(i64, i64)> = kf
-        .measurements
-        .values()
-        .map(|m| ((m.pixel.x / 8.0) as i64, (m.pixel.y / 8.0) as i64))
-        .collect();
-    let world_from_this = kf.camera_from_world.inverse();
-    // Each partner with its pose relative to this keyframe and in the world, once, not per
-    // corner.
-    let partner_poses: Vec<(usize, Isometry3<f64>, Isometry3<f64>)> = partners
-        .iter()
-        .map(|&partner| {
-            let other = &map.keyframes[partner];
-            (
-                partner,
-                other.camera_from_world * kf.camera_from_world.inverse(),
-                other.camera_from_world.inverse(),
-            )
+        .map(|index| {
+            let other = &map.keyframes[index];
+            Partner {
+                index,
+                frame: other.frame.clone(),
+                camera_from_world: other.camera_from_world,
+                other_from_this: other.camera_from_world * kf.camera_from_world.inverse(),
+            }
         })
         .collect();
-    let mut made = Vec::new();
-    for level in 0..kf.frame.levels.len().min(4) {
-        let scale = f64::from(1u32 << level);
-        let level_camera = camera.scaled(1.0 / scale);
-        let image = &kf.frame.level(level).image;
-        let corners: Vec<Corner> = kf
-            .frame
-            .level(level)
-            .corners
-            .iter()
-            .map(|&(x, y)| Corner { x, y, score: 0 })
-            .filter(|c| {
-                let p = from_level(Point2::new(f64::from(c.x), f64::from(c.y)), level);
-                !occupied.contains(&((p.x / 8.0) as i64, (p.y / 8.0) as i64))
-            })
-            .map(|c| Corner {
-                score: (shi_tomasi(image, c.x, c.y).min(65535.0)) as u16,
-                ..c
-            })
-            .filter(|c| f64::from(c.score) >= options.min_shi_tomasi)
-            .collect();
-        let corners = fast::spread(
-            &corners,
-            image.width(),
-            image.height(),
-            options.new_point_cell_px,
-            1,
-        );
-        let search_options = EpipolarOptions {
-            min_depth: depth * 0.3,
-            max_depth: depth * 3.0,
-            patch_size: search::PATCH,
-            max_score_per_sample: options.max_zmssd_per_sample.min(100.0),
-            uniqueness: 1.4,
-        };
-        for corner in corners {
-            let pixel_level = Point2::new(f64::from(corner.x), f64::from(corner.y));
-            let pixel = from_level(pixel_level, level);
-            let Some(ray) = camera.unproject(&pixel) else {
-                continue;
+        Some(NewPointSearch {
+            keyframe,
+            frame: kf.frame.clone(),
+            image: kf.image.clone(),
+            camera_from_world: kf.camera_from_world,
+            timestamp: kf.timestamp,
+            occupied: kf
+                .measurements
+                .values()
+                .map(|m| ((m.pixel.x / 8.0) as i64, (m.pixel.y / 8.0) as i64))
+                .collect(),
+            depth,
+            partners,
+        })
+    }
+
+    pub fn run(&self, camera: &Camera, options: &Options) -> NewPoints {
+        let world_from_this = self.camera_from_world.inverse();
+        let mut made = Vec::new();
+        for level in 0..self.frame.levels.len().min(4) {
+            let scale = f64::from(1u32 << level);
+            let level_camera = camera.scaled(1.0 / scale);
+            let image = &self.frame.level(level).image;
+            let corners: Vec<Corner> = self
+                .frame
+                .level(level)
+                .corners
+                .iter()
+                .map(|&(x, y)| Corner { x, y, score: 0 })
+                .filter(|c| {
+                    let p = from_level(Point2::new(f64::from(c.x), f64::from(c.y)), level);
+                    !self
+                        .occupied
+                        .contains(&((p.x / 8.0) as i64, (p.y / 8.0) as i64))
+                })
+                .map(|c| Corner {
+                    score: (shi_tomasi(image, c.x, c.y).min(65535.0)) as u16,
+                    ..c
+                })
+                .filter(|c| f64::from(c.score) >= options.min_shi_tomasi)
+                .collect();
+            let corners = fast::spread(
+                &corners,
+                image.width(),
+                image.height(),
+                options.new_point_cell_px,
+                1,
+            );
+            let search_options = EpipolarOptions {
+                min_depth: self.depth * 0.3,
+                max_depth: self.depth * 3.0,
+                patch_size: search::PATCH,
+                max_score_per_sample: options.max_zmssd_per_sample.min(100.0),
+                uniqueness: 1.4,
             };
-            let found_in_partner =
-                partner_poses
-                    .iter()
-                    .find_map(|(partner, other_from_this, world_from_other)| {
-                        let other = &map.keyframes[*partner];
-                        let found = epipolar::search(
-                            image,
-                            &level_camera,
-                            pixel_level,
-                            &other.frame.level(level).image,
-                            &level_camera,
-                            other_from_this,
-                            &search_options,
-                        )?;
-                        let other_pixel = from_level(found.pixel, level);
-                        let other_ray = camera.unproject(&other_pixel)?;
-                        let t = triangulate::midpoint(
-                            &Point3::from(world_from_this.translation.vector),
-                            &(world_from_this.rotation * ray),
-                            &Point3::from(world_from_other.translation.vector),
-                            &(world_from_other.rotation * other_ray),
-                        )?;
-                        if t.parallax_deg < 0.5 {
-                            return None;
-                        }
-                        let reprojects = |pose: &Isometry3<f64>, measured: &Point2<f64>| {
-                            camera
-                                .project(&(pose * t.point).coords)
-                                .is_some_and(|p| (p - measured).norm() < 2.0 * scale)
-                        };
-                        (reprojects(&kf.camera_from_world, &pixel)
-                            && reprojects(&other.camera_from_world, &other_pixel))
-                        .then_some((*partner, other_pixel, t.point))
-                    });
-            let Some((partner, other_pixel, point)) = found_in_partner else {
-                continue;
-            };
-            let colour = *kf
-                .image
-                .get(pixel.x.round() as u32, pixel.y.round() as u32)
-                .unwrap_or(&[0, 0, 0]);
-            made.push((point.coords, level, pixel, partner, other_pixel, colour));
+            for corner in corners {
+                let pixel_level = Point2::new(f64::from(corner.x), f64::from(corner.y));
+                let pixel = from_level(pixel_level, level);
+                let Some(ray) = camera.unproject(&pixel) else {
+                    continue;
+                };
+                let found_in_partner = self.partners.iter().find_map(|partner| {
+                    let found = epipolar::search(
+                        image,
+                        &level_camera,
+                        pixel_level,
+                        &partner.frame.level(level).image,
+                        &level_camera,
+                        &partner.other_from_this,
+                        &search_options,
+                    )?;
+                    let other_pixel = from_level(found.pixel, level);
+                    let other_ray = camera.unproject(&other_pixel)?;
+                    let world_from_other = partner.camera_from_world.inverse();
+                    let t = triangulate::midpoint(
+                        &Point3::from(world_from_this.translation.vector),
+                        &(world_from_this.rotation * ray),
+                        &Point3::from(world_from_other.translation.vector),
+                        &(world_from_other.rotation * other_ray),
+                    )?;
+                    if t.parallax_deg < 0.5 {
+                        return None;
+                    }
+                    let reprojects = |pose: &Isometry3<f64>, measured: &Point2<f64>| {
+                        camera
+                            .project(&(pose * t.point).coords)
+                            .is_some_and(|p| (p - measured).norm() < 2.0 * scale)
+                    };
+                    (reprojects(&self.camera_from_world, &pixel)
+                        && reprojects(&partner.camera_from_world, &other_pixel))
+                    .then_some((partner.index, other_pixel, t.point))
+                });
+                let Some((partner, other_pixel, point)) = found_in_partner else {
+                    continue;
+                };
+                let colour = *self
+                    .image
+                    .get(pixel.x.round() as u32, pixel.y.round() as u32)
+                    .unwrap_or(&[0, 0, 0]);
+                made.push(NewPoint {
+                    position: point.coords,
+                    level,
+                    pixel,
+                    partner,
+                    partner_pixel: other_pixel,
+                    colour,
+                });
+            }
+        }
+        NewPoints {
+            keyframe: self.keyframe,
+            timestamp: self.timestamp,
+            made,
         }
     }
+}
+
+/// Adds what a search found to the map, measured in the new keyframe and the partner
+/// where it was found; the number of points.
+pub fn add_points(map: &mut Map, found: NewPoints) -> usize {
+    let NewPoints {
+        keyframe,
+        timestamp,
+        made,
+    } = found;
     let count = made.len();
     let revision = map.bump();
-    let timestamp = map.keyframes[keyframe].timestamp;
-    for (position, level, pixel, partner, other_pixel, colour) in made {
+    for NewPoint {
+        position,
+        level,
+        pixel,
+        partner,
+        partner_pixel,
+        colour,
+    } in made
+    {
         let index = map.points.len();
         map.points.push(PointData {
             id: index as u64,
@@ -257,7 +351,7 @@ pub fn add_new_points(map: &mut Map, camera: &Camera, keyframe: usize, options: 
         map.keyframes[partner].measurements.insert(
             index,
             Measurement {
-                pixel: other_pixel,
+                pixel: partner_pixel,
                 level,
             },
         );

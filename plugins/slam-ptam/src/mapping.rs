@@ -212,7 +212,7 @@ impl Context {
     /// adjustment (when `global_ba_when_idle`) before retirement, as the in-step mode
     /// always has; the thread runs it when idle instead.
     fn insert(&self, keyframe: KeyframeData, in_step: bool) {
-        let (job, frame_index) = {
+        let (search, index, frame_index) = {
             let mut map = lock(&self.map);
             let mut keyframe = keyframe;
             let frame_index = keyframe.id;
@@ -223,12 +223,25 @@ impl Context {
             keyframe.revision = map.bump();
             let index = map.keyframes.len();
             map.keyframes.push(keyframe);
+            (
+                mapper::NewPointSearch::plan(&map, index, &self.options),
+                index,
+                frame_index,
+            )
+        };
+        // Only this thread changes keyframes and poses, so the search may run unlocked:
+        // the tracker goes on meanwhile (it only counts points' inliers and outliers).
+        let found = search.map(|search| search.run(&self.camera, &self.options));
+        let job = {
+            let mut map = lock(&self.map);
             let first_new = map.points.len();
-            mapper::add_new_points(&mut map, &self.camera, index, &self.options);
+            if let Some(found) = found {
+                mapper::add_points(&mut map, found);
+            }
             let new_points: Vec<usize> = (first_new..map.points.len()).collect();
             let window = mapper::local_window(&map, index, self.options.local_ba_neighbours);
             mapper::refind(&mut map, &self.camera, &new_points, &window, &self.options);
-            (BundleJob::new(&map, Some(&window)), frame_index)
+            BundleJob::new(&map, Some(&window))
         };
         let clock = Instant::now();
         if let Some(mut job) = job {

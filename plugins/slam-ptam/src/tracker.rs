@@ -93,8 +93,7 @@ pub struct Templates {
 }
 
 struct CachedTemplate {
-    /// The point's id, so an entry never outlives its point (a reset or a loaded map
-    /// reuses indices).
+    /// The point's id, checked so an entry never serves another point at its index.
     point_id: u64,
     level: usize,
     source_from_current: Matrix2<f64>,
@@ -404,7 +403,7 @@ mod tests {
             id: 0,
             timestamp: 0.0,
             camera_from_world: Isometry3::identity(),
-            frame: TrackingFrame::new(&image, &[10, 15, 15, 10]),
+            frame: std::sync::Arc::new(TrackingFrame::new(&image, &[10, 15, 15, 10])),
             image: RArc::new(image),
             revision: 1,
             measurements: Default::default(),
