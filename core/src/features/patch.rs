@@ -7,36 +7,57 @@ use crate::image::GrayImage;
 #[derive(Clone, Debug)]
 pub struct Patch {
     pub size: usize,
-    values: Vec<f64>,
-    mean: f64,
+    /// The samples less their mean, row-major: zero-mean comparisons need no more. In
+    /// `f32`, as the grid sampler gives them; grey levels need no more.
+    centred: Vec<f32>,
+    variance_sum: f64,
 }
+
+/// Lanes of the ZMSSD's partial sums: independent accumulators, so the loop vectorises.
+const LANES: usize = 8;
 
 impl Patch {
     /// Samples the patch bilinearly; `None` when it does not fit inside the image.
     pub fn sample(image: &GrayImage, x: f64, y: f64, size: usize) -> Option<Patch> {
         let half = size as f64 / 2.0 - 0.5;
-        let mut values = Vec::with_capacity(size * size);
-        for j in 0..size {
-            for i in 0..size {
-                values.push(image.bilinear(x - half + i as f64, y - half + j as f64)?);
-            }
+        let mut centred = vec![0f32; size * size];
+        image.bilinear_grid(x - half, y - half, size, size, &mut centred)?;
+        let mean = centred.iter().map(|&v| f64::from(v)).sum::<f64>() / centred.len() as f64;
+        for v in &mut centred {
+            *v -= mean as f32;
         }
-        let mean = values.iter().sum::<f64>() / values.len() as f64;
-        Some(Patch { size, values, mean })
+        let variance_sum = centred.iter().map(|&v| f64::from(v).powi(2)).sum();
+        Some(Patch {
+            size,
+            centred,
+            variance_sum,
+        })
     }
 
     /// Zero-mean sum of squared differences; 0 for identical patches up to brightness.
     pub fn zmssd(&self, other: &Patch) -> f64 {
-        self.values
+        let (ours, theirs) = (
+            self.centred.chunks_exact(LANES),
+            other.centred.chunks_exact(LANES),
+        );
+        let tail: f32 = ours
+            .remainder()
             .iter()
-            .zip(&other.values)
-            .map(|(a, b)| ((a - self.mean) - (b - other.mean)).powi(2))
-            .sum()
+            .zip(theirs.remainder())
+            .map(|(a, b)| (a - b).powi(2))
+            .sum();
+        let mut lanes = [0f32; LANES];
+        for (a, b) in ours.zip(theirs) {
+            for i in 0..LANES {
+                lanes[i] += (a[i] - b[i]).powi(2);
+            }
+        }
+        f64::from(lanes.iter().sum::<f32>() + tail)
     }
 
     /// Sum of squared deviations from the mean: a patch without texture cannot be matched.
     pub fn variance_sum(&self) -> f64 {
-        self.values.iter().map(|v| (v - self.mean).powi(2)).sum()
+        self.variance_sum
     }
 }
 
@@ -60,12 +81,52 @@ mod tests {
         let brighter = image.map(|v| v.saturating_add(20));
         let a = Patch::sample(&image, 8.0, 8.0, 8).unwrap();
         let b = Patch::sample(&brighter, 8.0, 8.0, 8).unwrap();
-        assert!(a.zmssd(&b) < 1e-9);
+        // Zero up to the f32 rounding of the samples (grey levels around 100: 1e-5 each).
+        assert!(a.zmssd(&b) < 1e-6);
         let shifted = Patch::sample(&image, 9.0, 8.0, 8).unwrap();
         assert!(
-            a.zmssd(&shifted) < 1e-9,
+            a.zmssd(&shifted) < 1e-6,
             "a linear ramp shifted is the same up to brightness"
         );
         assert!(Patch::sample(&image, 1.0, 8.0, 8).is_none());
+    }
+
+    #[test]
+    fn zmssd_and_variance_match_their_definitions() {
+        let mut rng = crate::rng::Pcg32::new(11, 0);
+        let mut image = GrayImage::filled(40, 40, 0);
+        for y in 0..40 {
+            for x in 0..40 {
+                image.set(x, y, rng.range(0.0, 255.0) as u8);
+            }
+        }
+        // Size 7 leaves a remainder past the lanes.
+        for size in [8, 7] {
+            let by_definition = |x: f64, y: f64| -> Vec<f64> {
+                let half = size as f64 / 2.0 - 0.5;
+                let values: Vec<f64> = (0..size * size)
+                    .map(|k| {
+                        let (i, j) = ((k % size) as f64, (k / size) as f64);
+                        image.bilinear(x - half + i, y - half + j).unwrap()
+                    })
+                    .collect();
+                let mean = values.iter().sum::<f64>() / values.len() as f64;
+                values.iter().map(|v| v - mean).collect()
+            };
+            let (a, b) = (by_definition(12.3, 14.8), by_definition(25.6, 20.1));
+            let expected: f64 = a.iter().zip(&b).map(|(p, q)| (p - q).powi(2)).sum();
+            let variance: f64 = a.iter().map(|p| p * p).sum();
+            let pa = Patch::sample(&image, 12.3, 14.8, size).unwrap();
+            let pb = Patch::sample(&image, 25.6, 20.1, size).unwrap();
+            // f32 samples against f64: relative differences around 1e-7.
+            assert!(
+                (pa.zmssd(&pb) - expected).abs() < 1e-5 * expected,
+                "size {size}"
+            );
+            assert!(
+                (pa.variance_sum() - variance).abs() < 1e-5 * variance,
+                "size {size}"
+            );
+        }
     }
 }
