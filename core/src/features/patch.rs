@@ -16,26 +16,41 @@ pub struct Patch {
 /// Lanes of the ZMSSD's partial sums: independent accumulators, so the loop vectorises.
 const LANES: usize = 8;
 
+/// Σ f(v) in `LANES` partial sums, which vectorises where one running sum cannot.
+fn lane_sum(values: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+    let chunks = values.chunks_exact(LANES);
+    let tail: f32 = chunks.remainder().iter().map(|&v| f(v)).sum();
+    let mut lanes = [0f32; LANES];
+    for chunk in chunks {
+        for i in 0..LANES {
+            lanes[i] += f(chunk[i]);
+        }
+    }
+    lanes.iter().sum::<f32>() + tail
+}
+
 impl Patch {
     /// Samples the patch bilinearly; `None` when it does not fit inside the image.
     pub fn sample(image: &GrayImage, x: f64, y: f64, size: usize) -> Option<Patch> {
         let half = size as f64 / 2.0 - 0.5;
         let mut centred = vec![0f32; size * size];
         image.bilinear_grid(x - half, y - half, size, size, &mut centred)?;
-        let mean = centred.iter().map(|&v| f64::from(v)).sum::<f64>() / centred.len() as f64;
+        let mean = lane_sum(&centred, |v| v) / centred.len() as f32;
         for v in &mut centred {
-            *v -= mean as f32;
+            *v -= mean;
         }
-        let variance_sum = centred.iter().map(|&v| f64::from(v).powi(2)).sum();
         Some(Patch {
             size,
+            variance_sum: f64::from(lane_sum(&centred, |v| v * v)),
             centred,
-            variance_sum,
         })
     }
 
     /// Zero-mean sum of squared differences; 0 for identical patches up to brightness.
     pub fn zmssd(&self, other: &Patch) -> f64 {
+        if self.centred.len() != other.centred.len() {
+            return f64::INFINITY;
+        }
         let (ours, theirs) = (
             self.centred.chunks_exact(LANES),
             other.centred.chunks_exact(LANES),
