@@ -16,8 +16,9 @@ pub struct Patch {
 /// Lanes of the ZMSSD's partial sums: independent accumulators, so the loop vectorises.
 const LANES: usize = 8;
 
-/// Σ f(v) in `LANES` partial sums, which vectorises where one running sum cannot.
-fn lane_sum(values: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+/// Σ f(v) in `LANES` partial sums, which vectorises where one running sum cannot (the
+/// compiler keeps a single sum's order of additions).
+pub fn lane_sum(values: &[f32], f: impl Fn(f32) -> f32) -> f32 {
     let chunks = values.chunks_exact(LANES);
     let tail: f32 = chunks.remainder().iter().map(|&v| f(v)).sum();
     let mut lanes = [0f32; LANES];

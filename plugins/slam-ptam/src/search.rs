@@ -3,6 +3,7 @@
 //! depth, compared by zero-mean SSD at the FAST corners near the prediction on the pyramid
 //! level where the warped patch has about its source scale, then refined to sub-pixel.
 use remar_core::{
+    features::patch::lane_sum,
     image::GrayImage,
     nalgebra::{Isometry3, Matrix2, Matrix2x3, Matrix3x2, Point2, Point3, Vector2, Vector3},
     Camera,
@@ -175,12 +176,11 @@ impl Template {
             PATCH,
             &mut values,
         )?;
-        let mean = values.iter().sum::<f32>() / SAMPLES as f32;
-        let mut variance = 0.0;
+        let mean = lane_sum(&values, |v| v) / SAMPLES as f32;
         for v in &mut values {
             *v -= mean;
-            variance += *v * *v;
         }
+        let variance = lane_sum(&values, |v| v * v);
         // A flat patch cannot be found.
         if variance <= SAMPLES as f32 * 4.0 {
             return None;
