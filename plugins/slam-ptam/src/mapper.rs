@@ -138,11 +138,13 @@ pub struct NewPointSearch {
     partners: Vec<Partner>,
 }
 
-/// A partner keyframe: its pyramid, its pose relative to the new keyframe and in the world.
+/// A partner keyframe: its pyramid, its pose in the world (both ways, once, not per corner)
+/// and relative to the new keyframe.
 struct Partner {
     index: usize,
     frame: Arc<TrackingFrame>,
     camera_from_world: Isometry3<f64>,
+    world_from_camera: Isometry3<f64>,
     other_from_this: Isometry3<f64>,
 }
 
@@ -191,6 +193,7 @@ impl NewPointSearch {
                 index,
                 frame: other.frame.clone(),
                 camera_from_world: other.camera_from_world,
+                world_from_camera: other.camera_from_world.inverse(),
                 other_from_this: other.camera_from_world * kf.camera_from_world.inverse(),
             }
         })
@@ -268,7 +271,7 @@ impl NewPointSearch {
                     )?;
                     let other_pixel = from_level(found.pixel, level);
                     let other_ray = camera.unproject(&other_pixel)?;
-                    let world_from_other = partner.camera_from_world.inverse();
+                    let world_from_other = &partner.world_from_camera;
                     let t = triangulate::midpoint(
                         &Point3::from(world_from_this.translation.vector),
                         &(world_from_this.rotation * ray),
