@@ -297,14 +297,25 @@ impl Template {
     }
 }
 
+/// The textured test image of this crate's tests: dark marks on light, high contrast.
+#[cfg(test)]
+pub(crate) fn marked_texture(size: u32, seed: u64) -> remar_core::image::RgbImage {
+    remar_core::synthetic::texture::make_texture(
+        size,
+        remar_core::synthetic::texture::Material {
+            dark: [20.0; 3],
+            light: [230.0; 3],
+            mark_density: 20.0,
+        },
+        seed,
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::frame::TrackingFrame;
-    use remar_core::{
-        camera::Pinhole,
-        synthetic::texture::{make_texture, Material},
-    };
+    use remar_core::camera::Pinhole;
 
     /// The warp by finite differences: unproject the source pixel and its steps onto the
     /// plane, project them into the current view.
@@ -384,16 +395,7 @@ mod tests {
 
     #[test]
     fn zmssd_matches_its_definition() {
-        let texture = make_texture(
-            64,
-            Material {
-                dark: [20.0; 3],
-                light: [230.0; 3],
-                mark_density: 20.0,
-            },
-            9,
-        )
-        .to_gray();
+        let texture = marked_texture(64, 9).to_gray();
         let identity = Isometry3::identity();
         let source = Source {
             image: &texture,
@@ -432,15 +434,7 @@ mod tests {
 
     #[test]
     fn a_patch_is_found_at_sub_pixel_accuracy_in_a_shifted_image() {
-        let texture = make_texture(
-            160,
-            Material {
-                dark: [20.0; 3],
-                light: [230.0; 3],
-                mark_density: 20.0,
-            },
-            4,
-        );
+        let texture = marked_texture(160, 4);
         // The second view: the texture shifted by (3.4, −2.2) px, by bilinear resampling.
         let gray = texture.to_gray();
         let (sx, sy) = (3.4, -2.2);

@@ -384,21 +384,10 @@ pub fn update_velocity(
 mod tests {
     use super::*;
     use crate::map::{KeyframeData, PointData};
-    use remar_core::{
-        abi_stable::std_types::RArc,
-        synthetic::texture::{make_texture, Material},
-    };
+    use remar_core::abi_stable::std_types::RArc;
 
     fn map_with_one_point(point_id: u64) -> Map {
-        let image = make_texture(
-            96,
-            Material {
-                dark: [20.0; 3],
-                light: [230.0; 3],
-                mark_density: 20.0,
-            },
-            5,
-        );
+        let image = search::marked_texture(96, 5);
         let keyframe = KeyframeData {
             id: 0,
             timestamp: 0.0,
