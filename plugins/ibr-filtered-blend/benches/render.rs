@@ -97,7 +97,8 @@ fn main() {
         .skip(1)
         .filter(|a| !a.starts_with('-'))
         .collect();
-    println!("executor  mode       set_scene_s  median_ms  p95_ms  max_ms");
+    // The minimum is the steadiest figure on a shared machine; compare builds by it.
+    println!("executor  mode       set_scene_s  min_ms  median_ms  p95_ms  max_ms");
     for (executor, mode) in [Executor::Cpu, Executor::Gpu]
         .into_iter()
         .flat_map(|e| [Mode::Nearest, Mode::Linear, Mode::Filtered].map(|m| (e, m)))
@@ -138,9 +139,10 @@ fn main() {
         ms.sort_by(f64::total_cmp);
         let at = |q: f64| ms[((ms.len() - 1) as f64 * q).round() as usize];
         println!(
-            "{:<9} {:<10} {set_scene_s:>11.2} {:>10.1} {:>7.1} {:>7.1}",
+            "{:<9} {:<10} {set_scene_s:>11.2} {:>7.1} {:>10.1} {:>7.1} {:>7.1}",
             format!("{executor:?}").to_lowercase(),
             format!("{mode:?}").to_lowercase(),
+            at(0.0),
             at(0.5),
             at(0.95),
             at(1.0)

@@ -10,6 +10,7 @@ use remar_core::{
 };
 
 use crate::{
+    candidates::{CandidateViews, Projected},
     options::{Footprint, Mode, Options},
     scene::{Scene, View},
     weights::{self, Candidate},
@@ -40,7 +41,7 @@ pub fn render(
         edge_lengths: &scene.edge_lengths,
         options,
     };
-    let candidates = candidate_views(scene, options, world_from_camera);
+    let candidates = CandidateViews::new(scene, candidate_views(scene, options, world_from_camera));
     let (w, h) = (camera.width as usize, camera.height as usize);
     let mut colour = vec![[0u8; 3]; w * h];
     let mut coverage = vec![0u8; w * h];
@@ -51,24 +52,13 @@ pub fn render(
         .zip(depth.par_chunks_mut(w))
         .enumerate()
         .for_each(|(y, ((colour, coverage), depth))| {
-            let mut ranked = Vec::with_capacity(candidates.len());
-            let mut seen = Vec::with_capacity(candidates.len());
-            let mut chosen = Vec::with_capacity(options.blended_views());
+            let mut scratch = Scratch::default();
             for x in 0..w {
                 let pixel = Point2::new(x as f64, y as f64);
                 let Some(point) = frame.surface_point(&pixel) else {
                     continue;
                 };
-                if let Some(rgb) = shade(
-                    scene,
-                    options,
-                    &frame,
-                    &point,
-                    &candidates,
-                    &mut ranked,
-                    &mut seen,
-                    &mut chosen,
-                ) {
+                if let Some(rgb) = shade(scene, &frame, &point, &candidates, &mut scratch) {
                     colour[x] = rgb;
                     coverage[x] = 255;
                     depth[x] = point.depth as f32;
@@ -176,15 +166,13 @@ fn sight(
     view: &View,
     index: usize,
     penalty: f64,
+    (ideal, z): (Point2<f64>, f64),
     point: &SurfacePoint,
     options: &Options,
 ) -> Option<Candidate> {
-    let projected = view.projection * point.world.to_homogeneous();
-    let z = projected.z;
     if z <= 0.0 {
         return None;
     }
-    let ideal = Point2::new(projected.x / z, projected.y / z);
     if ideal.x < -0.5 || ideal.y < -0.5 {
         return None;
     }
@@ -221,31 +209,55 @@ fn sight(
     })
 }
 
+/// Per-pixel buffers, kept across a row's pixels.
+#[derive(Default)]
+struct Scratch {
+    penalties: Vec<f64>,
+    projected: Projected,
+    /// Penalty, view index and position in the candidate list.
+    ranked: Vec<(f64, usize, usize)>,
+    seen: Vec<Candidate>,
+    chosen: Vec<(Candidate, f64)>,
+}
+
 /// The blended colour of one surface point, or `None` when no view sees it.
 fn shade(
     scene: &Scene,
-    options: &Options,
     frame: &VirtualView<'_>,
     point: &SurfacePoint,
-    candidates: &[usize],
-    ranked: &mut Vec<(f64, usize)>,
-    seen: &mut Vec<Candidate>,
-    chosen: &mut Vec<(Candidate, f64)>,
+    candidates: &CandidateViews,
+    scratch: &mut Scratch,
 ) -> Option<[u8; 3]> {
+    let options = frame.options;
+    let Scratch {
+        penalties,
+        projected,
+        ranked,
+        seen,
+        chosen,
+    } = scratch;
     // Penalties need only the point. Sorted, they say which views' depth maps are worth
     // reading: `choose` uses the k + 1 best views that see the point, and no others.
+    weights::Penalties::at(&point.world, &frame.centre, options.resolution_weight)
+        .of_all(&candidates.centres, penalties);
+    candidates.project(&point.world, projected);
     ranked.clear();
-    let penalties = weights::Penalties::at(&point.world, &frame.centre, options.resolution_weight);
     ranked.extend(
-        candidates
+        penalties
             .iter()
-            .map(|&index| (penalties.of(&scene.views[index].centre), index)),
+            .zip(&candidates.indices)
+            .enumerate()
+            .map(|(slot, (&penalty, &index))| (penalty, index, slot)),
     );
     ranked.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
     seen.clear();
     let wanted = options.blended_views() + 1;
-    for &(penalty, index) in ranked.iter() {
-        if let Some(c) = sight(&scene.views[index], index, penalty, point, options) {
+    for &(penalty, index, slot) in ranked.iter() {
+        let image = (
+            Point2::new(projected.x[slot], projected.y[slot]),
+            projected.depth[slot],
+        );
+        if let Some(c) = sight(&scene.views[index], index, penalty, image, point, options) {
             seen.push(c);
             if seen.len() == wanted {
                 break;
@@ -284,37 +296,41 @@ fn sample_view(
     let [x, y] = candidate.pixel;
     // An output pixel spans depth/focal metres; the view sees that as this many of its pixels.
     let footprint = (point.depth * view.pinhole.fx) / (frame.focal * candidate.depth);
-    let minification = footprint.max(1.0).log2();
     if options.mode != Mode::Filtered {
-        return view.mip.sample(x, y, minification);
+        return view.mip.sample(x, y, footprint.max(1.0).log2());
     }
     // The surface lies somewhere within ±delta of the point along the viewing ray; where
     // that segment lands in this view is how far the sample may be off.
     let delta = point.uncertainty;
-    let project = |p: Point3<f64>| {
-        if view.distorted {
-            view.camera.project(&(view.camera_from_world * p).coords)
-        } else {
-            let q = view.projection * p.to_homogeneous();
-            (q.z > 1e-12).then(|| Point2::new(q.x / q.z, q.y / q.z))
-        }
+    let ends = if view.distorted {
+        let project = |p: Point3<f64>| view.camera.project(&(view.camera_from_world * p).coords);
+        project(point.world - point.direction * delta)
+            .zip(project(point.world + point.direction * delta))
+    } else {
+        // The projection is linear in homogeneous coordinates: the segment's ends are the
+        // point's image, known from `sight`, less and plus the image of the offset.
+        let z = candidate.depth;
+        let at_point = Vector3::new(x * z, y * z, z);
+        let offset = view.projection.fixed_columns::<3>(0) * point.direction * delta;
+        let dehomogenise =
+            |q: Vector3<f64>| (q.z > 1e-12).then(|| Point2::new(q.x / q.z, q.y / q.z));
+        dehomogenise(at_point - offset).zip(dehomogenise(at_point + offset))
     };
-    let (Some(near), Some(far)) = (
-        project(point.world - point.direction * delta),
-        project(point.world + point.direction * delta),
-    ) else {
-        return view.mip.sample(x, y, minification);
+    let Some((near, far)) = ends else {
+        return view.mip.sample(x, y, footprint.max(1.0).log2());
     };
     let length = (far - near).norm();
+    // The texel of the footprint's own level is `footprint` view pixels wide.
+    let texel = footprint.max(1.0);
     let taps = match options.footprint {
         Footprint::Isotropic => 1,
         Footprint::Anisotropic => {
-            let texel = minification.exp2();
             ((2.0 * length / texel).ceil() as usize).clamp(1, options.max_taps)
         }
     };
-    // One sample where the whole segment fits in half a texel, else taps along it.
-    let level = minification.max((2.0 * length / taps as f64).max(1.0).log2());
+    // The footprint's level, or a coarser one where the taps' spacing is over a texel: one
+    // sample where the whole segment fits in half a texel, else taps along it.
+    let level = texel.max(2.0 * length / taps as f64).log2();
     if taps == 1 {
         return view.mip.sample(x, y, level);
     }

@@ -450,13 +450,9 @@ impl Gpu {
             let depth_bytes = bytemuck::cast_slice(view.depth.data());
             write_layer(&self.queue, &depths, (layer, 0), [w, h, 4], depth_bytes);
             for (level, image) in view.mip.levels().iter().enumerate() {
-                let rgba: Vec<u8> = image
-                    .data()
-                    .iter()
-                    .flat_map(|p| [p[0], p[1], p[2], 255])
-                    .collect();
+                let rgba = bytemuck::cast_slice(image.texels());
                 let size = [image.width(), image.height(), 4];
-                write_layer(&self.queue, &images, (layer, level as u32), size, &rgba);
+                write_layer(&self.queue, &images, (layer, level as u32), size, rgba);
             }
         }
         let array = |texture: &wgpu::Texture| {

@@ -6,6 +6,7 @@
 //! and weighted per pixel as in unstructured lumigraph rendering (Buehler et al. 2001) and
 //! tested for visibility against depth maps of the mesh.
 mod bake;
+mod candidates;
 mod cpu;
 mod gpu;
 mod mip;

@@ -7,15 +7,46 @@ use remar_core::RgbImage;
 /// these same levels.
 #[derive(Clone, Debug)]
 pub struct MipChain {
-    levels: Vec<RgbImage>,
+    levels: Vec<Level>,
+}
+
+/// One level, as RGBA with opaque alpha: the GPU's texel format, and four lanes that the
+/// sampler filters together.
+#[derive(Clone, Debug)]
+pub struct Level {
+    width: u32,
+    height: u32,
+    texels: Vec<[u8; 4]>,
+}
+
+impl Level {
+    pub fn width(&self) -> u32 {
+        self.width
+    }
+
+    pub fn height(&self) -> u32 {
+        self.height
+    }
+
+    pub fn texels(&self) -> &[[u8; 4]] {
+        &self.texels
+    }
 }
 
 impl MipChain {
     pub fn new(image: &RgbImage) -> MipChain {
-        let mut levels = vec![image.clone()];
+        let mut levels = vec![Level {
+            width: image.width(),
+            height: image.height(),
+            texels: image
+                .data()
+                .iter()
+                .map(|p| [p[0], p[1], p[2], 255])
+                .collect(),
+        }];
         loop {
             let last = &levels[levels.len() - 1];
-            if last.width() <= 1 && last.height() <= 1 {
+            if last.width <= 1 && last.height <= 1 {
                 break;
             }
             let next = half(last);
@@ -28,7 +59,7 @@ impl MipChain {
         self.levels.len()
     }
 
-    pub fn levels(&self) -> &[RgbImage] {
+    pub fn levels(&self) -> &[Level] {
         &self.levels
     }
 
@@ -42,14 +73,19 @@ impl MipChain {
         let t = (level - lower as f64) as f32;
         let a = self.bilinear(lower, x, y);
         if t <= 0.0 {
-            return a;
+            return [a[0], a[1], a[2]];
         }
         let b = self.bilinear((lower + 1).min(self.levels.len() - 1), x, y);
-        [0, 1, 2].map(|c| a[c] + (b[c] - a[c]) * t)
+        let mut out = [0.0f32; 4];
+        for c in 0..4 {
+            out[c] = a[c] + (b[c] - a[c]) * t;
+        }
+        [out[0], out[1], out[2]]
     }
 
-    /// Bilinear sample of one level, clamped at the edges.
-    fn bilinear(&self, level: usize, x: f64, y: f64) -> [f32; 3] {
+    /// Bilinear sample of one level, clamped at the edges; all four lanes alike, so that
+    /// they run as one vector.
+    fn bilinear(&self, level: usize, x: f64, y: f64) -> [f32; 4] {
         let image = &self.levels[level];
         // A power of two: multiplying by its inverse is exactly the division.
         let inverse_scale = 1.0 / f64::from(1u32 << level.min(31));
@@ -57,25 +93,36 @@ impl MipChain {
             (x + 0.5) * inverse_scale - 0.5,
             (y + 0.5) * inverse_scale - 0.5,
         );
-        let (w, h) = (image.width() as i64, image.height() as i64);
+        let (w, h) = (i64::from(image.width), i64::from(image.height));
         let (x0, y0) = (floor(xl), floor(yl));
         let (fx, fy) = ((xl - x0 as f64) as f32, (yl - y0 as f64) as f32);
-        let data = image.data();
-        let at = |xi: i64, yi: i64| {
-            let (xi, yi) = (xi.clamp(0, w - 1), yi.clamp(0, h - 1));
-            data[(yi * w + xi) as usize].map(f32::from)
+        let data = &image.texels;
+        let (p00, p10, p01, p11) = if x0 >= 0 && y0 >= 0 && x0 + 1 < w && y0 + 1 < h {
+            // Inside: the four texels are two pairs of neighbours, no clamping needed.
+            let top = (y0 * w + x0) as usize;
+            let bottom = top + w as usize;
+            (data[top], data[top + 1], data[bottom], data[bottom + 1])
+        } else {
+            let at = |xi: i64, yi: i64| {
+                let (xi, yi) = (xi.clamp(0, w - 1), yi.clamp(0, h - 1));
+                data[(yi * w + xi) as usize]
+            };
+            (
+                at(x0, y0),
+                at(x0 + 1, y0),
+                at(x0, y0 + 1),
+                at(x0 + 1, y0 + 1),
+            )
         };
-        let (p00, p10, p01, p11) = (
-            at(x0, y0),
-            at(x0 + 1, y0),
-            at(x0, y0 + 1),
-            at(x0 + 1, y0 + 1),
-        );
-        [0, 1, 2].map(|c| {
-            let top = p00[c] + (p10[c] - p00[c]) * fx;
-            let bottom = p01[c] + (p11[c] - p01[c]) * fx;
-            top + (bottom - top) * fy
-        })
+        let mut out = [0.0f32; 4];
+        for c in 0..4 {
+            let (a, b) = (f32::from(p00[c]), f32::from(p10[c]));
+            let (d, e) = (f32::from(p01[c]), f32::from(p11[c]));
+            let top = a + (b - a) * fx;
+            let bottom = d + (e - d) * fx;
+            out[c] = top + (bottom - top) * fy;
+        }
+        out
     }
 }
 
@@ -89,25 +136,28 @@ fn floor(x: f64) -> i64 {
     }
 }
 
-fn half(image: &RgbImage) -> RgbImage {
-    let (w, h) = (image.width(), image.height());
+fn half(level: &Level) -> Level {
+    let (w, h) = (level.width, level.height);
     let (nw, nh) = ((w / 2).max(1), (h / 2).max(1));
-    let mut out = RgbImage::filled(nw, nh, [0, 0, 0]);
+    let mut texels = Vec::with_capacity((nw * nh) as usize);
     for y in 0..nh {
         for x in 0..nw {
-            let mut sum = [0u32; 3];
+            let mut sum = [0u32; 4];
             for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
                 let (sx, sy) = ((2 * x + dx).min(w - 1), (2 * y + dy).min(h - 1));
-                if let Some(p) = image.get(sx, sy) {
-                    for c in 0..3 {
-                        sum[c] += u32::from(p[c]);
-                    }
+                let p = level.texels[(sy * w + sx) as usize];
+                for c in 0..4 {
+                    sum[c] += u32::from(p[c]);
                 }
             }
-            out.set(x, y, sum.map(|s| ((s + 2) / 4) as u8));
+            texels.push(sum.map(|s| ((s + 2) / 4) as u8));
         }
     }
-    out
+    Level {
+        width: nw,
+        height: nh,
+        texels,
+    }
 }
 
 #[cfg(test)]

@@ -32,22 +32,39 @@ pub fn penalty(
 
 /// [`penalty`] of many views at one point: the virtual ray, the same for all of them, is
 /// measured once.
-pub struct Penalties<'a> {
-    point: &'a Point3<f64>,
+pub struct Penalties {
+    point: Point3<f64>,
     to_virtual: Vector3<f64>,
     dv: f64,
     resolution_weight: f64,
 }
 
-impl<'a> Penalties<'a> {
-    pub fn at(
-        point: &'a Point3<f64>,
-        virtual_centre: &Point3<f64>,
-        resolution_weight: f64,
-    ) -> Self {
+/// View centres, one array per coordinate, so the penalties of all of them at a point are
+/// computed two at a time in vector registers.
+#[derive(Clone, Debug, Default)]
+pub struct Centres {
+    x: Vec<f64>,
+    y: Vec<f64>,
+    z: Vec<f64>,
+}
+
+impl Centres {
+    pub fn new<'a>(centres: impl IntoIterator<Item = &'a Point3<f64>>) -> Centres {
+        let mut out = Centres::default();
+        for c in centres {
+            out.x.push(c.x);
+            out.y.push(c.y);
+            out.z.push(c.z);
+        }
+        out
+    }
+}
+
+impl Penalties {
+    pub fn at(point: &Point3<f64>, virtual_centre: &Point3<f64>, resolution_weight: f64) -> Self {
         let to_virtual = virtual_centre - point;
         Penalties {
-            point,
+            point: *point,
             to_virtual,
             dv: to_virtual.norm(),
             resolution_weight,
@@ -55,22 +72,44 @@ impl<'a> Penalties<'a> {
     }
 
     pub fn of(&self, view_centre: &Point3<f64>) -> f64 {
+        self.of_centre(view_centre.x, view_centre.y, view_centre.z)
+    }
+
+    /// The penalty of every one of `centres`, in their order, into `out`.
+    pub fn of_all(&self, centres: &Centres, out: &mut Vec<f64>) {
+        out.clear();
+        out.extend(
+            centres
+                .x
+                .iter()
+                .zip(&centres.y)
+                .zip(&centres.z)
+                .map(|((&x, &y), &z)| self.of_centre(x, y, z)),
+        );
+    }
+
+    /// Without branches, so that `of_all`'s loop vectorises.
+    #[inline(always)]
+    fn of_centre(&self, x: f64, y: f64, z: f64) -> f64 {
         let (to_virtual, dv, resolution_weight) =
             (&self.to_virtual, self.dv, self.resolution_weight);
-        let to_view: Vector3<f64> = view_centre - self.point;
-        let di = to_view.norm();
-        if dv <= 0.0 || di <= 0.0 {
-            return 0.0;
-        }
-        let cosine = (to_virtual.dot(&to_view) / (dv * di)).clamp(-1.0, 1.0);
-        let angle = fast_acos(cosine);
+        let (tx, ty, tz) = (x - self.point.x, y - self.point.y, z - self.point.z);
+        let di = (tx * tx + ty * ty + tz * tz).sqrt();
+        let cosine = (to_virtual.x * tx + to_virtual.y * ty + to_virtual.z * tz) / (dv * di);
+        let angle = fast_acos(cosine.clamp(-1.0, 1.0));
         let resolution = (di / dv - 1.0).max(0.0);
-        (1.0 - resolution_weight) * angle + resolution_weight * resolution
+        let penalty = (1.0 - resolution_weight) * angle + resolution_weight * resolution;
+        if dv <= 0.0 || di <= 0.0 {
+            0.0
+        } else {
+            penalty
+        }
     }
 }
 
 /// acos within 7e-5 rad (Abramowitz & Stegun 4.4.45), exact at 1: the penalty is computed
 /// for every view at every pixel, and libm's acos was a tenth of the rendering time.
+#[inline(always)]
 pub fn fast_acos(x: f64) -> f64 {
     let a = x.abs().min(1.0);
     let r = (1.0 - a).sqrt()
