@@ -1,14 +1,14 @@
 //! Rendering time of the CPU executor: 640×480 views of the synthetic panel from 20 input
 //! views over its true mesh, subdivided to at least 100k triangles, in each mode.
 //! `cargo bench -p remar-plugin-ibr-filtered-blend`
-use std::{path::Path, time::Instant};
+use std::time::Instant;
 
 use remar_core::{
     abi_stable::std_types::{RArc, ROption},
-    dataset::{self, DatasetSpec},
     map::Keyframe,
     roles::{IbrBackend, Plugin},
-    Mesh,
+    synthetic::{SyntheticOptions, SyntheticSequence},
+    Mesh, Se3,
 };
 use remar_plugin_ibr_filtered_blend::{Executor, FilteredBlend, Mode, Options};
 
@@ -43,19 +43,14 @@ fn subdivide(mesh: &Mesh, count: usize) -> Mesh {
 }
 
 fn main() {
-    let Ok(spec) = toml_spec() else {
-        eprintln!("cannot describe the synthetic dataset");
+    // The synthetic default, rendering only the frames used: the views are every tenth
+    // frame of the first 200, the poses those half way between them.
+    let Ok(sequence) = SyntheticSequence::new(SyntheticOptions::default()) else {
+        eprintln!("cannot make the synthetic sequence");
         return;
     };
-    let Ok(mut data) = dataset::open(&spec, Path::new(".")) else {
-        eprintln!("cannot open the synthetic dataset");
-        return;
-    };
-    let camera = data.info.camera;
-    let Some(mut mesh) = data.info.truth.as_ref().map(|t| t.mesh.clone()) else {
-        eprintln!("the synthetic dataset has no true mesh");
-        return;
-    };
+    let camera = sequence.camera;
+    let mut mesh = sequence.scene.mesh.clone();
     // Whole subdivisions while they stay under 100k triangles, then a part of one.
     while mesh.triangles.len() * 4 <= 100_000 {
         mesh = subdivide(&mesh, mesh.triangles.len());
@@ -63,25 +58,21 @@ fn main() {
     let missing = 100_000usize.saturating_sub(mesh.triangles.len());
     mesh = subdivide(&mesh, missing.div_ceil(3));
     let (mut views, mut poses) = (Vec::new(), Vec::new());
-    for frame in data.by_ref().take(200) {
-        let Ok(frame) = frame else {
-            eprintln!("a synthetic frame failed to render");
-            return;
-        };
+    for index in (0..200.min(sequence.world_from_camera.len())).step_by(10) {
+        let frame = sequence.render(index);
         let ROption::RSome(pose) = frame.ground_truth else {
             continue;
         };
-        match frame.index % 10 {
-            0 => views.push(Keyframe {
-                id: frame.index,
-                timestamp: frame.timestamp,
-                world_from_camera: pose,
-                camera,
-                image: RArc::new(frame.image),
-                revision: 0,
-            }),
-            5 => poses.push(pose),
-            _ => {}
+        views.push(Keyframe {
+            id: frame.index,
+            timestamp: frame.timestamp,
+            world_from_camera: pose,
+            camera,
+            image: RArc::new(frame.image),
+            revision: 0,
+        });
+        if let Some(between) = sequence.world_from_camera.get(index + 5) {
+            poses.push(Se3::from_isometry(between));
         }
     }
     println!(
@@ -151,8 +142,4 @@ fn main() {
             println!("          on {}", ibr.executor());
         }
     }
-}
-
-fn toml_spec() -> Result<DatasetSpec, String> {
-    toml::from_str("kind = \"synthetic\"").map_err(|e| e.to_string())
 }
