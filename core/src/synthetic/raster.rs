@@ -106,16 +106,15 @@ fn clip_near(polygon: &[ClipVertex]) -> Vec<ClipVertex> {
 
 fn sample_bilinear(texture: &RgbImage, u: f64, v: f64) -> [f64; 3] {
     let (w, h) = (texture.width() as i64, texture.height() as i64);
-    let x = u.rem_euclid(1.0) * w as f64 - 0.5;
-    let y = v.rem_euclid(1.0) * h as f64 - 0.5;
-    let (x0, y0) = (x.floor(), y.floor());
-    let (fx, fy) = (x - x0, y - y0);
+    let x = wrap(u) * w as f64 - 0.5;
+    let y = wrap(v) * h as f64 - 0.5;
+    let (x0, y0) = (floor(x), floor(y));
+    let (fx, fy) = (x - x0 as f64, y - y0 as f64);
     let data = texture.data();
     let at = |xi: i64, yi: i64| {
         let (xi, yi) = (xi.rem_euclid(w), yi.rem_euclid(h));
         data[(yi * w + xi) as usize]
     };
-    let (x0, y0) = (x0 as i64, y0 as i64);
     let (p00, p10, p01, p11) = (
         at(x0, y0),
         at(x0 + 1, y0),
@@ -129,6 +128,22 @@ fn sample_bilinear(texture: &RgbImage, u: f64, v: f64) -> [f64; 3] {
         out[c] = top * (1.0 - fy) + bottom * fy;
     }
     out
+}
+
+/// `u.rem_euclid(1.0)`, bit for bit, without its libm `fmod`: the integer part comes off
+/// exactly, and below zero both add one to the same exact remainder; a zero keeps `u`'s
+/// sign, as `fmod`'s does.
+fn wrap(u: f64) -> f64 {
+    if u.abs() < 4.5e15 {
+        let r = u - floor(u) as f64;
+        if r == 0.0 {
+            0.0f64.copysign(u)
+        } else {
+            r
+        }
+    } else {
+        u.rem_euclid(1.0)
+    }
 }
 
 /// One clipped, projected triangle: per corner the screen position, 1/z, u/z and v/z.
@@ -218,17 +233,8 @@ fn bin_by_band(prepared: &[(Projected, u32)], height: usize) -> Vec<Vec<u32>> {
     let bands = height.div_ceil(BAND).max(1);
     let mut bins = vec![Vec::new(); bands];
     for (i, (t, _)) in prepared.iter().enumerate() {
-        let y0 = t
-            .iter()
-            .map(|p| p[1])
-            .fold(f64::INFINITY, f64::min)
-            .ceil()
-            .max(0.0);
-        let y1 = t
-            .iter()
-            .map(|p| p[1])
-            .fold(f64::NEG_INFINITY, f64::max)
-            .floor();
+        let y0 = ceil(t.iter().map(|p| p[1]).fold(f64::INFINITY, f64::min)).max(0);
+        let y1 = floor(t.iter().map(|p| p[1]).fold(f64::NEG_INFINITY, f64::max));
         if y1 < y0 {
             continue;
         }
@@ -442,6 +448,28 @@ impl LensDepth {
     }
 }
 
+/// `x.floor()` as an integer, exactly, without the libm call that targets without SSE4.1
+/// make of it (twice per triangle and band). Beyond `i64`'s range it saturates, which the
+/// callers' clamps to the image absorb as they did the infinite float.
+fn floor(x: f64) -> i64 {
+    let t = x as i64;
+    if (t as f64) > x {
+        t.saturating_sub(1)
+    } else {
+        t
+    }
+}
+
+/// `x.ceil()` as an integer, as [`floor`].
+fn ceil(x: f64) -> i64 {
+    let t = x as i64;
+    if (t as f64) < x {
+        t.saturating_add(1)
+    } else {
+        t
+    }
+}
+
 /// Visits the pixels of rows `first..end` where the triangle is nearer than `inverse_depth`
 /// holds, updating it; `visit` gets the pixel's index in the band, 1/z and the screen-space
 /// barycentric weights.
@@ -458,31 +486,13 @@ fn scan_triangle(
     if area.abs() < 1e-12 {
         return;
     }
-    let min_x = v
-        .iter()
-        .map(|p| p[0])
-        .fold(f64::INFINITY, f64::min)
-        .ceil()
-        .max(0.0) as usize;
-    let max_x = v
-        .iter()
-        .map(|p| p[0])
-        .fold(f64::NEG_INFINITY, f64::max)
-        .floor()
-        .min(w as f64 - 1.0);
-    let min_y = v
-        .iter()
-        .map(|p| p[1])
-        .fold(f64::INFINITY, f64::min)
-        .ceil()
-        .max(first as f64) as usize;
-    let max_y = v
-        .iter()
-        .map(|p| p[1])
-        .fold(f64::NEG_INFINITY, f64::max)
-        .floor()
-        .min(end as f64 - 1.0);
-    if max_x < 0.0 || max_y < first as f64 {
+    let low = |c: usize| ceil(v.iter().map(|p| p[c]).fold(f64::INFINITY, f64::min));
+    let high = |c: usize| floor(v.iter().map(|p| p[c]).fold(f64::NEG_INFINITY, f64::max));
+    let min_x = low(0).max(0) as usize;
+    let max_x = high(0).min(w as i64 - 1);
+    let min_y = low(1).max(first as i64) as usize;
+    let max_y = high(1).min(end as i64 - 1);
+    if max_x < 0 || max_y < first as i64 {
         return;
     }
     let (max_x, max_y) = (max_x as usize, max_y as usize);
@@ -511,6 +521,40 @@ fn scan_triangle(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn integer_floor_ceil_and_wrap_agree_with_libm_bit_for_bit() {
+        let mut values = vec![0.0, -0.0, 0.5, -0.5, 1.0, -1.0, 2.5, -2.5, 1e-300, -1e-20];
+        values.extend([1e15, -1e15, 4.4e15, 1e300, -1e300]);
+        values.extend([
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::EPSILON,
+            1.0 - f64::EPSILON,
+        ]);
+        // Deterministic pseudo-random values over many magnitudes.
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        for _ in 0..20_000 {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1);
+            let unit = (state >> 11) as f64 / (1u64 << 53) as f64;
+            let exponent = ((state >> 3) % 40) as i32 - 20;
+            values.push((unit - 0.5) * 2f64.powi(exponent));
+        }
+        for &x in &values {
+            if x.abs() < 9e18 {
+                assert_eq!(floor(x) as f64, x.floor(), "floor {x:e}");
+                assert_eq!(ceil(x) as f64, x.ceil(), "ceil {x:e}");
+            }
+            assert_eq!(wrap(x).to_bits(), x.rem_euclid(1.0).to_bits(), "wrap {x:e}");
+        }
+        assert_eq!(
+            (floor(f64::INFINITY), ceil(f64::INFINITY)),
+            (i64::MAX, i64::MAX)
+        );
+        assert_eq!((floor(-1e300), ceil(-1e300)), (i64::MIN, i64::MIN));
+    }
 
     fn plane_scene(z: f64) -> TexturedScene {
         let texture = RgbImage::filled(4, 4, [100, 150, 200]);

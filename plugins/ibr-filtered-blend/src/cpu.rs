@@ -297,7 +297,7 @@ fn sample_view(
     // An output pixel spans depth/focal metres; the view sees that as this many of its pixels.
     let footprint = (point.depth * view.pinhole.fx) / (frame.focal * candidate.depth);
     if options.mode != Mode::Filtered {
-        return view.mip.sample(x, y, footprint.max(1.0).log2());
+        return view.mip.sample(x, y, mip_level(footprint));
     }
     // The surface lies somewhere within ±delta of the point along the viewing ray; where
     // that segment lands in this view is how far the sample may be off.
@@ -317,7 +317,7 @@ fn sample_view(
         dehomogenise(at_point - offset).zip(dehomogenise(at_point + offset))
     };
     let Some((near, far)) = ends else {
-        return view.mip.sample(x, y, footprint.max(1.0).log2());
+        return view.mip.sample(x, y, mip_level(footprint));
     };
     let length = (far - near).norm();
     // The texel of the footprint's own level is `footprint` view pixels wide.
@@ -330,7 +330,7 @@ fn sample_view(
     };
     // The footprint's level, or a coarser one where the taps' spacing is over a texel: one
     // sample where the whole segment fits in half a texel, else taps along it.
-    let level = texel.max(2.0 * length / taps as f64).log2();
+    let level = mip_level(texel.max(2.0 * length / taps as f64));
     if taps == 1 {
         return view.mip.sample(x, y, level);
     }
@@ -344,4 +344,14 @@ fn sample_view(
         }
     }
     sum.map(|v| v / taps as f32)
+}
+
+/// The mip level whose texels are `texels` level-0 pixels wide; 0 for one or fewer, without
+/// the libm call (often half the samples' are at level 0).
+fn mip_level(texels: f64) -> f64 {
+    if texels <= 1.0 {
+        0.0
+    } else {
+        texels.log2()
+    }
 }
