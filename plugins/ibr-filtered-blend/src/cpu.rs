@@ -10,7 +10,7 @@ use remar_core::{
 };
 
 use crate::{
-    candidates::{CandidateViews, Projected},
+    candidates::{CandidateViews, Seen, LANES},
     options::{Footprint, Mode, Options},
     scene::{Scene, View},
     weights::{self, Candidate},
@@ -212,10 +212,9 @@ fn sight(
 /// Per-pixel buffers, kept across a row's pixels.
 #[derive(Default)]
 struct Scratch {
-    penalties: Vec<f64>,
-    projected: Projected,
-    /// Penalty, view index and position in the candidate list.
-    ranked: Vec<(f64, usize, usize)>,
+    seen_from: Vec<Seen>,
+    /// Candidates by penalty, then view index: see [`rank_key`].
+    ranked: Vec<u128>,
     seen: Vec<Candidate>,
     chosen: Vec<(Candidate, f64)>,
 }
@@ -230,33 +229,27 @@ fn shade(
 ) -> Option<[u8; 3]> {
     let options = frame.options;
     let Scratch {
-        penalties,
-        projected,
+        seen_from,
         ranked,
         seen,
         chosen,
     } = scratch;
     // Penalties need only the point. Sorted, they say which views' depth maps are worth
     // reading: `choose` uses the k + 1 best views that see the point, and no others.
-    weights::Penalties::at(&point.world, &frame.centre, options.resolution_weight)
-        .of_all(&candidates.centres, penalties);
-    candidates.project(&point.world, projected);
+    let penalties = weights::Penalties::at(&point.world, &frame.centre, options.resolution_weight);
+    candidates.see(&penalties, &point.world, seen_from);
     ranked.clear();
-    ranked.extend(
-        penalties
-            .iter()
-            .zip(&candidates.indices)
-            .enumerate()
-            .map(|(slot, (&penalty, &index))| (penalty, index, slot)),
-    );
-    ranked.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    ranked.extend(candidates.indices.iter().enumerate().map(|(slot, &index)| {
+        rank_key(seen_from[slot / LANES].penalty[slot % LANES], index, slot)
+    }));
+    ranked.sort_unstable();
     seen.clear();
     let wanted = options.blended_views() + 1;
-    for &(penalty, index, slot) in ranked.iter() {
-        let image = (
-            Point2::new(projected.x[slot], projected.y[slot]),
-            projected.depth[slot],
-        );
+    for &key in ranked.iter() {
+        let (index, slot) = ((key >> 32) as u32 as usize, key as u32 as usize);
+        let (block, lane) = (&seen_from[slot / LANES], slot % LANES);
+        let penalty = block.penalty[lane];
+        let image = (Point2::new(block.x[lane], block.y[lane]), block.depth[lane]);
         if let Some(c) = sight(&scene.views[index], index, penalty, image, point, options) {
             seen.push(c);
             if seen.len() == wanted {
@@ -353,5 +346,60 @@ fn mip_level(texels: f64) -> f64 {
         0.0
     } else {
         texels.log2()
+    }
+}
+
+/// One sortable integer for a candidate: its penalty in `f64::total_cmp`'s order, then its
+/// view index (ties), then its position in the candidate list (to find its data). Integers
+/// compare in a few instructions where the tuple's comparator took tens, per pixel.
+/// A scene's views and candidates number far below 2³².
+fn rank_key(penalty: f64, index: usize, slot: usize) -> u128 {
+    let bits = penalty.to_bits();
+    let ordered = if bits >> 63 == 1 {
+        !bits
+    } else {
+        bits | 1 << 63
+    };
+    (u128::from(ordered) << 64) | (u128::from(index as u32) << 32) | u128::from(slot as u32)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::rank_key;
+
+    #[test]
+    fn rank_keys_sort_as_total_cmp_then_view_index() {
+        let penalties = [
+            0.3,
+            0.0,
+            -0.0,
+            1e-300,
+            2.0,
+            0.3,
+            f64::INFINITY,
+            -1.5,
+            0.1,
+            0.3,
+        ];
+        let mut by_keys: Vec<u128> = penalties
+            .iter()
+            .enumerate()
+            // View indices run backwards, so ties are broken by them, not by the slot.
+            .map(|(slot, &p)| rank_key(p, 100 - slot, slot))
+            .collect();
+        by_keys.sort_unstable();
+        let mut by_tuples: Vec<(f64, usize, usize)> = penalties
+            .iter()
+            .enumerate()
+            .map(|(slot, &p)| (p, 100 - slot, slot))
+            .collect();
+        by_tuples.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let slots: Vec<usize> = by_keys.iter().map(|k| *k as u32 as usize).collect();
+        let expected: Vec<usize> = by_tuples.iter().map(|t| t.2).collect();
+        assert_eq!(slots, expected);
+        assert_eq!(
+            by_keys.iter().map(|k| (k >> 32) as u32).collect::<Vec<_>>()[..3],
+            [93, 98, 99]
+        );
     }
 }

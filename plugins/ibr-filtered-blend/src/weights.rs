@@ -39,27 +39,6 @@ pub struct Penalties {
     resolution_weight: f64,
 }
 
-/// View centres, one array per coordinate, so the penalties of all of them at a point are
-/// computed two at a time in vector registers.
-#[derive(Clone, Debug, Default)]
-pub struct Centres {
-    x: Vec<f64>,
-    y: Vec<f64>,
-    z: Vec<f64>,
-}
-
-impl Centres {
-    pub fn new<'a>(centres: impl IntoIterator<Item = &'a Point3<f64>>) -> Centres {
-        let mut out = Centres::default();
-        for c in centres {
-            out.x.push(c.x);
-            out.y.push(c.y);
-            out.z.push(c.z);
-        }
-        out
-    }
-}
-
 impl Penalties {
     pub fn at(point: &Point3<f64>, virtual_centre: &Point3<f64>, resolution_weight: f64) -> Self {
         let to_virtual = virtual_centre - point;
@@ -75,20 +54,13 @@ impl Penalties {
         self.of_centre(view_centre.x, view_centre.y, view_centre.z)
     }
 
-    /// The penalty of every one of `centres`, in their order, into `out`.
-    pub fn of_all(&self, centres: &Centres, out: &mut Vec<f64>) {
-        out.clear();
-        out.extend(
-            centres
-                .x
-                .iter()
-                .zip(&centres.y)
-                .zip(&centres.z)
-                .map(|((&x, &y), &z)| self.of_centre(x, y, z)),
-        );
+    /// [`Self::of`] of `N` views at once, centres given coordinate by coordinate.
+    #[inline(always)]
+    pub fn of_lanes<const N: usize>(&self, x: &[f64; N], y: &[f64; N], z: &[f64; N]) -> [f64; N] {
+        std::array::from_fn(|i| self.of_centre(x[i], y[i], z[i]))
     }
 
-    /// Without branches, so that `of_all`'s loop vectorises.
+    /// Without branches, so that [`Self::of_lanes`] runs in vector registers.
     #[inline(always)]
     fn of_centre(&self, x: f64, y: f64, z: f64) -> f64 {
         let (to_virtual, dv, resolution_weight) =
