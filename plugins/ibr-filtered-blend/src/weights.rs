@@ -93,22 +93,18 @@ pub fn fast_acos(x: f64) -> f64 {
     }
 }
 
-/// Orders `candidates` best first and writes the k best with normalised weights to `out`:
+/// Writes the k best of `candidates`, which come best first (by penalty, then view index,
+/// as the executor tests them), with normalised weights to `out`:
 /// `w = fade · (1 − p / p_{k+1}) / (p + ε)`. Buehler's weight is divided by the penalty so
 /// an input view seen from its own pose takes nearly all the weight; with k or fewer
 /// candidates there is no (k+1)-th penalty and the weights are inverse penalties. When
 /// every weight is zero (ties, border fades) the best candidate alone is used.
-pub fn choose(
-    candidates: &mut [Candidate],
-    k: usize,
-    epsilon: f64,
-    out: &mut Vec<(Candidate, f64)>,
-) {
+pub fn choose(candidates: &[Candidate], k: usize, epsilon: f64, out: &mut Vec<(Candidate, f64)>) {
     out.clear();
     if candidates.is_empty() {
         return;
     }
-    candidates.sort_unstable_by(|a, b| a.penalty.total_cmp(&b.penalty).then(a.view.cmp(&b.view)));
+    debug_assert!(candidates.is_sorted_by(|a, b| best_first(a, b).is_le()));
     let threshold = candidates.get(k).map_or(f64::INFINITY, |c| c.penalty);
     let mut total = 0.0;
     for candidate in candidates.iter().take(k) {
@@ -131,6 +127,11 @@ pub fn choose(
     for (_, weight) in out.iter_mut() {
         *weight /= total;
     }
+}
+
+/// The order [`choose`] expects.
+pub fn best_first(a: &Candidate, b: &Candidate) -> std::cmp::Ordering {
+    a.penalty.total_cmp(&b.penalty).then(a.view.cmp(&b.view))
 }
 
 #[cfg(test)]
@@ -178,8 +179,10 @@ mod tests {
             candidate(2, 0.2),
             candidate(0, 0.3),
         ];
+        candidates.sort_by(best_first);
+        assert_eq!(candidates[0].view, 1);
         let mut out = Vec::new();
-        choose(&mut candidates, 2, 0.0, &mut out);
+        choose(&candidates, 2, 0.0, &mut out);
         let views: Vec<_> = out.iter().map(|(c, _)| c.view).collect();
         assert_eq!(views, vec![1, 2]);
         // (1 − 0.1/0.3)/0.1 = 6.67 against (1 − 0.2/0.3)/0.2 = 1.67.
@@ -189,12 +192,12 @@ mod tests {
 
     #[test]
     fn own_view_takes_nearly_all_weight_and_ties_fall_back_to_the_best() {
-        let mut candidates = vec![candidate(0, 0.0), candidate(1, 0.05), candidate(2, 0.5)];
+        let candidates = vec![candidate(0, 0.0), candidate(1, 0.05), candidate(2, 0.5)];
         let mut out = Vec::new();
-        choose(&mut candidates, 2, 1e-3, &mut out);
+        choose(&candidates, 2, 1e-3, &mut out);
         assert!(out[0].1 > 0.97, "{out:?}");
-        let mut tied = vec![candidate(4, 0.2), candidate(5, 0.2)];
-        choose(&mut tied, 1, 1e-3, &mut out);
+        let tied = vec![candidate(4, 0.2), candidate(5, 0.2)];
+        choose(&tied, 1, 1e-3, &mut out);
         assert_eq!(out.len(), 1);
         assert_eq!((out[0].0.view, out[0].1), (4, 1.0));
     }
