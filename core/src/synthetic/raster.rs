@@ -149,6 +149,10 @@ fn wrap(u: f64) -> f64 {
 /// One clipped, projected triangle: per corner the screen position, 1/z, u/z and v/z.
 type Projected = [[f64; 5]; 3];
 
+/// Prepared triangles in chunks of consecutive source triangles, in order. Kept chunked:
+/// joining them copied about 10 MB per frame of a 100k-triangle mesh on one thread.
+type Prepared = Vec<Vec<(Projected, u32)>>;
+
 /// Clips each triangle against the near plane and projects it; the fan pieces of a clipped
 /// triangle keep the index of the triangle they came from. Triangles wholly outside the
 /// image are dropped.
@@ -157,7 +161,7 @@ fn project_triangles(
     count: usize,
     triangle: impl Fn(usize) -> ([u32; 3], [[f64; 2]; 3]) + Sync,
     camera: &Pinhole,
-) -> Vec<(Projected, u32)> {
+) -> Prepared {
     let project = |c: &ClipVertex| {
         let iz = 1.0 / c.position.z;
         [
@@ -211,7 +215,7 @@ fn project_triangles(
         }
     };
     // Chunks in order, so the result is the serial one whatever the thread count.
-    let chunks: Vec<Vec<(Projected, u32)>> = (0..count.div_ceil(PROJECT_CHUNK))
+    (0..count.div_ceil(PROJECT_CHUNK))
         .into_par_iter()
         .map(|chunk| {
             let first = chunk * PROJECT_CHUNK;
@@ -221,29 +225,44 @@ fn project_triangles(
             }
             prepared
         })
-        .collect();
-    chunks.concat()
+        .collect()
 }
 
 /// Triangles per parallel task of [`project_triangles`].
 const PROJECT_CHUNK: usize = 4096;
 
-/// For each band of rows, the prepared triangles that reach into it, in order.
-fn bin_by_band(prepared: &[(Projected, u32)], height: usize) -> Vec<Vec<u32>> {
+/// For each band of rows, the prepared triangles that reach into it, in order, as (chunk,
+/// position in it). Chunks are binned in parallel and their bins joined in chunk order.
+fn bin_by_band(prepared: &Prepared, height: usize) -> Vec<Vec<(u32, u32)>> {
     let bands = height.div_ceil(BAND).max(1);
-    let mut bins = vec![Vec::new(); bands];
-    for (i, (t, _)) in prepared.iter().enumerate() {
-        let y0 = ceil(t.iter().map(|p| p[1]).fold(f64::INFINITY, f64::min)).max(0);
-        let y1 = floor(t.iter().map(|p| p[1]).fold(f64::NEG_INFINITY, f64::max));
-        if y1 < y0 {
-            continue;
-        }
-        let (first, last) = (y0 as usize / BAND, (y1 as usize / BAND).min(bands - 1));
-        for bin in bins.iter_mut().take(last + 1).skip(first) {
-            bin.push(i as u32);
-        }
-    }
-    bins
+    let per_chunk: Vec<Vec<Vec<u32>>> = prepared
+        .par_iter()
+        .map(|chunk| {
+            let mut bins = vec![Vec::new(); bands];
+            for (i, (t, _)) in chunk.iter().enumerate() {
+                let y0 = ceil(t.iter().map(|p| p[1]).fold(f64::INFINITY, f64::min)).max(0);
+                let y1 = floor(t.iter().map(|p| p[1]).fold(f64::NEG_INFINITY, f64::max));
+                if y1 < y0 {
+                    continue;
+                }
+                let (first, last) = (y0 as usize / BAND, (y1 as usize / BAND).min(bands - 1));
+                for bin in bins.iter_mut().take(last + 1).skip(first) {
+                    bin.push(i as u32);
+                }
+            }
+            bins
+        })
+        .collect();
+    (0..bands)
+        .into_par_iter()
+        .map(|band| {
+            per_chunk
+                .iter()
+                .enumerate()
+                .flat_map(|(c, bins)| bins[band].iter().map(move |&i| (c as u32, i)))
+                .collect()
+        })
+        .collect()
 }
 
 /// Rows per band of the parallel rasterisation; each band owns its rows, so the result does
@@ -279,7 +298,10 @@ pub fn render(
         .enumerate()
         .for_each(|(band, (colour, inverse_depth))| {
             let rows = (band * BAND, (band * BAND + colour.len() / w).min(h));
-            for (v, index) in bins[band].iter().map(|&i| &prepared[i as usize]) {
+            for (v, index) in bins[band]
+                .iter()
+                .map(|&(c, i)| &prepared[c as usize][i as usize])
+            {
                 let triangle = &scene.triangles[*index as usize];
                 let texture = &scene.textures[triangle.texture as usize];
                 scan_triangle(v, (w, rows), inverse_depth, |pixel, iz, b| {
@@ -331,7 +353,10 @@ pub fn render_depth_and_ids(
         .enumerate()
         .for_each(|(band, (ids, inverse_depth))| {
             let rows = (band * BAND, (band * BAND + ids.len() / w).min(h));
-            for (v, index) in bins[band].iter().map(|&i| &prepared[i as usize]) {
+            for (v, index) in bins[band]
+                .iter()
+                .map(|&(c, i)| &prepared[c as usize][i as usize])
+            {
                 scan_triangle(v, (w, rows), inverse_depth, |pixel, _, _| {
                     ids[pixel] = *index
                 });
