@@ -339,13 +339,14 @@ fn sample_view(
     sum.map(|v| v / taps as f32)
 }
 
-/// The mip level whose texels are `texels` level-0 pixels wide; 0 for one or fewer, without
-/// the libm call (often half the samples' are at level 0).
+/// The mip level whose texels are `texels` level-0 pixels wide; 0 for one or fewer (and for
+/// NaN, as `max(1.0)` made it before), without the libm call: often half the samples are at
+/// level 0.
 fn mip_level(texels: f64) -> f64 {
-    if texels <= 1.0 {
-        0.0
-    } else {
+    if texels > 1.0 {
         texels.log2()
+    } else {
+        0.0
     }
 }
 
@@ -365,7 +366,14 @@ fn rank_key(penalty: f64, index: usize, slot: usize) -> u128 {
 
 #[cfg(test)]
 mod tests {
-    use super::rank_key;
+    use super::{mip_level, rank_key};
+
+    #[test]
+    fn mip_level_is_the_log2_of_at_least_one_texel() {
+        for texels in [f64::NAN, -3.0, 0.0, 0.5, 1.0, 1.5, 2.0, 8.0, 1e9] {
+            assert_eq!(mip_level(texels), texels.max(1.0).log2(), "{texels}");
+        }
+    }
 
     #[test]
     fn rank_keys_sort_as_total_cmp_then_view_index() {
