@@ -315,18 +315,22 @@ fn sample_view(
     let length = (far - near).norm();
     // The texel of the footprint's own level is `footprint` view pixels wide.
     let texel = footprint.max(1.0);
+    // Half a texel or less of segment (most samples) is one tap: `2·length ≤ texel` is
+    // exactly `2·length / texel ≤ 1` for positive floats, and skips the division and
+    // libm's `ceil` (NaN takes the long way, to one tap as before).
+    let span = 2.0 * length;
     let taps = match options.footprint {
-        Footprint::Isotropic => 1,
-        Footprint::Anisotropic => {
-            ((2.0 * length / texel).ceil() as usize).clamp(1, options.max_taps)
+        Footprint::Anisotropic if !(span <= texel) => {
+            ((span / texel).ceil() as usize).clamp(1, options.max_taps)
         }
+        _ => 1,
     };
     // The footprint's level, or a coarser one where the taps' spacing is over a texel: one
     // sample where the whole segment fits in half a texel, else taps along it.
-    let level = mip_level(texel.max(2.0 * length / taps as f64));
     if taps == 1 {
-        return view.mip.sample(x, y, level);
+        return view.mip.sample(x, y, mip_level(texel.max(span)));
     }
+    let level = mip_level(texel.max(span / taps as f64));
     let mut sum = [0.0f32; 3];
     for j in 0..taps {
         let t = (j as f64 + 0.5) / taps as f64;
