@@ -53,13 +53,19 @@ impl Default for Normal {
 }
 
 impl Normal {
+    /// Adds `w · j jᵀ` over the first `DOF` parameters (the rest stay zero): rigid tracking
+    /// leaves out the scale's row, a quarter of the work.
     #[inline]
-    fn add(&mut self, j: &[f64; 7], w: f64) {
+    fn add<const DOF: usize>(&mut self, j: &[f64; 7], w: f64) {
+        // Index loops: with constant bounds they unroll into straight-line code.
         let mut k = 0;
-        for (r, jr) in j.iter().enumerate() {
-            let jr = jr * w;
-            for jc in &j[r..] {
-                self.upper[k] += jr * jc;
+        #[allow(clippy::needless_range_loop)]
+        for r in 0..7 {
+            let jr = j[r] * w;
+            for c in r..7 {
+                if r < DOF && c < DOF {
+                    self.upper[k] += jr * j[c];
+                }
                 k += 1;
             }
         }
@@ -90,12 +96,17 @@ struct Accumulated {
     residual_sum: f64,
 }
 
-fn huber_weight(normalised: f64, k: f64) -> f64 {
-    let a = normalised.abs();
-    if a <= k {
-        1.0
+/// A residual `r` of variance `var` under a Huber threshold `k` on `r/σ`: its weight, and
+/// its contribution `weight · (r/σ)²` to the error. Inside the threshold (most residuals)
+/// this takes one division and no square root.
+#[inline]
+fn huber(r: f64, var: f64, k: f64) -> (f64, f64, bool) {
+    let squared = r * r / var;
+    if squared <= k * k {
+        (1.0, squared, true)
     } else {
-        k / a
+        let weight = k / squared.sqrt();
+        (weight, weight * squared, false)
     }
 }
 
@@ -106,7 +117,7 @@ fn chain(a: &Vector3<f64>, y: &Vector3<f64>) -> [f64; 7] {
     [a.x, a.y, a.z, r.x, r.y, r.z, a.dot(y)]
 }
 
-fn accumulate(
+fn accumulate<const DOF: usize>(
     points: &[RefPoint],
     target: &Level,
     target_depth: Option<&LevelDepth>,
@@ -123,12 +134,12 @@ fn accumulate(
         if y.z <= 1e-6 {
             continue;
         }
-        let (u, v) = (k.fx * y.x / y.z + k.cx, k.fy * y.y / y.z + k.cy);
+        let inv_z = 1.0 / y.z;
+        let (u, v) = (k.fx * y.x * inv_z + k.cx, k.fy * y.y * inv_z + k.cy);
         let Some([intensity, gx, gy]) = target.sample(u, v) else {
             continue;
         };
         acc.inside += 1;
-        let inv_z = 1.0 / y.z;
         let (gx, gy) = (f64::from(gx), f64::from(gy));
         // ∂I/∂Y through the projection.
         let d_intensity = Vector3::new(
@@ -138,22 +149,21 @@ fn accumulate(
         );
         let residual = f64::from(intensity - point.intensity);
         // ∂Y/∂d for the source inverse depth d: −(Y − t)/d.
-        let d_y_d_idepth = -(y - pose.translation) / f64::from(point.idepth);
+        let d_y_d_idepth = (pose.translation - y) * (1.0 / f64::from(point.idepth));
         let d_residual_d_idepth = d_intensity.dot(&d_y_d_idepth);
         let var = noise + d_residual_d_idepth * d_residual_d_idepth * f64::from(point.var);
-        let normalised = residual / var.sqrt();
-        let weight = huber_weight(normalised, options.huber);
-        if normalised.abs() <= options.huber {
+        let (weight, error, fits) = huber(residual, var, options.huber);
+        if fits {
             acc.good += 1;
             acc.residual_sum += residual.abs();
         }
         let j = chain(&d_intensity, &y);
         let w = weight / var;
-        acc.normal.add(&j, w);
-        for (g, jk) in acc.gradient.iter_mut().zip(j) {
+        acc.normal.add::<DOF>(&j, w);
+        for (g, jk) in acc.gradient.iter_mut().zip(j).take(DOF) {
             *g += jk * w * residual;
         }
-        acc.error += weight * normalised * normalised;
+        acc.error += error;
         acc.count += 1;
         let Some(depth) = target_depth else {
             continue;
@@ -169,15 +179,14 @@ fn accumulate(
         let d_inv_z_d_idepth = d_inv_z_d_y.dot(&d_y_d_idepth);
         let depth_var = f64::from(depth.var[index])
             + d_inv_z_d_idepth * d_inv_z_d_idepth * f64::from(point.var);
-        let depth_normalised = depth_residual / depth_var.sqrt();
-        let depth_weight = huber_weight(depth_normalised, options.huber);
+        let (depth_weight, depth_error, _) = huber(depth_residual, depth_var, options.huber);
         let jd = chain(&d_inv_z_d_y, &y);
         let wd = depth_weight / depth_var;
-        acc.normal.add(&jd, wd);
-        for (g, jk) in acc.gradient.iter_mut().zip(jd) {
+        acc.normal.add::<DOF>(&jd, wd);
+        for (g, jk) in acc.gradient.iter_mut().zip(jd).take(DOF) {
             *g += jk * wd * depth_residual;
         }
-        acc.error += depth_weight * depth_normalised * depth_normalised;
+        acc.error += depth_error;
         acc.count += 1;
     }
     acc
@@ -222,7 +231,11 @@ pub fn align(
             Mode::Rigid => None,
             Mode::Similarity => target_depth.and_then(|d| d.get(level)),
         };
-        let mut acc = accumulate(points, image, depth, &pose, options);
+        let evaluate = |pose: &Sim3| match mode {
+            Mode::Rigid => accumulate::<6>(points, image, depth, pose, options),
+            Mode::Similarity => accumulate::<7>(points, image, depth, pose, options),
+        };
+        let mut acc = evaluate(&pose);
         let mut error = mean_error(&acc);
         let mut lambda = 0.0f64;
         for _ in 0..options.track_iterations {
@@ -250,7 +263,7 @@ pub fn align(
             };
             let delta: [f64; 7] = std::array::from_fn(|i| step[i]);
             let candidate = Sim3::from_chart(&delta) * pose;
-            let next = accumulate(points, image, depth, &candidate, options);
+            let next = evaluate(&candidate);
             let next_error = mean_error(&next);
             if next_error < error {
                 let improvement = next_error / error;
@@ -262,10 +275,10 @@ pub fn align(
                     break;
                 }
             } else {
-                lambda = if lambda <= 0.0 { 0.2 } else { lambda * 2.0 };
-                if step.norm() < 1e-8 {
+                if step.norm_squared() <= options.track_min_step_sq {
                     break;
                 }
+                lambda = if lambda <= 0.0 { 0.2 } else { lambda * 2.0 };
             }
         }
         last = Some((acc, points.len()));

@@ -14,6 +14,11 @@ pub struct Options {
     pub track_iterations: usize,
     /// A level is done once a step lowers the error by less than this factor (1 − ε).
     pub track_convergence: f64,
+    /// A level is also done once a step that failed to lower the error has this squared
+    /// norm or less (in the chart `[t; w; ln s]`, keyframe units): the paper's code's
+    /// `stepSizeMin`. Without it a converged level spent its remaining iterations on
+    /// ever more damped steps that rounding keeps from helping.
+    pub track_min_step_sq: f64,
     /// Start tracking from the last frame's pose moved on by the last frame-to-frame
     /// motion; off, from the last pose itself (the paper's code).
     pub constant_velocity: bool,
@@ -134,6 +139,7 @@ impl Default for Options {
             track_coarsest_level: 4,
             track_iterations: 20,
             track_convergence: 0.999,
+            track_min_step_sq: 1e-8,
             constant_velocity: false,
             huber: 3.0,
             image_noise_var: 16.0,
@@ -233,6 +239,7 @@ impl Options {
         checks::non_negative(&[
             ("min_epipolar_length_sq", self.min_epipolar_length_sq),
             ("min_epipolar_gradient_sq", self.min_epipolar_gradient_sq),
+            ("track_min_step_sq", self.track_min_step_sq),
             ("validity_gain", self.validity_gain),
             ("validity_loss", self.validity_loss),
             ("keep_min_validity_sum", self.keep_min_validity_sum),
