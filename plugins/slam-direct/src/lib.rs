@@ -121,6 +121,13 @@ fn ms_since(start: std::time::Instant) -> f64 {
     start.elapsed().as_secs_f64() * 1e3
 }
 
+/// Keyframes nearest the one a relocalisation was found in that must confirm it.
+const RELOCALISE_NEIGHBOURS: usize = 4;
+/// How far a confirming neighbour may move the frame from where the relocalisation put
+/// it: 5° of rotation, and a tenth of the found keyframe's mean depth (its unit).
+const RELOCALISE_MAX_TURN_RAD: f64 = 5.0 * std::f64::consts::PI / 180.0;
+const RELOCALISE_MAX_SHIFT: f64 = 0.1;
+
 impl Direct {
     pub fn keyframes(&self) -> &[Keyframe] {
         &self.keyframes
@@ -584,14 +591,67 @@ impl Direct {
                 self.options.track_finest_level,
                 &self.options,
             );
-            if let Some(a) =
+            let Some(a) =
                 attempt.filter(|a| a.good_share >= self.options.quality_good && a.usage >= 0.3)
-            {
+            else {
+                continue;
+            };
+            if self.neighbours_confirm(i, &a, frame) {
                 self.current = i;
                 return Some(a);
             }
         }
         None
+    }
+
+    /// LSD-SLAM's check of a relocalisation found against keyframe `found_in`: placed where
+    /// that alignment puts it, the frame must also track against most of the keyframes
+    /// nearest that one, and (our addition) stay near that placement. A wrong minimum of
+    /// one alignment from the identity (fast rotation, blur) can fit a neighbour too, from
+    /// where the neighbour's own alignment moves it 10–35° away (TUM fr1_rpy).
+    fn neighbours_confirm(&self, found_in: usize, found: &Alignment, frame: &DirectFrame) -> bool {
+        let keyframe = &self.keyframes[found_in];
+        let frame_from_world =
+            (keyframe.world_from_keyframe * found.target_from_source.inverse()).inverse();
+        let mut near: Vec<(f64, usize)> = self
+            .keyframes
+            .iter()
+            .enumerate()
+            .filter(|(j, _)| *j != found_in)
+            .map(|(j, k)| ((k.centre() - keyframe.centre()).norm(), j))
+            .collect();
+        near.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let (mut agree, mut disagree) = (0usize, 0usize);
+        for (_, j) in near.into_iter().take(RELOCALISE_NEIGHBOURS) {
+            let neighbour = &self.keyframes[j];
+            let predicted = frame_from_world * neighbour.world_from_keyframe;
+            let fits = align(
+                &neighbour.levels,
+                frame,
+                None,
+                predicted,
+                Mode::Rigid,
+                self.options.track_finest_level,
+                &self.options,
+            )
+            .is_some_and(|a| {
+                // It must fit, and where the prediction put it: a neighbour that pulls
+                // the frame elsewhere contradicts the relocalisation.
+                let moved = a.target_from_source * predicted.inverse();
+                self.tracking_fits(&a)
+                    && a.good_share >= 0.8 * self.options.quality_good
+                    && moved.rotation.angle() <= RELOCALISE_MAX_TURN_RAD
+                    && moved.translation.norm() <= RELOCALISE_MAX_SHIFT
+            });
+            if fits {
+                agree += 1;
+            } else {
+                disagree += 1;
+            }
+        }
+        // As the paper's code: more agree than not; with no other keyframe, nothing to
+        // check against.
+        agree + disagree == 0 || agree > disagree
     }
 
     fn track_frame(&mut self, input: &Frame) -> Result<TrackOutput, PluginError> {
