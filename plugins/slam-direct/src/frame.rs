@@ -127,7 +127,7 @@ impl Level {
 
     /// Intensity and gradient, bilinear, at a sub-pixel position at least one pixel inside
     /// the border; `None` elsewhere.
-    #[inline]
+    #[inline(always)]
     pub fn sample(&self, x: f64, y: f64) -> Option<[f32; 3]> {
         if !(x >= 1.0 && y >= 1.0 && x < (self.width - 2) as f64 && y < (self.height - 2) as f64) {
             return None;
