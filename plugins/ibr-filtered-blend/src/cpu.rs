@@ -317,10 +317,11 @@ fn sample_view(
     let texel = footprint.max(1.0);
     // Half a texel or less of segment (most samples) is one tap: `2·length ≤ texel` is
     // exactly `2·length / texel ≤ 1` for positive floats, and skips the division and
-    // libm's `ceil` (NaN takes the long way, to one tap as before).
+    // libm's `ceil`. A NaN span takes the long way, to one tap as before (`texel` is never
+    // NaN: `max` returns its other operand).
     let span = 2.0 * length;
     let taps = match options.footprint {
-        Footprint::Anisotropic if !(span <= texel) => {
+        Footprint::Anisotropic if span > texel || span.is_nan() => {
             ((span / texel).ceil() as usize).clamp(1, options.max_taps)
         }
         _ => 1,
