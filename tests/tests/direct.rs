@@ -204,8 +204,12 @@ fn bad_options_name_the_key() {
     assert!(error.message().contains("huber"), "{}", error.message());
 }
 
+/// How far the first pose back after an interruption may turn from the truth (noise-free
+/// synthetic scene; direct comes back 0.28–0.45° off).
+const MAX_TURN_ERROR_DEG: f64 = 1.0;
+
 /// A blank stretch, a stretch of another scene and a 0.5 s gap: lost where the scene is
-/// not there, back by relocalising within five frames once it is.
+/// not there, back by relocalising within five frames once it is, on the true pose.
 #[test]
 fn interruptions_are_lost_and_tracking_resumes_by_relocalising() {
     let sequence = short_sequence(120);
@@ -223,6 +227,7 @@ fn interruptions_are_lost_and_tracking_resumes_by_relocalising() {
             stretch,
             interruption,
             5,
+            Some(MAX_TURN_ERROR_DEG),
         );
     }
 }

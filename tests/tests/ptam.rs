@@ -181,8 +181,44 @@ fn interruptions_are_lost_and_tracking_resumes_by_relocalising() {
         (support::Interruption::Gap, 70..85),
     ] {
         let mut ptam = Ptam::new(PtamOptions::default()).unwrap();
-        support::assert_relocalises_after(&mut ptam, &sequence, 120, 60, stretch, interruption, 5);
+        // The pose it comes back on is checked by the ignored test below, which fails.
+        support::assert_relocalises_after(
+            &mut ptam,
+            &sequence,
+            120,
+            60,
+            stretch,
+            interruption,
+            5,
+            None,
+        );
     }
+}
+
+/// Known failure, kept to be fixed: after the 0.5 s gap PTAM's motion model resumes on a
+/// pose 17° off the true turn, rated poor then good, and converges only three frames
+/// later; treating the gap as lost instead relocalises onto a pose 9° off, where it stays
+/// (about 20°) with good quality. The panel's repeated keys and knobs give both searches
+/// a second minimum.
+#[test]
+#[ignore = "known failure: PTAM resumes off the true pose after a 0.5 s gap"]
+fn after_a_gap_tracking_resumes_on_the_true_pose() {
+    let sequence = SyntheticSequence::new(SyntheticOptions {
+        frames: 120,
+        ..Default::default()
+    })
+    .unwrap();
+    let mut ptam = Ptam::new(PtamOptions::default()).unwrap();
+    support::assert_relocalises_after(
+        &mut ptam,
+        &sequence,
+        120,
+        60,
+        70..85,
+        support::Interruption::Gap,
+        5,
+        Some(1.0),
+    );
 }
 
 /// On the first 60 frames of fr1_rpy (a nearly pure rotation), an early two-view fit

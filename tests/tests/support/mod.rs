@@ -297,6 +297,9 @@ fn other_scene(width: u32, height: u32) -> remar_core::image::RgbImage {
 /// tracked at `tracked_before`, lost on every frame of a blank or foreign stretch, then
 /// back at most `max_frames_to_return` frames after the stretch, by relocalising where it
 /// was lost.
+/// With `max_turn_error_deg`, the first frame back must also turn from the last one
+/// before the interruption as the truth does, within that many degrees.
+#[allow(clippy::too_many_arguments)]
 pub fn assert_relocalises_after(
     slam: &mut impl remar_core::roles::SlamBackend,
     sequence: &remar_core::synthetic::SyntheticSequence,
@@ -305,6 +308,7 @@ pub fn assert_relocalises_after(
     stretch: std::ops::Range<usize>,
     interruption: Interruption,
     max_frames_to_return: usize,
+    max_turn_error_deg: Option<f64>,
 ) {
     slam.start(&sequence.camera).expect("start");
     let foreign = matches!(interruption, Interruption::OtherScene)
@@ -368,6 +372,32 @@ pub fn assert_relocalises_after(
     assert!(
         back <= stretch.end + max_frames_to_return,
         "relocalised only at frame {back}"
+    );
+    // Where it came back: the turn from the last frame before the interruption must be the
+    // true one (rotation needs no alignment of the map's frame or scale). A wrong minimum
+    // that fits one keyframe is off by degrees.
+    let Some(max_turn_error_deg) = max_turn_error_deg else {
+        return;
+    };
+    let before = (0..stretch.start)
+        .rev()
+        .find(|&i| state(i).state.is_tracked())
+        .expect("a tracked frame before the interruption");
+    let pose = |i: usize| -> remar_core::nalgebra::Isometry3<f64> {
+        state(i)
+            .world_from_camera
+            .into_option()
+            .expect("a tracked frame has a pose")
+            .into()
+    };
+    let estimated = pose(before).inverse() * pose(back);
+    let truth = sequence.world_from_camera[before].inverse() * sequence.world_from_camera[back];
+    let error = (truth.rotation.inverse() * estimated.rotation)
+        .angle()
+        .to_degrees();
+    assert!(
+        error < max_turn_error_deg,
+        "frame {back} came back {error:.2}° off the true turn from frame {before}"
     );
 }
 
