@@ -166,43 +166,13 @@ fn bad_options_name_the_key() {
     );
 }
 
-/// A blank stretch, a stretch of another scene and a 0.5 s gap: lost where the scene is
-/// not there, back by relocalising within five frames once it is.
-#[test]
-fn interruptions_are_lost_and_tracking_resumes_by_relocalising() {
-    let sequence = SyntheticSequence::new(SyntheticOptions {
-        frames: 120,
-        ..Default::default()
-    })
-    .unwrap();
-    for (interruption, stretch) in [
-        (support::Interruption::Blank, 70..75),
-        (support::Interruption::OtherScene, 70..75),
-        (support::Interruption::Gap, 70..85),
-    ] {
-        let mut ptam = Ptam::new(PtamOptions::default()).unwrap();
-        // The pose it comes back on is checked by the ignored test below, which fails.
-        support::assert_relocalises_after(
-            &mut ptam,
-            &sequence,
-            120,
-            60,
-            stretch,
-            interruption,
-            5,
-            None,
-        );
-    }
-}
-
-/// Known failure, kept to be fixed: after the 0.5 s gap PTAM's motion model resumes on a
-/// pose 17° off the true turn, rated poor then good, and converges only three frames
-/// later; treating the gap as lost instead relocalises onto a pose 9° off, where it stays
-/// (about 20°) with good quality. The panel's repeated keys and knobs give both searches
-/// a second minimum.
-#[test]
-#[ignore = "known failure: PTAM resumes off the true pose after a 0.5 s gap"]
-fn after_a_gap_tracking_resumes_on_the_true_pose() {
+/// PTAM on the first 120 synthetic frames with `interruption` over `stretch`: lost there,
+/// back within five frames, and with `max_turn_error_deg` on the true pose.
+fn interrupt(
+    interruption: support::Interruption,
+    stretch: std::ops::Range<usize>,
+    max_turn_error_deg: Option<f64>,
+) {
     let sequence = SyntheticSequence::new(SyntheticOptions {
         frames: 120,
         ..Default::default()
@@ -214,11 +184,32 @@ fn after_a_gap_tracking_resumes_on_the_true_pose() {
         &sequence,
         120,
         60,
-        70..85,
-        support::Interruption::Gap,
+        stretch,
+        interruption,
         5,
-        Some(1.0),
+        max_turn_error_deg,
     );
+}
+
+/// A blank stretch, a stretch of another scene and a 0.5 s gap: lost where the scene is
+/// not there, back by relocalising within five frames once it is.
+#[test]
+fn interruptions_are_lost_and_tracking_resumes_by_relocalising() {
+    // The pose it comes back on is checked by the ignored test below, which fails.
+    interrupt(support::Interruption::Blank, 70..75, None);
+    interrupt(support::Interruption::OtherScene, 70..75, None);
+    interrupt(support::Interruption::Gap, 70..85, None);
+}
+
+/// Known failure, kept to be fixed: after the 0.5 s gap PTAM's motion model resumes on a
+/// pose 17° off the true turn, rated poor then good, and converges only three frames
+/// later; treating the gap as lost instead relocalises onto a pose 9° off, where it stays
+/// (about 20°) with good quality. The panel's repeated keys and knobs give both searches
+/// a second minimum.
+#[test]
+#[ignore = "known failure: PTAM resumes off the true pose after a 0.5 s gap"]
+fn after_a_gap_tracking_resumes_on_the_true_pose() {
+    interrupt(support::Interruption::Gap, 70..85, Some(1.0));
 }
 
 /// On the first 60 frames of fr1_rpy (a nearly pure rotation), an early two-view fit
