@@ -20,7 +20,7 @@ use remar_core::{
     abi::Describe,
     lie::Sim3,
     map::{Frame, SceneMap},
-    nalgebra::Isometry3,
+    nalgebra::{Isometry3, Vector3},
     roles::{Plugin, SlamBackend, SlamCommand, TrackOutput, TrackingState},
     Camera, PluginError, Se3,
 };
@@ -569,19 +569,25 @@ impl Direct {
         }
     }
 
+    /// Keyframe indices by the distance of their centres from `point`, nearest first (ties
+    /// in index order).
+    fn keyframes_nearest(&self, point: &Vector3<f64>) -> impl Iterator<Item = usize> {
+        let mut order: Vec<(f64, usize)> = self
+            .keyframes
+            .iter()
+            .enumerate()
+            .map(|(i, k)| ((k.centre() - point).norm(), i))
+            .collect();
+        order.sort_by(|a, b| a.0.total_cmp(&b.0));
+        order.into_iter().map(|(_, i)| i)
+    }
+
     /// After losing track: the frame aligned against the keyframes nearest the last
     /// known position, from each keyframe's own pose; the first that fits well wins.
     fn relocalise(&mut self, frame: &DirectFrame) -> Option<Alignment> {
         let last = self.keyframes[self.current].world_from_keyframe
             * Sim3::from_isometry(&self.keyframe_from_frame);
-        let mut order: Vec<(f64, usize)> = self
-            .keyframes
-            .iter()
-            .enumerate()
-            .map(|(i, k)| ((k.centre() - last.translation).norm(), i))
-            .collect();
-        order.sort_by(|a, b| a.0.total_cmp(&b.0));
-        for (_, i) in order.into_iter().take(8) {
+        for i in self.keyframes_nearest(&last.translation).take(8) {
             let attempt = align(
                 &self.keyframes[i].levels,
                 frame,
@@ -613,16 +619,11 @@ impl Direct {
         let keyframe = &self.keyframes[found_in];
         let frame_from_world =
             (keyframe.world_from_keyframe * found.target_from_source.inverse()).inverse();
-        let mut near: Vec<(f64, usize)> = self
-            .keyframes
-            .iter()
-            .enumerate()
-            .filter(|(j, _)| *j != found_in)
-            .map(|(j, k)| ((k.centre() - keyframe.centre()).norm(), j))
-            .collect();
-        near.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let near = self
+            .keyframes_nearest(&keyframe.centre())
+            .filter(|&j| j != found_in);
         let (mut agree, mut disagree) = (0usize, 0usize);
-        for (_, j) in near.into_iter().take(RELOCALISE_NEIGHBOURS) {
+        for j in near.take(RELOCALISE_NEIGHBOURS) {
             let neighbour = &self.keyframes[j];
             let predicted = frame_from_world * neighbour.world_from_keyframe;
             let fits = align(
