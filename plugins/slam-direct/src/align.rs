@@ -211,10 +211,6 @@ pub fn align(
     finest: usize,
     options: &Options,
 ) -> Option<Alignment> {
-    let dof = match mode {
-        Mode::Rigid => 6,
-        Mode::Similarity => 7,
-    };
     let coarsest = options
         .track_coarsest_level
         .min(source.len().saturating_sub(1))
@@ -246,18 +242,12 @@ pub fn align(
             for d in 0..7 {
                 h[(d, d)] *= 1.0 + lambda;
             }
-            if dof == 6 {
-                // No scale: its row and column leave the system.
-                for d in 0..7 {
-                    h[(6, d)] = 0.0;
-                    h[(d, 6)] = 0.0;
-                }
+            if mode == Mode::Rigid {
+                // No scale: `accumulate::<6>` left its row, column and gradient entry zero,
+                // so its step solves to zero.
                 h[(6, 6)] = 1.0;
             }
-            let mut g = acc.gradient;
-            if dof == 6 {
-                g[6] = 0.0;
-            }
+            let g = acc.gradient;
             let Some(step) = h.cholesky().map(|c| c.solve(&(-g))) else {
                 break;
             };
