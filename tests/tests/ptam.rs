@@ -6,6 +6,7 @@ mod support;
 use remar_core::{
     abi::slam_module,
     map::Frame,
+    nalgebra::Isometry3,
     roles::{Plugin, SlamBackend, SlamCommand},
     synthetic::{SyntheticOptions, SyntheticSequence},
 };
@@ -192,24 +193,66 @@ fn interrupt(
 }
 
 /// A blank stretch, a stretch of another scene and a 0.5 s gap: lost where the scene is
-/// not there, back by relocalising within five frames once it is.
+/// not there, back by relocalising within five frames once it is. Across the gap, where
+/// the camera turned 13°, the motion model predicts the turn at the speed it had, so
+/// tracking goes on from the true pose (on the panel's repeated keys and knobs, a prior
+/// 12° off converged on a pose 17° off).
 #[test]
 fn interruptions_are_lost_and_tracking_resumes_by_relocalising() {
-    // The pose it comes back on is checked by the ignored test below, which fails.
     interrupt(support::Interruption::Blank, 70..75, None);
     interrupt(support::Interruption::OtherScene, 70..75, None);
-    interrupt(support::Interruption::Gap, 70..85, None);
+    interrupt(support::Interruption::Gap, 70..85, Some(1.0));
 }
 
-/// Known failure, kept to be fixed: after the 0.5 s gap PTAM's motion model resumes on a
-/// pose 17° off the true turn, rated poor then good, and converges only three frames
-/// later; treating the gap as lost instead relocalises onto a pose 9° off, where it stays
-/// (about 20°) with good quality. The panel's repeated keys and knobs give both searches
-/// a second minimum.
+/// The other side of predicting a gap at the camera's speed: a camera that stood still
+/// through it. Frame 69's view comes again 0.5 s later; the steady-motion prior is 12°
+/// off, and the stopped camera's prior, tracked too, must win.
 #[test]
-#[ignore = "known failure: PTAM resumes off the true pose after a 0.5 s gap"]
-fn after_a_gap_tracking_resumes_on_the_true_pose() {
-    interrupt(support::Interruption::Gap, 70..85, Some(1.0));
+fn after_a_gap_in_which_the_camera_stood_still_tracking_resumes_where_it_stopped() {
+    let sequence = SyntheticSequence::new(SyntheticOptions {
+        frames: 86,
+        ..Default::default()
+    })
+    .unwrap();
+    let frame = |index: usize| {
+        let mut frame = sequence.render(index);
+        frame.ground_truth = None.into();
+        frame.depth = None.into();
+        frame
+    };
+    let mut ptam = Ptam::new(PtamOptions::default()).unwrap();
+    ptam.start(&sequence.camera).unwrap();
+    let mut last = None;
+    for index in 0..70 {
+        last = ptam
+            .track(&frame(index))
+            .unwrap()
+            .world_from_camera
+            .into_option();
+    }
+    let stopped: Isometry3<f64> = last.expect("frame 69 is tracked").into();
+    let truth_turn = (sequence.world_from_camera[69].inverse() * sequence.world_from_camera[85])
+        .rotation
+        .angle()
+        .to_degrees();
+    assert!(truth_turn > 10.0, "the steady guess turns {truth_turn:.1}°");
+    for index in 85..88 {
+        let mut still = frame(69);
+        still.index = index as u64;
+        still.timestamp = sequence.timestamp(index);
+        let output = ptam.track(&still).unwrap();
+        assert!(
+            output.state.is_tracked(),
+            "frame {index}: {:?}",
+            output.state
+        );
+        let pose: Isometry3<f64> = output.world_from_camera.into_option().unwrap().into();
+        let turn = (stopped.inverse() * pose).rotation.angle().to_degrees();
+        assert!(
+            turn < 0.5,
+            "frame {index} turned {turn:.2}° from where the camera stopped"
+        );
+    }
 }
 
 /// On the first 60 frames of fr1_rpy (a nearly pure rotation), an early two-view fit

@@ -12,6 +12,7 @@ pub mod map;
 pub mod map_io;
 pub mod mapper;
 pub mod mapping;
+pub mod motion_model;
 pub mod options;
 pub mod pose;
 pub mod search;
@@ -22,7 +23,7 @@ use remar_core::{
     abi::Describe,
     abi_stable::std_types::{RArc, ROption},
     map::{Frame, SceneMap},
-    nalgebra::{Isometry3, Point3, Translation3, Vector6},
+    nalgebra::{Isometry3, Point3, Translation3},
     roles::{Plugin, SlamBackend, SlamCommand, TrackOutput, TrackingState},
     Camera, PluginError, Se3,
 };
@@ -32,6 +33,7 @@ use crate::{
     init::{Attempt, Initialiser, Step},
     map::{KeyframeData, Map, Measurement, PointData},
     mapping::{lock, BaTimings, Mapping, SharedMap},
+    motion_model::MotionModel,
     options::{Initialisation, Options},
 };
 pub use options::Options as PtamOptions;
@@ -62,7 +64,9 @@ pub struct Ptam {
     pending: Option<SlamCommand>,
     state: TrackingState,
     camera_from_world: Option<Isometry3<f64>>,
-    velocity: Vector6<f64>,
+    /// The sequence time of `camera_from_world`, s.
+    tracked_at: f64,
+    motion: MotionModel,
     /// The tracker's templates, kept between frames.
     templates: tracker::Templates,
     last_keyframe_frame: u64,
@@ -81,6 +85,7 @@ impl Plugin for Ptam {
 
     fn new(options: Options) -> Result<Self, PluginError> {
         options.validate()?;
+        let motion = MotionModel::new(options.velocity_decay);
         Ok(Ptam {
             options,
             camera: None,
@@ -90,7 +95,8 @@ impl Plugin for Ptam {
             pending: None,
             state: TrackingState::Initialising,
             camera_from_world: None,
-            velocity: Vector6::zeros(),
+            tracked_at: 0.0,
+            motion,
             templates: tracker::Templates::default(),
             last_keyframe_frame: 0,
             relocalisations: 0,
@@ -271,7 +277,8 @@ impl Ptam {
         ));
         self.state = TrackingState::Good;
         self.camera_from_world = Some(map.keyframes[1].camera_from_world);
-        self.velocity = Vector6::zeros();
+        self.tracked_at = frame.timestamp;
+        self.motion.stop();
         self.last_keyframe_frame = frame.index;
         Ok(self.output(true, false))
     }
@@ -365,6 +372,7 @@ impl SlamBackend for Ptam {
                 camera.height
             )));
         }
+        self.motion.frame_at(frame.timestamp);
         let clock = std::time::Instant::now();
         let tracking = TrackingFrame::new(&frame.image, &self.options.fast_thresholds);
         let pyramid_ms = clock.elapsed().as_secs_f64() * 1e3;
@@ -376,29 +384,47 @@ impl SlamBackend for Ptam {
         }
         let previous = self.camera_from_world.unwrap_or_else(Isometry3::identity);
         let lost = self.state == TrackingState::Lost;
-        let (prior, radius_scale) = if lost {
+        let steps = self.motion.steps(self.tracked_at, frame.timestamp);
+        let (priors, radius_scale) = if lost {
             match tracker::relocalisation_prior(&map, &camera, &tracking, &self.options) {
-                Some(prior) => (prior, 1.5),
+                Some(prior) => (vec![prior], 1.5),
                 None => return Ok(self.output(false, false)),
             }
+        } else if steps > 1.0 {
+            // Across dropped frames or a gap the speed may have changed. As DSO tries
+            // several motions, the steady one competes with a camera that stopped; the
+            // better tracked wins, the steady one on a tie.
+            let steady = self.motion.predict(&previous, steps);
+            (vec![steady, previous], 1.0)
         } else {
-            (lie::exp(&self.velocity) * previous, 1.0)
+            (vec![self.motion.predict(&previous, steps)], 1.0)
         };
-        let tracked = tracker::track(
-            &map,
-            &mut self.templates,
-            &camera,
-            &tracking,
-            prior,
-            radius_scale,
-            &self.options,
-        );
+        let mut tracked: Option<tracker::Tracked> = None;
+        for prior in priors {
+            let attempt = tracker::track(
+                &map,
+                &mut self.templates,
+                &camera,
+                &tracking,
+                prior,
+                radius_scale,
+                &self.options,
+            );
+            if let Some(attempt) = attempt {
+                if tracked
+                    .as_ref()
+                    .is_none_or(|best| attempt.quality > best.quality)
+                {
+                    tracked = Some(attempt);
+                }
+            }
+        }
         let Some(tracked) = tracked.filter(|t| t.quality >= self.options.quality_lost) else {
             if !lost {
                 verbose(&format!("ptam: lost at frame {}", frame.index));
             }
             self.state = TrackingState::Lost;
-            self.velocity = Vector6::zeros();
+            self.motion.stop();
             return Ok(self.output(false, false));
         };
         if lost && tracked.quality < self.options.quality_good {
@@ -417,12 +443,8 @@ impl SlamBackend for Ptam {
             TrackingState::Poor
         };
         if !lost {
-            self.velocity = tracker::update_velocity(
-                &self.velocity,
-                &previous,
-                &tracked.camera_from_world,
-                self.options.velocity_decay,
-            );
+            self.motion
+                .update(&previous, &tracked.camera_from_world, steps);
         }
         for (p, _) in &tracked.found {
             map.points[*p].inliers += 1;
@@ -431,6 +453,7 @@ impl SlamBackend for Ptam {
             map.points[*p].outliers += 1;
         }
         self.camera_from_world = Some(tracked.camera_from_world);
+        self.tracked_at = frame.timestamp;
         let wanted = self.needs_keyframe(
             &map,
             frame.index,
@@ -464,7 +487,7 @@ impl SlamBackend for Ptam {
                 self.initialiser = Initialiser::default();
                 self.state = TrackingState::Initialising;
                 self.camera_from_world = None;
-                self.velocity = Vector6::zeros();
+                self.motion.stop();
             }
             SlamCommand::InitialiseFirst | SlamCommand::InitialiseSecond => {
                 self.pending = Some(command)
@@ -508,7 +531,7 @@ impl SlamBackend for Ptam {
         self.pending = None;
         self.state = TrackingState::Lost;
         self.camera_from_world = None;
-        self.velocity = Vector6::zeros();
+        self.motion.stop();
         self.last_keyframe_frame = 0;
         Ok(())
     }

@@ -1,15 +1,15 @@
-//! The tracker: a motion-model prior, map points projected and found by patch search in
-//! a coarse stage (few points, coarse levels, wide radius) then a fine stage (many points,
-//! small radius), the pose by robust Gauss–Newton after each; tracking quality from the
-//! share of points found; relocalisation by small blurry images when lost.
+//! The tracker: from a prior pose (the motion model's or a relocalisation's), map points
+//! projected and found by patch search in a coarse stage (few points, coarse levels, wide
+//! radius) then a fine stage (many points, small radius), the pose by robust Gauss–Newton
+//! after each; tracking quality from the share of points found; relocalisation priors from
+//! small blurry images when lost.
 use remar_core::{
-    nalgebra::{Isometry3, Matrix2, Point2, Point3, UnitQuaternion, Vector3, Vector6},
+    nalgebra::{Isometry3, Matrix2, Point2, Point3, UnitQuaternion, Vector3},
     Camera,
 };
 
 use crate::{
     frame::TrackingFrame,
-    lie,
     map::{Map, Measurement},
     options::Options,
     pose::{self, Match},
@@ -366,18 +366,6 @@ fn align_sbi(reference: &[f32], moving: &[f32], size: (u32, u32)) -> (f64, f64, 
         }
     }
     (params.x, params.y, params.z)
-}
-
-/// PTAM's motion model: the last inter-frame motion, averaged with the previous velocity
-/// and decayed.
-pub fn update_velocity(
-    velocity: &Vector6<f64>,
-    previous: &Isometry3<f64>,
-    current: &Isometry3<f64>,
-    decay: f64,
-) -> Vector6<f64> {
-    let motion = lie::log(&(current * previous.inverse()));
-    (motion * 0.5 + velocity * 0.5) * decay
 }
 
 #[cfg(test)]
