@@ -295,18 +295,21 @@ fn a_weak_two_view_fit_does_not_initialise() {
 /// fr1_rpy turns far more than it moves: the keyframe nearest to a new one (PTAM's only
 /// partner for new points) often looks elsewhere, the map stops growing where the camera
 /// looks, and tracking is lost. Searching new points in the keyframes that share the most
-/// points as well keeps every frame after initialisation tracked.
+/// points as well keeps every frame after initialisation tracked. (Shown with the
+/// velocity's prior alone: with the rotation estimator's prior, the nearest keyframe
+/// alone keeps tracking too.)
 #[test]
 fn new_points_from_overlapping_keyframes_keep_a_turning_camera_tracked() {
-    let path = support::shared_dataset("tum_fr1_rpy_330_529");
-    let config = |partners: usize| {
-        format!(
-            "[dataset]\nkind = \"tum\"\npath = {:?}\n[slam.ptam]\nnew_point_partners = {partners}\n",
-            path.display().to_string()
-        )
-    };
-    let nearest_only = run(&config(0)).slam.unwrap();
-    let overlapping = run(&config(2)).slam.unwrap();
+    let nearest_only = run(&fr1_rpy(
+        "new_point_partners = 0\nrotation_estimator = false",
+    ))
+    .slam
+    .unwrap();
+    let overlapping = run(&fr1_rpy(
+        "new_point_partners = 2\nrotation_estimator = false",
+    ))
+    .slam
+    .unwrap();
     let start = overlapping
         .initialised_at_frame
         .expect("fr1_rpy initialises");
@@ -321,6 +324,39 @@ fn new_points_from_overlapping_keyframes_keep_a_turning_camera_tracked() {
         nearest_only.frames_tracked,
         overlapping.frames_tracked
     );
+}
+
+/// fr1_rpy turns up to 6° a frame, unevenly, so the velocity's guess of each turn is
+/// often off by more than the fine search reaches, and the pose jumps from frame to frame
+/// (3.4° of rotation error between frames). PTAM's rotation estimator measures each turn
+/// on the small blurry images first: every frame after initialisation stays tracked, and
+/// the error between frames drops below 1.2° (0.96° measured).
+#[test]
+fn the_rotation_estimator_steadies_a_turning_camera() {
+    let with = run(&fr1_rpy("rotation_estimator = true"));
+    let without = run(&fr1_rpy("rotation_estimator = false"));
+    let start = with.slam.as_ref().unwrap().initialised_at_frame.unwrap();
+    assert_eq!(
+        with.slam.as_ref().unwrap().frames_tracked as u64,
+        200 - start
+    );
+    let (with, without) = (
+        with.trajectory.unwrap().rpe_rot_deg,
+        without.trajectory.unwrap().rpe_rot_deg,
+    );
+    assert!(
+        with < 1.2 && 2.0 * with < without,
+        "rotation error between frames: {with:.2}° with the estimator, {without:.2}° without"
+    );
+}
+
+/// The fr1_rpy window with the given `[slam.ptam]` lines.
+fn fr1_rpy(ptam_lines: &str) -> String {
+    let path = support::shared_dataset("tum_fr1_rpy_330_529");
+    format!(
+        "[dataset]\nkind = \"tum\"\npath = {:?}\n[slam.ptam]\n{ptam_lines}\n",
+        path.display().to_string()
+    )
 }
 
 /// A saved map loads into a fresh instance, which relocalises into it on the next frames;

@@ -67,6 +67,8 @@ pub struct Ptam {
     /// The sequence time of `camera_from_world`, s.
     tracked_at: f64,
     motion: MotionModel,
+    /// The last frame's small blurry image and its size, for the rotation estimator.
+    last_sbi: Option<(Vec<f32>, (u32, u32))>,
     /// The tracker's templates, kept between frames.
     templates: tracker::Templates,
     last_keyframe_frame: u64,
@@ -97,6 +99,7 @@ impl Plugin for Ptam {
             camera_from_world: None,
             tracked_at: 0.0,
             motion,
+            last_sbi: None,
             templates: tracker::Templates::default(),
             last_keyframe_frame: 0,
             relocalisations: 0,
@@ -376,6 +379,9 @@ impl SlamBackend for Ptam {
         let clock = std::time::Instant::now();
         let tracking = TrackingFrame::new(&frame.image, &self.options.fast_thresholds);
         let pyramid_ms = clock.elapsed().as_secs_f64() * 1e3;
+        let last_sbi = self
+            .last_sbi
+            .replace((tracking.sbi.clone(), tracking.sbi_size));
         let shared = self.map.clone();
         let mut map = lock(&shared);
         if map.is_empty() {
@@ -390,14 +396,26 @@ impl SlamBackend for Ptam {
                 Some(prior) => (vec![prior], 1.5),
                 None => return Ok(self.output(false, false)),
             }
-        } else if steps > 1.0 {
-            // Across dropped frames or a gap the speed may have changed. As DSO tries
-            // several motions, the steady one competes with a camera that stopped; the
-            // better tracked wins, the steady one on a tie.
-            let steady = self.motion.predict(&previous, steps);
-            (vec![steady, previous], 1.0)
         } else {
-            (vec![self.motion.predict(&previous, steps)], 1.0)
+            let turned = last_sbi
+                .filter(|(sbi, size)| {
+                    self.options.rotation_estimator
+                        && *size == tracking.sbi_size
+                        && sbi.len() == tracking.sbi.len()
+                })
+                .map(|(sbi, size)| tracker::sbi_rotation(&camera, &sbi, &tracking.sbi, size));
+            let moved = match turned {
+                Some(rotation) => self.motion.predict_turned(&previous, steps, &rotation),
+                None => self.motion.predict(&previous, steps),
+            };
+            // Across dropped frames or a gap the speed may have changed. As DSO tries
+            // several motions, the predicted one competes with a camera that stopped; the
+            // better tracked wins, the predicted one on a tie.
+            if steps > 1.0 {
+                (vec![moved, previous], 1.0)
+            } else {
+                (vec![moved], 1.0)
+            }
         };
         let mut tracked: Option<tracker::Tracked> = None;
         for prior in priors {

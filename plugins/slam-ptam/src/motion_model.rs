@@ -2,7 +2,7 @@
 //! gap in the stream is predicted as a longer step at the same speed.
 use std::collections::VecDeque;
 
-use remar_core::nalgebra::{Isometry3, Vector6};
+use remar_core::nalgebra::{Isometry3, UnitQuaternion, Vector6};
 
 use crate::lie;
 
@@ -76,6 +76,24 @@ impl MotionModel {
         lie::exp(&(self.velocity * steps)) * previous
     }
 
+    /// PTAM's prior with its rotation estimator: the rotation measured between the last
+    /// frame and this one (`rotation`, as `frame_from_last`) replaces the velocity's, and the
+    /// sideways translation, which the image shift was already taken to be, is dropped.
+    pub fn predict_turned(
+        &self,
+        previous: &Isometry3<f64>,
+        steps: f64,
+        rotation: &UnitQuaternion<f64>,
+    ) -> Isometry3<f64> {
+        let mut twist = self.velocity * steps;
+        twist[0] = 0.0;
+        twist[1] = 0.0;
+        twist
+            .fixed_rows_mut::<3>(3)
+            .copy_from(&rotation.scaled_axis());
+        lie::exp(&twist) * previous
+    }
+
     /// PTAM's update: the motion per interval from `previous` to `current` (`steps`
     /// intervals apart), averaged with the previous velocity and decayed.
     pub fn update(&mut self, previous: &Isometry3<f64>, current: &Isometry3<f64>, steps: f64) {
@@ -87,7 +105,7 @@ impl MotionModel {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use remar_core::nalgebra::{Translation3, UnitQuaternion, Vector3};
+    use remar_core::nalgebra::{Translation3, Vector3};
 
     fn stream(times: &[f64]) -> MotionModel {
         let mut model = MotionModel::new(0.9);

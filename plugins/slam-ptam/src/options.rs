@@ -44,6 +44,9 @@ pub struct Options {
     pub quality_lost: f64,
     /// Motion model: the velocity is multiplied by this every frame.
     pub velocity_decay: f64,
+    /// PTAM's rotation estimator: the prior's rotation is measured between the small
+    /// blurry images of the last frame and this one instead of taken from the velocity.
+    pub rotation_estimator: bool,
     /// A keyframe needs this many frames since the last one…
     pub keyframe_min_frames: u64,
     /// …and the camera this far from every keyframe, relative to the mean scene depth.
@@ -96,6 +99,7 @@ impl Default for Options {
             quality_good: 0.3,
             quality_lost: 0.13,
             velocity_decay: 0.9,
+            rotation_estimator: true,
             keyframe_min_frames: 20,
             keyframe_distance_ratio: 0.1,
             new_point_cell_px: 10,

@@ -299,16 +299,28 @@ pub fn relocalisation_prior(
         return None;
     }
     let kf = &map.keyframes[best];
-    let (dx, dy, angle) = align_sbi(&kf.frame.sbi, &frame.sbi, frame.sbi_size);
+    let rotation = sbi_rotation(camera, &kf.frame.sbi, &frame.sbi, frame.sbi_size);
+    Some(Isometry3::from_parts(Default::default(), rotation) * kf.camera_from_world)
+}
+
+/// PTAM's rotation estimator: the camera rotation from `reference` to `moving` that
+/// explains the image motion between their small blurry images, as
+/// `moving_from_world ≈ rotation * reference_from_world`. Both images are `size`.
+pub fn sbi_rotation(
+    camera: &Camera,
+    reference: &[f32],
+    moving: &[f32],
+    size: (u32, u32),
+) -> UnitQuaternion<f64> {
+    let (dx, dy, angle) = align_sbi(reference, moving, size);
     // From small-image pixels to radians of camera rotation.
     let (fx, fy, _, _) = camera.intrinsics();
-    let scale = f64::from(camera.width) / f64::from(frame.sbi_size.0.max(1));
-    let rotation = UnitQuaternion::from_scaled_axis(Vector3::new(
+    let scale = f64::from(camera.width) / f64::from(size.0.max(1));
+    UnitQuaternion::from_scaled_axis(Vector3::new(
         -(dy * scale / fy).atan(),
         (dx * scale / fx).atan(),
         angle,
-    ));
-    Some(Isometry3::from_parts(Default::default(), rotation) * kf.camera_from_world)
+    ))
 }
 
 /// 2D rigid alignment (x, y shift and rotation about the centre) of `moving` onto
@@ -414,6 +426,50 @@ mod tests {
                 source_from_current,
                 search_level: 0,
             },
+        }
+    }
+
+    /// The camera of the synthetic default turned about its centre: the small images'
+    /// alignment gives the prior most of the turn, and the search finds the rest. Measured:
+    /// 5 % of a roll left, 14 % of a pan (a 2D fit over the whole image reads a pan about
+    /// 12 % too large: the image moves by f / cos²α at α off the axis), 31 % of a tilt (the
+    /// panel fills the lower image more, and part of the tilt is read as roll).
+    #[test]
+    fn the_rotation_estimator_measures_a_turn_of_the_camera() {
+        use remar_core::synthetic::{SyntheticOptions, SyntheticSequence};
+        let mut sequence = SyntheticSequence::new(SyntheticOptions {
+            frames: 2,
+            ..Default::default()
+        })
+        .unwrap();
+        let start = sequence.world_from_camera[0];
+        let reference = TrackingFrame::new(&sequence.render(0).image, &[10, 15, 15, 10]);
+        for (tilt, pan, roll) in [
+            (0.0, 2.0, 0.0),
+            (-1.5, 0.0, 0.0),
+            (0.0, 0.0, 3.0),
+            (1.0, -2.5, 1.5),
+        ] {
+            let turn_in_camera = UnitQuaternion::from_euler_angles(
+                f64::to_radians(tilt),
+                f64::to_radians(pan),
+                f64::to_radians(roll),
+            );
+            sequence.world_from_camera[1] = start * turn_in_camera;
+            let moving = TrackingFrame::new(&sequence.render(1).image, &[10, 15, 15, 10]);
+            let measured = sbi_rotation(
+                &sequence.camera,
+                &reference.sbi,
+                &moving.sbi,
+                moving.sbi_size,
+            );
+            let truth = (sequence.world_from_camera[1].inverse() * start).rotation;
+            let turn = truth.angle().to_degrees();
+            let error = (truth.inverse() * measured).angle().to_degrees();
+            assert!(
+                error < 0.35 * turn,
+                "({tilt}, {pan}, {roll})°: {error:.2}° off a {turn:.2}° turn"
+            );
         }
     }
 
