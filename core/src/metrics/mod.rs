@@ -2,6 +2,7 @@
 //! error, RPE), map reprojection, image similarity. Degenerate inputs are errors, never NaN.
 pub mod images;
 pub mod mesh;
+pub mod point_depth;
 pub mod reprojection;
 pub mod trajectory;
 
