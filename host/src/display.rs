@@ -130,6 +130,11 @@ impl KeptFrames {
         });
     }
 
+    /// The frames kept so far (none once they outgrew their memory).
+    pub fn frames(&self) -> &[SeenFrame] {
+        &self.frames
+    }
+
     pub fn overflowed(&self) -> bool {
         self.overflowed
     }

@@ -439,6 +439,8 @@ pub fn run(
         depth_m,
         &overlay_alignment,
     );
+    let truth = truth_poses(&info);
+    let sweep_views = sweep_views(&kept_frames, &truth);
     let placed = run_display(
         config,
         &mut stages,
@@ -474,6 +476,14 @@ pub fn run(
             reprojection_px,
             jitter_px,
             part_px: part_offsets(&camera, elements, reference.as_ref(), &evaluated_pairs),
+            true_track_px: true_track(
+                &camera,
+                elements,
+                snapshot.as_ref().map_or(&[][..], |s| &s.keyframes[..]),
+                &truth,
+                &sweep_views,
+                &evaluated_pairs,
+            ),
             frames_drawn: done.frames_drawn,
             draw_ms: done.draw_ms,
             executor: done.executor.clone(),
@@ -791,18 +801,7 @@ fn map_alignment(
     depth_m: f64,
     trajectory: &Fit,
 ) -> Fit {
-    let mut truth: Vec<StampedPose> = info
-        .timestamps
-        .iter()
-        .zip(&info.ground_truth)
-        .filter_map(|(&timestamp, pose)| {
-            Some(StampedPose {
-                timestamp,
-                world_from_camera: (*pose)?,
-            })
-        })
-        .collect();
-    truth.sort_by(|a, b| a.timestamp.total_cmp(&b.timestamp));
+    let truth = truth_poses(info);
     // Keyframes are frames: their times are the frames' own.
     let times: Vec<f64> = keyframes.iter().map(|k| k.timestamp).collect();
     let (estimated, truth): (Vec<_>, Vec<_>) = formats::tum::associate(&times, &truth, 1e-6)
@@ -819,6 +818,108 @@ fn map_alignment(
         return trajectory.clone();
     }
     metrics::trajectory::align_poses(&estimated, &truth, depth_m).or_else(|_| trajectory.clone())
+}
+
+/// The dataset's ground-truth poses, in time order.
+fn truth_poses(info: &remar_core::dataset::DatasetInfo) -> Vec<StampedPose> {
+    let mut truth: Vec<StampedPose> = info
+        .timestamps
+        .iter()
+        .zip(&info.ground_truth)
+        .filter_map(|(&timestamp, pose)| {
+            Some(StampedPose {
+                timestamp,
+                world_from_camera: (*pose)?,
+            })
+        })
+        .collect();
+    truth.sort_by(|a, b| a.timestamp.total_cmp(&b.timestamp));
+    truth
+}
+
+/// At most this many frames are searched for a scene point's depth.
+const SWEEP_VIEWS: usize = 24;
+
+/// Grey copies of up to [`SWEEP_VIEWS`] kept frames with ground truth, spread evenly over the
+/// sequence, with their true poses: the views [`true_track`] finds depths in.
+fn sweep_views(
+    kept: &crate::display::KeptFrames,
+    truth: &[StampedPose],
+) -> Vec<(remar_core::image::GrayImage, Isometry3<f64>)> {
+    let times: Vec<f64> = kept.frames().iter().map(|f| f.timestamp).collect();
+    let with_truth: Vec<(usize, Isometry3<f64>)> = formats::tum::associate(&times, truth, 1e-6)
+        .into_iter()
+        .enumerate()
+        .filter_map(|(k, i)| Some((k, truth[i?].world_from_camera)))
+        .collect();
+    let stride = with_truth.len().div_ceil(SWEEP_VIEWS).max(1);
+    with_truth
+        .into_iter()
+        .step_by(stride)
+        .map(|(k, pose)| (kept.frames()[k].image.to_gray(), pose))
+        .collect()
+}
+
+/// Pixel distance between each anchor drawn with the tracked pose and the true image track
+/// of the scene point it covers in the first keyframe: that point's depth along the true
+/// pose of the keyframe by a plane sweep over `views`, carried into each frame by the true
+/// poses. Elements whose point no depth explains (no texture, not seen) are left out;
+/// `None` when none is left, or the first keyframe has no ground truth.
+fn true_track(
+    camera: &remar_core::Camera,
+    instructions: &Instructions,
+    keyframes: &[remar_core::Keyframe],
+    truth: &[StampedPose],
+    views: &[(remar_core::image::GrayImage, Isometry3<f64>)],
+    pairs: &[(Isometry3<f64>, Isometry3<f64>)],
+) -> Option<metrics::Summary> {
+    use metrics::point_depth::{depth_by_plane_sweep, PosedImage, SweepOptions};
+    let first = keyframes
+        .iter()
+        .min_by(|a, b| a.timestamp.total_cmp(&b.timestamp))?;
+    let truth_index = formats::tum::associate(&[first.timestamp], truth, 1e-6)
+        .first()
+        .copied()
+        .flatten()?;
+    let image = first.image.to_gray();
+    let reference = PosedImage {
+        image: &image,
+        world_from_camera: truth[truth_index].world_from_camera,
+    };
+    let others: Vec<PosedImage> = views
+        .iter()
+        .filter(|(_, pose)| *pose != reference.world_from_camera)
+        .map(|(image, pose)| PosedImage {
+            image,
+            world_from_camera: *pose,
+        })
+        .collect();
+    let first_from_world = first.world_from_camera.to_isometry().inverse();
+    let anchors: Vec<(nalgebra::Point3<f64>, nalgebra::Point3<f64>)> = instructions
+        .elements
+        .iter()
+        .filter_map(|e| {
+            let anchor = nalgebra::Point3::from(e.anchor.position);
+            let pixel = camera.project(&(first_from_world * anchor).coords)?;
+            let swept =
+                depth_by_plane_sweep(camera, &reference, pixel, &others, &SweepOptions::default())?;
+            let in_first = nalgebra::Point3::from(camera.unproject(&pixel)? * swept.depth);
+            Some((anchor, reference.world_from_camera * in_first))
+        })
+        .collect();
+    let mut distances = Vec::new();
+    for (world_from_camera, truth_from_camera) in pairs {
+        let (camera_from_world, camera_from_truth) =
+            (world_from_camera.inverse(), truth_from_camera.inverse());
+        for (anchor, in_truth) in &anchors {
+            let drawn = camera.project(&(camera_from_world * anchor).coords);
+            let truth = camera.project(&(camera_from_truth * in_truth).coords);
+            if let (Some(drawn), Some(truth)) = (drawn, truth) {
+                distances.push((drawn - truth).norm());
+            }
+        }
+    }
+    metrics::Summary::of(&distances)
 }
 
 /// Pixel distance between each element drawn with the tracked pose and the part it stands

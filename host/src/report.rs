@@ -119,6 +119,12 @@ pub struct OverlaySection {
     /// reference elements of the same id) drawn with the true pose: placement and tracking
     /// errors together, what the person on site sees (pixels).
     pub part_px: Option<Summary>,
+    /// Anchors drawn with the tracked pose against the true image track of the scene point
+    /// each one covers in the first keyframe: that point's depth from a plane sweep over
+    /// frames with ground truth, carried by the true poses (pixels). Neither the trajectory's
+    /// alignment nor a depth sensor enters, so a nearly pure rotation, whose Sim(3) is
+    /// poorly fixed, is measured by whether an element stays on what it was placed on.
+    pub true_track_px: Option<Summary>,
     /// Frames the display drew over, and its time per frame (ms).
     pub frames_drawn: usize,
     pub draw_ms: Option<Summary>,
@@ -269,6 +275,12 @@ impl Report {
                 md += &format!(
                     "; frame-to-frame jitter median {:.2} px, p95 {:.2} px",
                     j.median, j.p95
+                );
+            }
+            if let Some(k) = o.true_track_px {
+                md += &format!(
+                    "; against the true track of what each covers in the first keyframe: median {:.2} px, p95 {:.2} px",
+                    k.median, k.p95
                 );
             }
             if o.frames_drawn > 0 {

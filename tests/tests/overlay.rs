@@ -97,6 +97,15 @@ fn the_overlay_draws_moving_elements_over_every_tracked_frame_and_on_the_model()
     assert!(p95 <= 0.5, "{overlay}");
     let jitter = overlay["jitter_px"]["p95"].as_f64().unwrap();
     assert!(jitter <= 0.5, "{overlay}");
+    // Against the true track of what each element covers in the first keyframe, its depth
+    // by a plane sweep over the frames' true poses: with exact poses, what is left is the
+    // sweep's own error, where a patch straddles a knob's edge (measured here: median
+    // 0.48 px, p95 3.0 px at 320×240).
+    let track = &overlay["true_track_px"];
+    assert!(
+        track["median"].as_f64().unwrap() <= 1.0 && track["p95"].as_f64().unwrap() <= 4.0,
+        "{overlay}"
+    );
 
     // Each element's centre, where its motion has it then, is drawn over: the overlay frame
     // differs from the camera's frame there.
