@@ -471,19 +471,21 @@ pub fn run(
     let overlay_section = placed.as_ref().map(|(elements, done)| {
         let (reprojection_px, jitter_px) =
             anchor_reprojection(&camera, elements, &evaluated_pairs, &overlay_alignment);
+        let (true_track_px, true_track_elements) = true_track(
+            &camera,
+            elements,
+            snapshot.as_ref().map_or(&[][..], |s| &s.keyframes[..]),
+            &truth,
+            &sweep_views,
+            &evaluated_pairs,
+        );
         OverlaySection {
             elements: elements.elements.len(),
             reprojection_px,
             jitter_px,
             part_px: part_offsets(&camera, elements, reference.as_ref(), &evaluated_pairs),
-            true_track_px: true_track(
-                &camera,
-                elements,
-                snapshot.as_ref().map_or(&[][..], |s| &s.keyframes[..]),
-                &truth,
-                &sweep_views,
-                &evaluated_pairs,
-            ),
+            true_track_px,
+            true_track_elements,
             frames_drawn: done.frames_drawn,
             draw_ms: done.draw_ms,
             executor: done.executor.clone(),
@@ -863,8 +865,9 @@ fn sweep_views(
 /// Pixel distance between each anchor drawn with the tracked pose and the true image track
 /// of the scene point it covers in the first keyframe: that point's depth along the true
 /// pose of the keyframe by a plane sweep over `views`, carried into each frame by the true
-/// poses. Elements whose point no depth explains (no texture, not seen) are left out;
-/// `None` when none is left, or the first keyframe has no ground truth.
+/// poses, where that track is in the image; and how many elements that covers. Elements
+/// whose point no depth explains (no texture, not seen) are left out; `None` when none is
+/// left, or the first keyframe has no ground truth.
 fn true_track(
     camera: &remar_core::Camera,
     instructions: &Instructions,
@@ -872,18 +875,26 @@ fn true_track(
     truth: &[StampedPose],
     views: &[(remar_core::image::GrayImage, Isometry3<f64>)],
     pairs: &[(Isometry3<f64>, Isometry3<f64>)],
-) -> Option<metrics::Summary> {
+) -> (Option<metrics::Summary>, usize) {
     use metrics::point_depth::{depth_by_plane_sweep, PosedImage, SweepOptions};
-    let first = keyframes
+    let Some(first) = keyframes
         .iter()
-        .min_by(|a, b| a.timestamp.total_cmp(&b.timestamp))?;
-    let truth_index = formats::tum::associate(&[first.timestamp], truth, 1e-6)
+        .min_by(|a, b| a.timestamp.total_cmp(&b.timestamp))
+    else {
+        return (None, 0);
+    };
+    let Some(truth_index) = formats::tum::associate(&[first.timestamp], truth, 1e-6)
         .first()
         .copied()
-        .flatten()?;
+        .flatten()
+    else {
+        return (None, 0);
+    };
     let image = first.image.to_gray();
+    // The keyframe's own camera: a backend may keep undistorted keyframes.
     let reference = PosedImage {
         image: &image,
+        camera: &first.camera,
         world_from_camera: truth[truth_index].world_from_camera,
     };
     let others: Vec<PosedImage> = views
@@ -891,6 +902,7 @@ fn true_track(
         .filter(|(_, pose)| *pose != reference.world_from_camera)
         .map(|(image, pose)| PosedImage {
             image,
+            camera,
             world_from_camera: *pose,
         })
         .collect();
@@ -900,10 +912,9 @@ fn true_track(
         .iter()
         .filter_map(|e| {
             let anchor = nalgebra::Point3::from(e.anchor.position);
-            let pixel = camera.project(&(first_from_world * anchor).coords)?;
-            let swept =
-                depth_by_plane_sweep(camera, &reference, pixel, &others, &SweepOptions::default())?;
-            let in_first = nalgebra::Point3::from(camera.unproject(&pixel)? * swept.depth);
+            let pixel = first.camera.project(&(first_from_world * anchor).coords)?;
+            let swept = depth_by_plane_sweep(&reference, pixel, &others, &SweepOptions::default())?;
+            let in_first = nalgebra::Point3::from(first.camera.unproject(&pixel)? * swept.depth);
             Some((anchor, reference.world_from_camera * in_first))
         })
         .collect();
@@ -913,19 +924,22 @@ fn true_track(
             (world_from_camera.inverse(), truth_from_camera.inverse());
         for (anchor, in_truth) in &anchors {
             let drawn = camera.project(&(camera_from_world * anchor).coords);
-            let truth = camera.project(&(camera_from_truth * in_truth).coords);
+            let truth = camera
+                .project(&(camera_from_truth * in_truth).coords)
+                .filter(|pixel| camera.contains(pixel));
             if let (Some(drawn), Some(truth)) = (drawn, truth) {
                 distances.push((drawn - truth).norm());
             }
         }
     }
-    metrics::Summary::of(&distances)
+    (metrics::Summary::of(&distances), anchors.len())
 }
 
 /// Pixel distance between each element drawn with the tracked pose and the part it stands
 /// for (the dataset's reference element of the same id) drawn with the true pose, over the
-/// tracked frames with ground truth: what the person on site sees, placement and tracking
-/// errors together. `None` when no element has a reference counterpart.
+/// tracked frames with ground truth where the part is in the image: what the person on site
+/// sees, placement and tracking errors together. `None` when no element has a reference
+/// counterpart.
 fn part_offsets(
     camera: &remar_core::Camera,
     placed: &Instructions,
@@ -948,7 +962,9 @@ fn part_offsets(
         for (drawn, part) in &matched {
             let drawn =
                 camera.project(&(camera_from_world * nalgebra::Point3::from(*drawn)).coords);
-            let part = camera.project(&(camera_from_truth * nalgebra::Point3::from(*part)).coords);
+            let part = camera
+                .project(&(camera_from_truth * nalgebra::Point3::from(*part)).coords)
+                .filter(|pixel| camera.contains(pixel));
             if let (Some(drawn), Some(part)) = (drawn, part) {
                 distances.push((drawn - part).norm());
             }

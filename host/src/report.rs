@@ -125,6 +125,8 @@ pub struct OverlaySection {
     /// alignment nor a depth sensor enters, so a nearly pure rotation, whose Sim(3) is
     /// poorly fixed, is measured by whether an element stays on what it was placed on.
     pub true_track_px: Option<Summary>,
+    /// Elements whose covered point the sweep found a depth for (those in `true_track_px`).
+    pub true_track_elements: usize,
     /// Frames the display drew over, and its time per frame (ms).
     pub frames_drawn: usize,
     pub draw_ms: Option<Summary>,
@@ -279,8 +281,8 @@ impl Report {
             }
             if let Some(k) = o.true_track_px {
                 md += &format!(
-                    "; against the true track of what each covers in the first keyframe: median {:.2} px, p95 {:.2} px",
-                    k.median, k.p95
+                    "; against the true track of what {} of them cover in the first keyframe: median {:.2} px, p95 {:.2} px",
+                    o.true_track_elements, k.median, k.p95
                 );
             }
             if o.frames_drawn > 0 {

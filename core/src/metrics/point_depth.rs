@@ -36,9 +36,10 @@ impl Default for SweepOptions {
     }
 }
 
-/// An image and the pose it was taken from.
+/// An image, its camera and the pose it was taken from.
 pub struct PosedImage<'a> {
     pub image: &'a GrayImage,
+    pub camera: &'a Camera,
     pub world_from_camera: Isometry3<f64>,
 }
 
@@ -58,7 +59,6 @@ pub struct SweptDepth {
 /// views). Where the views' baselines are too short to tell depths apart, the answer is
 /// poorly fixed, but then any depth near it gives the same image track.
 pub fn depth_by_plane_sweep(
-    camera: &Camera,
     reference: &PosedImage,
     pixel: Point2<f64>,
     others: &[PosedImage],
@@ -71,7 +71,7 @@ pub fn depth_by_plane_sweep(
         for dx in -r..=r {
             let p = Point2::new(pixel.x + f64::from(dx), pixel.y + f64::from(dy));
             values.push(reference.image.bilinear(p.x, p.y)?);
-            rays.push(camera.unproject(&p)?);
+            rays.push(reference.camera.unproject(&p)?);
         }
     }
     let reference_patch = normalised(&values)?;
@@ -89,7 +89,8 @@ pub fn depth_by_plane_sweep(
             sampled.clear();
             let seen = rays.iter().all(|ray| {
                 let in_other = other_from_reference * Point3::from(ray * depth);
-                let value = camera
+                let value = other
+                    .camera
                     .project(&in_other.coords)
                     .and_then(|p| other.image.bilinear(p.x, p.y));
                 value.map(|v| sampled.push(v)).is_some()
@@ -180,11 +181,13 @@ mod tests {
             .iter()
             .map(|(image, pose)| PosedImage {
                 image,
+                camera: &sequence.camera,
                 world_from_camera: *pose,
             })
             .collect();
         let reference = PosedImage {
             image: &reference_image,
+            camera: &sequence.camera,
             world_from_camera: sequence.world_from_camera[0],
         };
         let (mut found, mut errors) = (0, Vec::new());
@@ -197,7 +200,6 @@ mod tests {
             (320, 400),
         ] {
             let Some(swept) = depth_by_plane_sweep(
-                &sequence.camera,
                 &reference,
                 Point2::new(f64::from(x), f64::from(y)),
                 &others,
@@ -229,11 +231,11 @@ mod tests {
         );
         let view = |x: f64| PosedImage {
             image: &flat,
+            camera: &camera,
             world_from_camera: Isometry3::translation(x, 0.0, 0.0),
         };
         let others = [view(0.1), view(0.2), view(0.3)];
         let swept = depth_by_plane_sweep(
-            &camera,
             &view(0.0),
             Point2::new(32.0, 24.0),
             &others,

@@ -51,7 +51,9 @@ pub fn anchor_reprojection(
 }
 
 /// Per anchor, where it is drawn with `world_from_camera` minus where `reference` puts it
-/// (pixels); `None` for an anchor behind either camera.
+/// (pixels); `None` for an anchor behind either camera, or outside the image where
+/// `reference` puts it (out of view there is nothing to be off from, and a lens model far
+/// outside its image is no measure).
 pub fn anchor_offsets(
     camera: &Camera,
     anchors_in_world: &[[f64; 3]],
@@ -66,7 +68,10 @@ pub fn anchor_offsets(
         .iter()
         .map(|p| {
             let point = Point3::from(*p);
-            Some(camera.project(&(a * point).coords)? - camera.project(&(b * point).coords)?)
+            let truth = camera
+                .project(&(b * point).coords)
+                .filter(|pixel| camera.contains(pixel))?;
+            Some(camera.project(&(a * point).coords)? - truth)
         })
         .collect()
 }
