@@ -391,3 +391,76 @@ fn overlay_frames_make_an_mp4() {
     let missing = remar::display::write_overlay_video(&video, &[dir.path().join("nope.png")], 10.0);
     assert!(missing.unwrap_err().to_string().contains("nope.png"));
 }
+
+/// fr1_rpy (mostly a turn, by up to 100°): an element placed with `remar instruct add` on
+/// the milk carton in PTAM's first keyframe stays on it over every tracked frame. Drawn
+/// with the tracked poses, it is measured against the true track of the carton's point
+/// (its depth by a plane sweep over the true poses): it must stay within 30 px, under half
+/// the carton's width in that keyframe (about 85 px). Measured: median 11.9 px, max 18.9 px.
+#[test]
+fn on_fr1_rpy_an_element_placed_in_the_first_keyframe_stays_on_its_object() {
+    let tum = support::shared_dataset("tum_fr1_rpy_330_529");
+    let dir = tempfile::tempdir().unwrap();
+    let (mapped, drawn) = (dir.path().join("mapped"), dir.path().join("drawn"));
+    let run = |out: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "run".to_string(),
+            "--quiet".into(),
+            "--out".into(),
+            out.to_str().unwrap().into(),
+        ];
+        for set in [
+            "dataset.kind=tum".to_string(),
+            format!("dataset.path={:?}", tum.to_str().unwrap()),
+            "pipeline.slam=ptam".into(),
+            "pipeline.ibr=none".into(),
+        ]
+        .into_iter()
+        .chain(extra.iter().map(|s| s.to_string()))
+        {
+            args.extend(["--set".to_string(), set]);
+        }
+        let output = remar(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        assert!(output.status.success(), "{}", text(&output));
+    };
+    run(&mapped, &["pipeline.display=none"]);
+    let mut keyframes: Vec<String> = std::fs::read_dir(mapped.join("map/images"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    keyframes.sort();
+    let first: u64 = keyframes[0]
+        .trim_start_matches("keyframe-")
+        .trim_end_matches(".png")
+        .parse()
+        .unwrap();
+    // The carton's side, in the first keyframe PTAM makes on this window (frame 30).
+    assert_eq!(first, 30, "{keyframes:?}");
+    let output = remar(&[
+        "instruct",
+        "add",
+        "--quiet",
+        "--run",
+        mapped.to_str().unwrap(),
+        "--shape",
+        "circle",
+        "--at",
+        "keyframe:30:225,220",
+        "--size",
+        "0.04",
+    ]);
+    assert!(output.status.success(), "{}", text(&output));
+    let instructions = format!(
+        "instructions.file={:?}",
+        mapped.join("instructions.json").to_str().unwrap()
+    );
+    run(&drawn, &[instructions.as_str()]);
+    let report = report(&drawn);
+    let overlay = &report["overlay"];
+    let tracked = report["slam"]["frames_tracked"].as_u64().unwrap();
+    assert_eq!(overlay["frames_drawn"].as_u64(), Some(tracked), "{overlay}");
+    assert_eq!(overlay["true_track_elements"], 1, "{overlay}");
+    let track = &overlay["true_track_px"];
+    eprintln!("true track: {track}");
+    assert!(track["max"].as_f64().unwrap() <= 30.0, "{overlay}");
+}
