@@ -90,7 +90,9 @@ impl Region {
             Region::Box { a, b } => {
                 let (dx, dy) = (x.abs() - a, y.abs() - b);
                 if dx > 0.0 || dy > 0.0 {
-                    dx.max(0.0).hypot(dy.max(0.0))
+                    // Not `hypot`: its care for overflow costs a library call per pixel.
+                    let (dx, dy) = (dx.max(0.0), dy.max(0.0));
+                    (dx * dx + dy * dy).sqrt()
                 } else {
                     dx.max(dy)
                 }
@@ -102,7 +104,8 @@ impl Region {
 
 fn polygon_signed_distance(points: &[[f64; 2]], x: f64, y: f64) -> f64 {
     let n = points.len();
-    let mut nearest = f64::INFINITY;
+    // The nearest edge by squared distance, one square root at the end.
+    let mut nearest_sq = f64::INFINITY;
     let mut inside = false;
     for i in 0..n {
         let (a, b) = (points[i], points[(i + 1) % n]);
@@ -113,12 +116,14 @@ fn polygon_signed_distance(points: &[[f64; 2]], x: f64, y: f64) -> f64 {
         } else {
             0.0
         };
-        nearest = nearest.min((x - a[0] - t * ex).hypot(y - a[1] - t * ey));
+        let (dx, dy) = (x - a[0] - t * ex, y - a[1] - t * ey);
+        nearest_sq = nearest_sq.min(dx * dx + dy * dy);
         // Even-odd crossing of a ray towards +x.
         if (a[1] > y) != (b[1] > y) && x < a[0] + (y - a[1]) / (b[1] - a[1]) * ex {
             inside = !inside;
         }
     }
+    let nearest = nearest_sq.sqrt();
     if inside {
         -nearest
     } else {
