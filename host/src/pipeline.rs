@@ -918,12 +918,23 @@ fn true_track(
             Some((anchor, reference.world_from_camera * in_first))
         })
         .collect();
+    (drawn_against_truth(camera, &anchors, pairs), anchors.len())
+}
+
+/// Over the tracked frames with ground truth, the pixel distance between each point of
+/// the map's frame drawn with the tracked pose and its counterpart in the truth's frame
+/// seen with the true pose, where the counterpart is in the image.
+fn drawn_against_truth(
+    camera: &remar_core::Camera,
+    map_and_truth_points: &[(nalgebra::Point3<f64>, nalgebra::Point3<f64>)],
+    pairs: &[(Isometry3<f64>, Isometry3<f64>)],
+) -> Option<metrics::Summary> {
     let mut distances = Vec::new();
     for (world_from_camera, truth_from_camera) in pairs {
         let (camera_from_world, camera_from_truth) =
             (world_from_camera.inverse(), truth_from_camera.inverse());
-        for (anchor, in_truth) in &anchors {
-            let drawn = camera.project(&(camera_from_world * anchor).coords);
+        for (in_map, in_truth) in map_and_truth_points {
+            let drawn = camera.project(&(camera_from_world * in_map).coords);
             let truth = camera
                 .project(&(camera_from_truth * in_truth).coords)
                 .filter(|pixel| camera.contains(pixel));
@@ -932,7 +943,7 @@ fn true_track(
             }
         }
     }
-    (metrics::Summary::of(&distances), anchors.len())
+    metrics::Summary::of(&distances)
 }
 
 /// Pixel distance between each element drawn with the tracked pose and the part it stands
@@ -947,30 +958,15 @@ fn part_offsets(
     pairs: &[(Isometry3<f64>, Isometry3<f64>)],
 ) -> Option<metrics::Summary> {
     let reference = reference?;
-    let matched: Vec<([f64; 3], [f64; 3])> = placed
+    let matched: Vec<(nalgebra::Point3<f64>, nalgebra::Point3<f64>)> = placed
         .elements
         .iter()
         .filter_map(|e| {
             let part = reference.elements.iter().find(|r| r.id == e.id)?;
-            Some((e.anchor.position, part.anchor.position))
+            Some((e.anchor.position.into(), part.anchor.position.into()))
         })
         .collect();
-    let mut distances = Vec::new();
-    for (world_from_camera, truth_from_camera) in pairs {
-        let (camera_from_world, camera_from_truth) =
-            (world_from_camera.inverse(), truth_from_camera.inverse());
-        for (drawn, part) in &matched {
-            let drawn =
-                camera.project(&(camera_from_world * nalgebra::Point3::from(*drawn)).coords);
-            let part = camera
-                .project(&(camera_from_truth * nalgebra::Point3::from(*part)).coords)
-                .filter(|pixel| camera.contains(pixel));
-            if let (Some(drawn), Some(part)) = (drawn, part) {
-                distances.push((drawn - part).norm());
-            }
-        }
-    }
-    metrics::Summary::of(&distances)
+    drawn_against_truth(camera, &matched, pairs)
 }
 
 /// Pixel distance between each element's anchor (in the SLAM frame) drawn with the tracked
