@@ -327,18 +327,49 @@ pub fn sbi_rotation(
 /// `reference` by Gauss–Newton on the intensity difference: `moving(R p + t) ≈ reference(p)`.
 fn align_sbi(reference: &[f32], moving: &[f32], size: (u32, u32)) -> (f64, f64, f64) {
     let (w, h) = (size.0 as usize, size.1 as usize);
-    let at = |img: &[f32], x: f64, y: f64| -> Option<f64> {
-        if x < 0.0 || y < 0.0 || x > (w - 1) as f64 || y > (h - 1) as f64 {
+    if w < 3 || h < 3 || moving.len() < w * h || reference.len() < w * h {
+        return (0.0, 0.0, 0.0);
+    }
+    // Central differences of `moving` at its pixels: interpolated bilinearly they equal the
+    // differences of bilinear samples one pixel either side, at a third of the samples.
+    let mut gradient_x = vec![0.0f64; w * h];
+    let mut gradient_y = vec![0.0f64; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            if x > 0 && x + 1 < w {
+                gradient_x[i] = 0.5 * (f64::from(moving[i + 1]) - f64::from(moving[i - 1]));
+            }
+            if y > 0 && y + 1 < h {
+                gradient_y[i] = 0.5 * (f64::from(moving[i + w]) - f64::from(moving[i - w]));
+            }
+        }
+    }
+    // Value and gradient at (x, y), where a pixel either side lies in the image.
+    let sample = |x: f64, y: f64| -> Option<(f64, f64, f64)> {
+        if x < 1.0 || y < 1.0 || x > (w - 2) as f64 || y > (h - 2) as f64 {
             return None;
         }
         let (x0, y0) = (x.floor() as usize, y.floor() as usize);
-        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
         let (fx, fy) = (x - x0 as f64, y - y0 as f64);
-        let v = |xx: usize, yy: usize| f64::from(img[yy * w + xx]);
-        Some(
-            (v(x0, y0) * (1.0 - fx) + v(x1, y0) * fx) * (1.0 - fy)
-                + (v(x0, y1) * (1.0 - fx) + v(x1, y1) * fx) * fy,
-        )
+        let i = y0 * w + x0;
+        let weights = [
+            (1.0 - fx) * (1.0 - fy),
+            fx * (1.0 - fy),
+            (1.0 - fx) * fy,
+            fx * fy,
+        ];
+        let at = |image: &dyn Fn(usize) -> f64| {
+            image(i) * weights[0]
+                + image(i + 1) * weights[1]
+                + image(i + w) * weights[2]
+                + image(i + w + 1) * weights[3]
+        };
+        Some((
+            at(&|k| f64::from(moving[k])),
+            at(&|k| gradient_x[k]),
+            at(&|k| gradient_y[k]),
+        ))
     };
     let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
     let mut params = Vector3::<f64>::zeros();
@@ -353,16 +384,9 @@ fn align_sbi(reference: &[f32], moving: &[f32], size: (u32, u32)) -> (f64, f64, 
                     c * px - s * py + cx + params.x,
                     s * px + c * py + cy + params.y,
                 );
-                let (Some(value), Some(l), Some(r), Some(u), Some(d)) = (
-                    at(moving, mx, my),
-                    at(moving, mx - 1.0, my),
-                    at(moving, mx + 1.0, my),
-                    at(moving, mx, my - 1.0),
-                    at(moving, mx, my + 1.0),
-                ) else {
+                let Some((value, gx, gy)) = sample(mx, my) else {
                     continue;
                 };
-                let (gx, gy) = (0.5 * (r - l), 0.5 * (d - u));
                 let j = Vector3::new(gx, gy, gx * (-s * px - c * py) + gy * (c * px - s * py));
                 let residual = value - f64::from(reference[y * w + x]);
                 hessian += j * j.transpose();
