@@ -863,11 +863,11 @@ fn sweep_views(
 }
 
 /// Pixel distance between each anchor drawn with the tracked pose and the true image track
-/// of the scene point it covers in the first keyframe: that point's depth along the true
-/// pose of the keyframe by a plane sweep over `views`, carried into each frame by the true
-/// poses, where that track is in the image; and how many elements that covers. Elements
-/// whose point no depth explains (no texture, not seen) are left out; `None` when none is
-/// left, or the first keyframe has no ground truth.
+/// of the scene point it covers in the first keyframe that sees it: that point's depth
+/// along the true pose of the keyframe by a plane sweep over `views`, carried into each
+/// frame by the true poses, where that track is in the image; and how many elements that
+/// covers. Elements whose point no depth explains (no texture, not seen) or that no
+/// keyframe with ground truth sees are left out; `None` when none is left.
 fn true_track(
     camera: &remar_core::Camera,
     instructions: &Instructions,
@@ -877,45 +877,57 @@ fn true_track(
     pairs: &[(Isometry3<f64>, Isometry3<f64>)],
 ) -> (Option<metrics::Summary>, usize) {
     use metrics::point_depth::{depth_by_plane_sweep, PosedImage, SweepOptions};
-    let Some(first) = keyframes
-        .iter()
-        .min_by(|a, b| a.timestamp.total_cmp(&b.timestamp))
-    else {
-        return (None, 0);
-    };
-    let Some(truth_index) = formats::tum::associate(&[first.timestamp], truth, 1e-6)
-        .first()
-        .copied()
-        .flatten()
-    else {
-        return (None, 0);
-    };
-    let image = first.image.to_gray();
-    // The keyframe's own camera: a backend may keep undistorted keyframes.
-    let reference = PosedImage {
-        image: &image,
-        camera: &first.camera,
-        world_from_camera: truth[truth_index].world_from_camera,
-    };
-    let others: Vec<PosedImage> = views
-        .iter()
-        .filter(|(_, pose)| *pose != reference.world_from_camera)
-        .map(|(image, pose)| PosedImage {
-            image,
-            camera,
-            world_from_camera: *pose,
+    let mut by_time: Vec<&remar_core::Keyframe> = keyframes.iter().collect();
+    by_time.sort_by(|a, b| a.timestamp.total_cmp(&b.timestamp));
+    // Keyframes with ground truth, earliest first, with their grey image made once.
+    let with_truth: Vec<_> = by_time
+        .into_iter()
+        .filter_map(|kf| {
+            let index = formats::tum::associate(&[kf.timestamp], truth, 1e-6)
+                .first()
+                .copied()
+                .flatten()?;
+            Some((
+                kf,
+                truth[index].world_from_camera,
+                kf.world_from_camera.to_isometry().inverse(),
+            ))
         })
         .collect();
-    let first_from_world = first.world_from_camera.to_isometry().inverse();
+    let mut grey = std::collections::HashMap::new();
     let anchors: Vec<(nalgebra::Point3<f64>, nalgebra::Point3<f64>)> = instructions
         .elements
         .iter()
         .filter_map(|e| {
             let anchor = nalgebra::Point3::from(e.anchor.position);
-            let pixel = first.camera.project(&(first_from_world * anchor).coords)?;
+            // The keyframe's own camera: a backend may keep undistorted keyframes.
+            let (k, pixel) =
+                with_truth
+                    .iter()
+                    .enumerate()
+                    .find_map(|(k, (kf, _, kf_from_world))| {
+                        let pixel = kf.camera.project(&(kf_from_world * anchor).coords)?;
+                        kf.camera.contains(&pixel).then_some((k, pixel))
+                    })?;
+            let (kf, truth_world_from_kf, _) = &with_truth[k];
+            let image = grey.entry(k).or_insert_with(|| kf.image.to_gray());
+            let reference = PosedImage {
+                image,
+                camera: &kf.camera,
+                world_from_camera: *truth_world_from_kf,
+            };
+            let others: Vec<PosedImage> = views
+                .iter()
+                .filter(|(_, pose)| pose != truth_world_from_kf)
+                .map(|(image, pose)| PosedImage {
+                    image,
+                    camera,
+                    world_from_camera: *pose,
+                })
+                .collect();
             let swept = depth_by_plane_sweep(&reference, pixel, &others, &SweepOptions::default())?;
-            let in_first = nalgebra::Point3::from(first.camera.unproject(&pixel)? * swept.depth);
-            Some((anchor, reference.world_from_camera * in_first))
+            let in_keyframe = nalgebra::Point3::from(kf.camera.unproject(&pixel)? * swept.depth);
+            Some((anchor, truth_world_from_kf * in_keyframe))
         })
         .collect();
     (drawn_against_truth(camera, &anchors, pairs), anchors.len())

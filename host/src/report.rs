@@ -120,8 +120,8 @@ pub struct OverlaySection {
     /// errors together, what the person on site sees (pixels).
     pub part_px: Option<Summary>,
     /// Anchors drawn with the tracked pose against the true image track of the scene point
-    /// each one covers in the first keyframe: that point's depth from a plane sweep over
-    /// frames with ground truth, carried by the true poses (pixels). Neither the trajectory's
+    /// each one covers in the first keyframe that sees it: that point's depth from a plane
+    /// sweep over frames with ground truth, carried by the true poses (pixels). Neither the trajectory's
     /// alignment nor a depth sensor enters, so a nearly pure rotation, whose Sim(3) is
     /// poorly fixed, is measured by whether an element stays on what it was placed on.
     pub true_track_px: Option<Summary>,
@@ -281,7 +281,7 @@ impl Report {
             }
             if let Some(k) = o.true_track_px {
                 md += &format!(
-                    "; against the true track of what {} of them cover in the first keyframe: median {:.2} px, p95 {:.2} px",
+                    "; against the true track of what {} of them cover in the first keyframe that sees them: median {:.2} px, p95 {:.2} px",
                     o.true_track_elements, k.median, k.p95
                 );
             }

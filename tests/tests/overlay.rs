@@ -392,13 +392,15 @@ fn overlay_frames_make_an_mp4() {
     assert!(missing.unwrap_err().to_string().contains("nope.png"));
 }
 
-/// fr1_rpy (mostly a turn, by up to 100°): an element placed with `remar instruct add` on
-/// the milk carton in PTAM's first keyframe stays on it over every tracked frame. Drawn
-/// with the tracked poses, it is measured against the true track of the carton's point
-/// (its depth by a plane sweep over the true poses): it must stay within 30 px, under half
-/// the carton's width in that keyframe (about 85 px). Measured: median 11.9 px, max 18.9 px.
+/// fr1_rpy (mostly a turn, by up to 120°): an element placed with `remar instruct add` on
+/// the milk carton in the keyframe PTAM makes near frame 30, where the carton comes into
+/// view, stays on it over every tracked frame. Drawn with the tracked poses, it is
+/// measured against the true track of the carton's point (its depth by a plane sweep over
+/// the true poses, from the first keyframe that sees it): it must stay within 30 px, under
+/// half the carton's width in that keyframe (about 85 px). Measured over 191 frames:
+/// median 11.9 px, max 23.8 px.
 #[test]
-fn on_fr1_rpy_an_element_placed_in_the_first_keyframe_stays_on_its_object() {
+fn on_fr1_rpy_an_element_placed_on_an_object_in_a_keyframe_stays_on_it() {
     let tum = support::shared_dataset("tum_fr1_rpy_330_529");
     let dir = tempfile::tempdir().unwrap();
     let (mapped, drawn) = (dir.path().join("mapped"), dir.path().join("drawn"));
@@ -429,13 +431,19 @@ fn on_fr1_rpy_an_element_placed_in_the_first_keyframe_stays_on_its_object() {
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
     keyframes.sort();
-    let first: u64 = keyframes[0]
-        .trim_start_matches("keyframe-")
-        .trim_end_matches(".png")
-        .parse()
+    // The carton's side is at (225, 220) in frame 30; it moves little in the frames around.
+    let near_30 = keyframes
+        .iter()
+        .map(|name| {
+            name.trim_start_matches("keyframe-")
+                .trim_end_matches(".png")
+                .parse::<u64>()
+                .unwrap()
+        })
+        .min_by_key(|frame| frame.abs_diff(30))
         .unwrap();
-    // The carton's side, in the first keyframe PTAM makes on this window (frame 30).
-    assert_eq!(first, 30, "{keyframes:?}");
+    assert!(near_30.abs_diff(30) <= 2, "{keyframes:?}");
+    let at = format!("keyframe:{near_30}:225,220");
     let output = remar(&[
         "instruct",
         "add",
@@ -445,7 +453,7 @@ fn on_fr1_rpy_an_element_placed_in_the_first_keyframe_stays_on_its_object() {
         "--shape",
         "circle",
         "--at",
-        "keyframe:30:225,220",
+        &at,
         "--size",
         "0.04",
     ]);

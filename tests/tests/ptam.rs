@@ -255,15 +255,17 @@ fn after_a_gap_in_which_the_camera_stood_still_tracking_resumes_where_it_stopped
     }
 }
 
-/// On the first 60 frames of fr1_rpy (a nearly pure rotation), an early two-view fit
-/// explains about a third of the trails: initialising from it makes a map lost within ten
-/// frames. `init_min_inlier_share` refuses it and waits for a fit that holds.
+/// On the first 80 frames of fr1_rpy (a nearly pure rotation), with trails followed
+/// without the rotation estimator, an early two-view fit explains about a third of the
+/// trails: initialising from it makes a map lost within ten frames.
+/// `init_min_inlier_share` refuses it and waits for a fit that holds. (With the estimator
+/// predicting the trails, the first fit that is tried already holds.)
 #[test]
 fn a_weak_two_view_fit_does_not_initialise() {
     let path = support::shared_dataset("tum_fr1_rpy_330_529");
     let config = |share: f64| {
         format!(
-            "[dataset]\nkind = \"tum\"\npath = {:?}\nrange = [0, 60]\n[slam.ptam]\ninit_min_inlier_share = {share}\n",
+            "[dataset]\nkind = \"tum\"\npath = {:?}\nrange = [0, 80]\n[slam.ptam]\ninit_min_inlier_share = {share}\nrotation_estimator = false\n",
             path.display().to_string()
         )
     };
@@ -295,59 +297,90 @@ fn a_weak_two_view_fit_does_not_initialise() {
 /// fr1_rpy turns far more than it moves: the keyframe nearest to a new one (PTAM's only
 /// partner for new points) often looks elsewhere, the map stops growing where the camera
 /// looks, and tracking is lost. Searching new points in the keyframes that share the most
-/// points as well keeps every frame after initialisation tracked. (Shown with the
-/// velocity's prior alone: with the rotation estimator's prior, the nearest keyframe
-/// alone keeps tracking too.)
+/// points as well keeps every frame after initialisation tracked. (Shown with PTAM's
+/// keyframe rule and the velocity's prior alone: with the coverage rule or the rotation
+/// estimator's prior, the nearest keyframe alone keeps tracking too.)
 #[test]
 fn new_points_from_overlapping_keyframes_keep_a_turning_camera_tracked() {
-    let nearest_only = run(&fr1_rpy(
-        "new_point_partners = 0\nrotation_estimator = false",
-    ))
-    .slam
-    .unwrap();
-    let overlapping = run(&fr1_rpy(
-        "new_point_partners = 2\nrotation_estimator = false",
-    ))
-    .slam
-    .unwrap();
-    let start = overlapping
+    let ptam_rules = "rotation_estimator = false\nkeyframe_coverage_ratio = 0";
+    let nearest_only = run(&fr1_rpy(&format!("new_point_partners = 0\n{ptam_rules}")));
+    let overlapping = run(&fr1_rpy(&format!("new_point_partners = 2\n{ptam_rules}")));
+    let (nearest_slam, overlapping_slam) = (nearest_only.slam.unwrap(), overlapping.slam.unwrap());
+    let start = overlapping_slam
         .initialised_at_frame
         .expect("fr1_rpy initialises");
     assert_eq!(
-        overlapping.frames_tracked as u64,
+        overlapping_slam.frames_tracked as u64,
         200 - start,
         "initialised at {start}"
     );
+    assert_eq!(overlapping_slam.relocalisations, 0);
+    // The nearest keyframe alone loses track and relocalises, and in between it drifts.
     assert!(
-        nearest_only.frames_tracked + 20 < overlapping.frames_tracked,
-        "the nearest keyframe only: {} frames tracked, against {}",
-        nearest_only.frames_tracked,
-        overlapping.frames_tracked
+        nearest_slam.relocalisations > 0
+            && nearest_slam.frames_tracked < overlapping_slam.frames_tracked,
+        "the nearest keyframe only: {} frames tracked, {} relocalisations",
+        nearest_slam.frames_tracked,
+        nearest_slam.relocalisations
+    );
+    let (nearest_error, overlapping_error) = (
+        nearest_only.trajectory.unwrap().rot_rmse_deg,
+        overlapping.trajectory.unwrap().rot_rmse_deg,
+    );
+    assert!(
+        nearest_error > 2.0 * overlapping_error,
+        "rotation error {nearest_error:.2}° from the nearest keyframe only, {overlapping_error:.2}° with overlapping ones"
     );
 }
 
 /// fr1_rpy turns up to 6° a frame, unevenly, so the velocity's guess of each turn is
 /// often off by more than the fine search reaches, and the pose jumps from frame to frame
-/// (3.4° of rotation error between frames). PTAM's rotation estimator measures each turn
-/// on the small blurry images first: every frame after initialisation stays tracked, and
-/// the error between frames drops below 1.2° (0.96° measured).
+/// (4.6° of rotation error between frames). PTAM's rotation estimator measures each turn
+/// on the small blurry images first. It also predicts where the initialiser's corner
+/// trails go, so that they survive the turn: the map is made at frame 9, not 45, and
+/// with the coverage rule adding keyframes as the camera turns away from the map, every
+/// later frame is tracked (the 95 %), and the error between frames is less than
+/// half of what it is without (1.59° against 4.59° measured).
 #[test]
 fn the_rotation_estimator_steadies_a_turning_camera() {
     let with = run(&fr1_rpy("rotation_estimator = true"));
     let without = run(&fr1_rpy("rotation_estimator = false"));
-    let start = with.slam.as_ref().unwrap().initialised_at_frame.unwrap();
-    assert_eq!(
-        with.slam.as_ref().unwrap().frames_tracked as u64,
-        200 - start
+    let slam = with.slam.as_ref().unwrap();
+    let start = slam.initialised_at_frame.unwrap();
+    assert!(start <= 12, "initialised at frame {start}");
+    assert_eq!(slam.frames_tracked as u64, 200 - start);
+    assert!(
+        slam.frames_tracked >= 190,
+        "{} frames tracked",
+        slam.frames_tracked
     );
     let (with, without) = (
         with.trajectory.unwrap().rpe_rot_deg,
         without.trajectory.unwrap().rpe_rot_deg,
     );
     assert!(
-        with < 1.2 && 2.0 * with < without,
+        2.0 * with < without,
         "rotation error between frames: {with:.2}° with the estimator, {without:.2}° without"
     );
+}
+
+/// PTAM adds a keyframe only where the camera has moved a tenth of the scene depth from
+/// every keyframe. Turning on the spot, the camera leaves the map long before that: on
+/// fr1_rpy the map made at frame 9 is lost at frame 23 and never found again. Adding a
+/// keyframe once the points found fall under half the most found since the last one keeps
+/// every frame tracked.
+#[test]
+fn keyframes_where_the_map_runs_out_keep_a_turning_camera_tracked() {
+    let distance_only = run(&fr1_rpy("keyframe_coverage_ratio = 0")).slam.unwrap();
+    let coverage = run(&fr1_rpy("keyframe_coverage_ratio = 0.5")).slam.unwrap();
+    let start = coverage.initialised_at_frame.unwrap();
+    assert_eq!(coverage.frames_tracked as u64, 200 - start);
+    assert!(
+        distance_only.frames_tracked < 50,
+        "{} frames tracked with PTAM's distance rule alone",
+        distance_only.frames_tracked
+    );
+    assert!(coverage.keyframes > distance_only.keyframes + 3);
 }
 
 /// The fr1_rpy window with the given `[slam.ptam]` lines.

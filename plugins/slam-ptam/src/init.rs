@@ -5,7 +5,7 @@
 use remar_core::{
     features::fast,
     image::RgbImage,
-    nalgebra::{Isometry3, Matrix2, Point2, Vector2},
+    nalgebra::{Isometry3, Matrix2, Point2, UnitQuaternion, Vector2, Vector3},
     Camera,
 };
 
@@ -27,6 +27,43 @@ pub struct FirstView {
     pub frame: TrackingFrame,
     pub image: RgbImage,
     pub trails: Vec<Trail>,
+    /// The camera's turn since the first view, summed from the rotation estimator's
+    /// frame-to-frame turns; it predicts where trails go and how their patches warp.
+    pub current_from_first: UnitQuaternion<f64>,
+}
+
+/// Where `pixel` goes when the camera turns by `turn` (as `after_from_before`) about its
+/// centre.
+fn turned_pixel(
+    camera: &Camera,
+    turn: &UnitQuaternion<f64>,
+    pixel: &Point2<f64>,
+) -> Option<Point2<f64>> {
+    let normalised = camera.pixel_to_normalised(pixel)?;
+    camera.project(&(turn * Vector3::new(normalised.x, normalised.y, 1.0)))
+}
+
+/// The local linear map of a pure camera turn at `pixel`, from unit steps in the image
+/// after the turn to pixels before it: the patch warp when the scene is far compared
+/// with the camera's travel, as it is while initialisation waits for parallax.
+fn turn_jacobian(
+    camera: &Camera,
+    before_from_after: &UnitQuaternion<f64>,
+    pixel: &Point2<f64>,
+) -> Option<Matrix2<f64>> {
+    let at = |dx: f64, dy: f64| {
+        turned_pixel(
+            camera,
+            before_from_after,
+            &Point2::new(pixel.x + dx, pixel.y + dy),
+        )
+    };
+    let (right, left) = (at(1.0, 0.0)?, at(-1.0, 0.0)?);
+    let (down, up) = (at(0.0, 1.0)?, at(0.0, -1.0)?);
+    Some(Matrix2::from_columns(&[
+        (right - left) / 2.0,
+        (down - up) / 2.0,
+    ]))
 }
 
 /// Whether a frame may complete the pair.
@@ -88,6 +125,7 @@ impl Initialiser {
             frame,
             image: image.clone(),
             trails,
+            current_from_first: UnitQuaternion::identity(),
         });
         true
     }
@@ -99,15 +137,15 @@ impl Initialiser {
         frame: &TrackingFrame,
         options: &Options,
         attempt: Attempt,
+        frame_from_last: Option<UnitQuaternion<f64>>,
     ) -> Step {
         let Some(first) = &mut self.first else {
             return Step::Waiting;
         };
         let identity = Isometry3::identity();
-        let warp = Warp {
-            source_from_current: Matrix2::identity(),
-            search_level: 0,
-        };
+        let turn = frame_from_last.unwrap_or_else(UnitQuaternion::identity);
+        first.current_from_first = turn * first.current_from_first;
+        let first_from_current = first.current_from_first.inverse();
         let max = (options.max_zmssd_per_sample * 64.0) as f32;
         // Each trail keeps the first frame's patch: matching it (not the previous frame's)
         // lets no drift build up along the trail.
@@ -119,15 +157,16 @@ impl Initialiser {
                 pixel: trail.start,
                 camera_from_world: &identity,
             };
+            let predicted = turned_pixel(camera, &turn, &trail.current).unwrap_or(trail.current);
+            let warp = Warp {
+                source_from_current: turn_jacobian(camera, &first_from_current, &predicted)
+                    .unwrap_or_else(Matrix2::identity),
+                search_level: 0,
+            };
             let Some(template) = Template::new(&source, &warp) else {
                 return false;
             };
-            match template.find(
-                frame.level(0),
-                trail.current,
-                options.init_trail_radius_px,
-                max,
-            ) {
+            match template.find(frame.level(0), predicted, options.init_trail_radius_px, max) {
                 Some((p, _)) => {
                     trail.current = p;
                     true

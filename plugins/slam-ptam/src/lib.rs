@@ -23,7 +23,7 @@ use remar_core::{
     abi::Describe,
     abi_stable::std_types::{RArc, ROption},
     map::{Frame, SceneMap},
-    nalgebra::{Isometry3, Point3, Translation3},
+    nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion},
     roles::{Plugin, SlamBackend, SlamCommand, TrackOutput, TrackingState},
     Camera, PluginError, Se3,
 };
@@ -72,6 +72,8 @@ pub struct Ptam {
     /// The tracker's templates, kept between frames.
     templates: tracker::Templates,
     last_keyframe_frame: u64,
+    /// The most points found in a frame since the last keyframe, for the coverage rule.
+    peak_found: usize,
     pub relocalisations: usize,
     timings: Timings,
 }
@@ -102,6 +104,7 @@ impl Plugin for Ptam {
             last_sbi: None,
             templates: tracker::Templates::default(),
             last_keyframe_frame: 0,
+            peak_found: 0,
             relocalisations: 0,
             timings: Timings::default(),
         })
@@ -172,6 +175,7 @@ impl Ptam {
         camera: &Camera,
         frame: &Frame,
         tracking: TrackingFrame,
+        turned: Option<UnitQuaternion<f64>>,
     ) -> Result<TrackOutput, PluginError> {
         let manual = self.options.initialisation == Initialisation::Manual;
         let first_requested = self.pending == Some(SlamCommand::InitialiseFirst);
@@ -194,7 +198,7 @@ impl Ptam {
         };
         let step = self
             .initialiser
-            .track(camera, &tracking, &self.options, attempt);
+            .track(camera, &tracking, &self.options, attempt, turned);
         let Step::Ready(ready) = step else {
             verbose(&format!(
                 "ptam: frame {}: {}",
@@ -293,9 +297,14 @@ impl Ptam {
         camera_from_world: &Isometry3<f64>,
         found: &[(usize, Measurement)],
     ) -> bool {
-        if self.state != TrackingState::Good
-            || frame_index < self.last_keyframe_frame + self.options.keyframe_min_frames
+        let since = frame_index.saturating_sub(self.last_keyframe_frame);
+        if self.state.is_tracked()
+            && since >= self.options.keyframe_coverage_min_frames
+            && (found.len() as f64) < self.options.keyframe_coverage_ratio * self.peak_found as f64
         {
+            return true;
+        }
+        if self.state != TrackingState::Good || since < self.options.keyframe_min_frames {
             return false;
         }
         let mut depths: Vec<f64> = found
@@ -336,6 +345,7 @@ impl Ptam {
             measurements: found.iter().copied().collect(),
         })?;
         self.last_keyframe_frame = frame.index;
+        self.peak_found = 0;
         Ok(())
     }
 }
@@ -382,11 +392,20 @@ impl SlamBackend for Ptam {
         let last_sbi = self
             .last_sbi
             .replace((tracking.sbi.clone(), tracking.sbi_size));
+        // The rotation estimator: the turn from the last frame to this one by aligning
+        // their small blurred images.
+        let turned = last_sbi
+            .filter(|(sbi, size)| {
+                self.options.rotation_estimator
+                    && *size == tracking.sbi_size
+                    && sbi.len() == tracking.sbi.len()
+            })
+            .map(|(sbi, size)| tracker::sbi_rotation(&camera, &sbi, &tracking.sbi, size));
         let shared = self.map.clone();
         let mut map = lock(&shared);
         if map.is_empty() {
             drop(map);
-            return self.initialise(&camera, frame, tracking);
+            return self.initialise(&camera, frame, tracking, turned);
         }
         let previous = self.camera_from_world.unwrap_or_else(Isometry3::identity);
         let lost = self.state == TrackingState::Lost;
@@ -397,13 +416,6 @@ impl SlamBackend for Ptam {
                 None => return Ok(self.output(false, false)),
             }
         } else {
-            let turned = last_sbi
-                .filter(|(sbi, size)| {
-                    self.options.rotation_estimator
-                        && *size == tracking.sbi_size
-                        && sbi.len() == tracking.sbi.len()
-                })
-                .map(|(sbi, size)| tracker::sbi_rotation(&camera, &sbi, &tracking.sbi, size));
             let moved = match turned {
                 Some(rotation) => self.motion.predict_turned(&previous, steps, &rotation),
                 None => self.motion.predict(&previous, steps),
@@ -445,6 +457,12 @@ impl SlamBackend for Ptam {
             self.motion.stop();
             return Ok(self.output(false, false));
         };
+        if lost {
+            verbose(&format!(
+                "ptam: frame {}: relocalisation tracked with quality {:.2}",
+                frame.index, tracked.quality
+            ));
+        }
         if lost && tracked.quality < self.options.quality_good {
             // A relocalisation must be convincing before tracking resumes.
             return Ok(self.output(false, false));
@@ -472,12 +490,22 @@ impl SlamBackend for Ptam {
         }
         self.camera_from_world = Some(tracked.camera_from_world);
         self.tracked_at = frame.timestamp;
+        self.peak_found = self.peak_found.max(tracked.found.len());
         let wanted = self.needs_keyframe(
             &map,
             frame.index,
             &tracked.camera_from_world,
             &tracked.found,
         );
+        verbose(&format!(
+            "ptam: frame {}: quality {:.2}, {} found, {} missed, {} points in the map{}",
+            frame.index,
+            tracked.quality,
+            tracked.found.len(),
+            tracked.missed.len(),
+            map.points.len(),
+            if wanted { ", wants a keyframe" } else { "" }
+        ));
         drop(map);
         let queued = self.mapping()?.queued();
         self.timings.max_queue = self.timings.max_queue.max(queued);

@@ -253,6 +253,7 @@ impl NewPointSearch {
                 max_score_per_sample: options.max_zmssd_per_sample.min(100.0),
                 uniqueness: 1.4,
             };
+            let (tried, before) = (corners.len(), made.len());
             for corner in corners {
                 let pixel_level = Point2::new(f64::from(corner.x), f64::from(corner.y));
                 let pixel = from_level(pixel_level, level);
@@ -306,6 +307,12 @@ impl NewPointSearch {
                     colour,
                 });
             }
+            crate::verbose(&format!(
+                "ptam: keyframe {}: level {level}: {} new points from {tried} corners, {} partners",
+                self.keyframe,
+                made.len() - before,
+                self.partners.len()
+            ));
         }
         NewPoints {
             keyframe: self.keyframe,

@@ -26,7 +26,8 @@ pub struct Options {
     pub init_min_inlier_share: f64,
     /// Length (map units) given to the baseline of the first two keyframes; PTAM's 0.1.
     pub init_baseline: f64,
-    /// Trails are searched this far (pixels) from where they were in the previous frame.
+    /// Trails are searched this far (pixels) from where they were in the previous frame,
+    /// moved by the turn the rotation estimator measured (when it is on).
     pub init_trail_radius_px: f64,
     /// Fewer live trails than this restart initialisation from the current frame.
     pub init_min_trails: usize,
@@ -51,6 +52,12 @@ pub struct Options {
     pub keyframe_min_frames: u64,
     /// …and the camera this far from every keyframe, relative to the mean scene depth.
     pub keyframe_distance_ratio: f64,
+    /// A turning camera leaves its map before it has moved far: a keyframe is also wanted
+    /// once the points found fall under this share of the most found since the last
+    /// keyframe (as ORB-SLAM's 90 % of its reference keyframe's; 0 turns the rule off)…
+    pub keyframe_coverage_ratio: f64,
+    /// …and at least this many frames have passed since the last one.
+    pub keyframe_coverage_min_frames: u64,
     /// New points: FAST corners at most one per this many pixels of each level, with at
     /// least this Shi–Tomasi score (smaller eigenvalue of the 8×8 structure tensor / 64).
     pub new_point_cell_px: u32,
@@ -70,9 +77,12 @@ pub struct Options {
     /// Points are retired once searched and missed more than this many times, and more
     /// often than found (PTAM's rule).
     pub retire_min_outliers: u32,
-    /// Relocalisation: frames are compared to keyframes by this mean squared difference of
-    /// their small blurry images (grey levels²) at most.
-    pub relocalise_max_sbi_difference: f64,
+    /// Relocalisation: a lost frame is tracked from the keyframe whose small blurry image
+    /// differs least (mean squared, zero mean, grey levels²), and only when it differs by
+    /// at most this much. PTAM sets no limit, and on real video none works: blur and
+    /// exposure put the right keyframe at 1,000–3,600 on fr1_rpy, about what a blank frame
+    /// scores; the tracking check that follows decides. Unset: no limit.
+    pub relocalise_max_sbi_difference: Option<f64>,
     /// Run mapping in step with tracking, so runs repeat exactly; `false` runs it on its
     /// own thread as PTAM does (keyframes queue for it; global bundle adjustment when idle).
     pub deterministic: bool,
@@ -102,6 +112,8 @@ impl Default for Options {
             rotation_estimator: true,
             keyframe_min_frames: 20,
             keyframe_distance_ratio: 0.1,
+            keyframe_coverage_ratio: 0.5,
+            keyframe_coverage_min_frames: 5,
             new_point_cell_px: 10,
             min_shi_tomasi: 30.0,
             new_point_partners: 2,
@@ -110,7 +122,7 @@ impl Default for Options {
             ba_iterations: 10,
             global_ba_when_idle: true,
             retire_min_outliers: 20,
-            relocalise_max_sbi_difference: 400.0,
+            relocalise_max_sbi_difference: None,
             deterministic: true,
             seed: 1,
         }
@@ -128,16 +140,16 @@ impl Options {
             ("fine_radius_px", self.fine_radius_px),
             ("max_zmssd_per_sample", self.max_zmssd_per_sample),
             ("keyframe_distance_ratio", self.keyframe_distance_ratio),
-            (
-                "relocalise_max_sbi_difference",
-                self.relocalise_max_sbi_difference,
-            ),
         ])?;
+        if let Some(limit) = self.relocalise_max_sbi_difference {
+            checks::positive(&[("relocalise_max_sbi_difference", limit)])?;
+        }
         checks::unit_interval(&[
             ("quality_good", self.quality_good),
             ("quality_lost", self.quality_lost),
             ("velocity_decay", self.velocity_decay),
             ("init_min_inlier_share", self.init_min_inlier_share),
+            ("keyframe_coverage_ratio", self.keyframe_coverage_ratio),
             (
                 "new_point_min_baseline_ratio",
                 self.new_point_min_baseline_ratio,
