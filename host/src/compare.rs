@@ -87,6 +87,10 @@ pub struct Row {
     /// Elements against the parts they stand for, median (pixels).
     pub overlay_part_median_px: Option<f64>,
     pub overlay_jitter_p95_px: Option<f64>,
+    /// Elements against the true image track of what they cover (no alignment), median
+    /// and p95 (pixels).
+    pub overlay_true_track_median_px: Option<f64>,
+    pub overlay_true_track_p95_px: Option<f64>,
     pub wall_ms: f64,
     pub run_dir: String,
 }
@@ -265,6 +269,8 @@ fn row_from_report(combination: Combination, report: &Report, wall_ms: f64, run_
         overlay_reprojection_p95_px: overlay.and_then(|o| o.reprojection_px).map(|r| r.p95),
         overlay_part_median_px: overlay.and_then(|o| o.part_px).map(|p| p.median),
         overlay_jitter_p95_px: overlay.and_then(|o| o.jitter_px).map(|j| j.p95),
+        overlay_true_track_median_px: overlay.and_then(|o| o.true_track_px).map(|t| t.median),
+        overlay_true_track_p95_px: overlay.and_then(|o| o.true_track_px).map(|t| t.p95),
         wall_ms,
         run_dir: run_dir.display().to_string(),
     }
@@ -294,6 +300,8 @@ fn failed_row(combination: Combination, error: String, wall_ms: f64, run_dir: &P
         overlay_reprojection_p95_px: None,
         overlay_part_median_px: None,
         overlay_jitter_p95_px: None,
+        overlay_true_track_median_px: None,
+        overlay_true_track_p95_px: None,
         wall_ms,
         run_dir: run_dir.display().to_string(),
     }
@@ -431,7 +439,7 @@ fn write(report: &CompareReport, out: &Path) -> anyhow::Result<()> {
     formats::write_text(&out.join("compare.json"), &json)
         .with_context(|| format!("cannot write {}", out.join("compare.json").display()))?;
 
-    let header = "index,dataset,slam,reconstruction,ibr,display,status,frames,tracked_fraction,keyframes,points,ate_rmse_m,ate_static_m,rot_rmse_deg,reprojection_median_px,track_ms_median,mesh_triangles,mesh_accuracy_p90_m,mesh_completeness,ibr_psnr_db,ibr_ssim,ibr_coverage,overlay_reprojection_median_px,overlay_reprojection_p95_px,overlay_part_median_px,overlay_jitter_p95_px,wall_ms,errors";
+    let header = "index,dataset,slam,reconstruction,ibr,display,status,frames,tracked_fraction,keyframes,points,ate_rmse_m,ate_static_m,rot_rmse_deg,reprojection_median_px,track_ms_median,mesh_triangles,mesh_accuracy_p90_m,mesh_completeness,ibr_psnr_db,ibr_ssim,ibr_coverage,overlay_reprojection_median_px,overlay_reprojection_p95_px,overlay_part_median_px,overlay_jitter_p95_px,overlay_true_track_median_px,overlay_true_track_p95_px,wall_ms,errors";
     let mut csv = String::from(header) + "\n";
     for r in &report.rows {
         let c = &r.combination;
@@ -464,6 +472,8 @@ fn write(report: &CompareReport, out: &Path) -> anyhow::Result<()> {
             cell(r.overlay_reprojection_p95_px),
             cell(r.overlay_part_median_px),
             cell(r.overlay_jitter_p95_px),
+            cell(r.overlay_true_track_median_px),
+            cell(r.overlay_true_track_p95_px),
             format!("{:.1}", r.wall_ms),
             quote(&r.errors.join("; ")),
         ]
@@ -478,13 +488,13 @@ fn write(report: &CompareReport, out: &Path) -> anyhow::Result<()> {
         report.combinations,
         report.shards.join(", ")
     );
-    md += "| # | dataset | slam | recon | ibr | display | status | tracked | points | ATE m | ATE if motionless m | rot ° | reproj px | track ms | mesh p90 m | complete | IBR PSNR dB | IBR SSIM | overlay px (median / p95) | on the part px | wall s |\n";
-    md += "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n";
+    md += "| # | dataset | slam | recon | ibr | display | status | tracked | points | ATE m | ATE if motionless m | rot ° | reproj px | track ms | mesh p90 m | complete | IBR PSNR dB | IBR SSIM | overlay px (median / p95) | on the part px | on the true track px (median / p95) | wall s |\n";
+    md += "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n";
     for r in &report.rows {
         let c = &r.combination;
         let name = |v: &Option<String>| v.clone().unwrap_or_else(|| "—".into());
         md += &format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} / {} | {} | {:.1} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} / {} | {} | {} / {} | {:.1} |\n",
             c.index,
             c.dataset,
             name(&c.slam),
@@ -510,6 +520,8 @@ fn write(report: &CompareReport, out: &Path) -> anyhow::Result<()> {
             fmt(r.overlay_reprojection_median_px, 2),
             fmt(r.overlay_reprojection_p95_px, 2),
             fmt(r.overlay_part_median_px, 2),
+            fmt(r.overlay_true_track_median_px, 2),
+            fmt(r.overlay_true_track_p95_px, 2),
             r.wall_ms / 1000.0
         );
     }

@@ -212,6 +212,12 @@ pub fn run(
     let mut dataset_error = None;
     let had_slam = stages.slam.is_some();
     let mut held_out = HeldOut::new(info.frame_count);
+    // Without a display, only the frames the plane sweep of `overlay.true_track_px` reads.
+    let has_truth = info.ground_truth.iter().any(Option::is_some);
+    let sweep_stride = info
+        .frame_count
+        .filter(|_| has_truth)
+        .map(|n| n.div_ceil(SWEEP_VIEWS).max(1));
     while let Some(frame) = dataset.as_mut().and_then(|d| d.next_frame()) {
         let frame = match frame {
             Ok(frame) => frame,
@@ -222,7 +228,9 @@ pub fn run(
         };
         frames_read += 1;
         tracked_poses.push(None);
-        if stages.display.is_some() {
+        if stages.display.is_some()
+            || sweep_stride.is_some_and(|stride| (frames_read - 1).is_multiple_of(stride))
+        {
             kept_frames.keep(frame.index, frame.timestamp, &frame.image);
         }
         bar.inc(1);

@@ -165,10 +165,18 @@ fn rows_carry_the_mesh_ibr_and_overlay_figures() {
         row["overlay_jitter_p95_px"].as_f64().unwrap() < 0.5,
         "{row}"
     );
+    // Against the true track of what each element covers: only the plane sweep's own error
+    // (0.48 px median at this size, measured).
+    assert!(
+        row["overlay_true_track_median_px"].as_f64().unwrap() < 1.0,
+        "{row}"
+    );
     let csv = std::fs::read_to_string(out.join("compare.csv")).unwrap();
-    assert!(csv
-        .lines()
-        .next()
-        .unwrap()
-        .contains("ibr_psnr_db,ibr_ssim,ibr_coverage,overlay_reprojection_median_px"));
+    let mut lines = csv.lines();
+    let header = lines.next().unwrap();
+    assert!(header.contains("ibr_psnr_db,ibr_ssim,ibr_coverage,overlay_reprojection_median_px"));
+    assert!(header.contains("overlay_true_track_median_px,overlay_true_track_p95_px"));
+    // No cell of this row is quoted text with a comma, so columns count by commas.
+    let columns = header.split(',').count();
+    assert_eq!(lines.next().unwrap().split(',').count(), columns, "{csv}");
 }
