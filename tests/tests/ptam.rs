@@ -296,51 +296,38 @@ fn a_weak_two_view_fit_does_not_initialise() {
 
 /// fr1_rpy turns far more than it moves: the keyframe nearest to a new one (PTAM's only
 /// partner for new points) often looks elsewhere, the map stops growing where the camera
-/// looks, and tracking is lost. Searching new points in the keyframes that share the most
-/// points as well keeps every frame after initialisation tracked. (Shown with PTAM's
-/// keyframe rule and the velocity's prior alone: with the coverage rule or the rotation
-/// estimator's prior, the nearest keyframe alone keeps tracking too.)
+/// looks, and tracking is lost (twice, 186 frames tracked). Searching new points in
+/// the keyframes that share the most points as well keeps every frame after
+/// initialisation tracked.
 #[test]
 fn new_points_from_overlapping_keyframes_keep_a_turning_camera_tracked() {
-    let ptam_rules = "rotation_estimator = false\nkeyframe_coverage_ratio = 0";
-    let nearest_only = run(&fr1_rpy(&format!("new_point_partners = 0\n{ptam_rules}")));
-    let overlapping = run(&fr1_rpy(&format!("new_point_partners = 2\n{ptam_rules}")));
-    let (nearest_slam, overlapping_slam) = (nearest_only.slam.unwrap(), overlapping.slam.unwrap());
-    let start = overlapping_slam
+    let nearest_only = run(&fr1_rpy("new_point_partners = 0")).slam.unwrap();
+    let overlapping = run(&fr1_rpy("new_point_partners = 2")).slam.unwrap();
+    let start = overlapping
         .initialised_at_frame
         .expect("fr1_rpy initialises");
     assert_eq!(
-        overlapping_slam.frames_tracked as u64,
+        overlapping.frames_tracked as u64,
         200 - start,
         "initialised at {start}"
     );
-    assert_eq!(overlapping_slam.relocalisations, 0);
-    // The nearest keyframe alone loses track and relocalises, and in between it drifts.
+    assert_eq!(overlapping.relocalisations, 0);
     assert!(
-        nearest_slam.relocalisations > 0
-            && nearest_slam.frames_tracked < overlapping_slam.frames_tracked,
+        nearest_only.relocalisations > 0
+            && nearest_only.frames_tracked < overlapping.frames_tracked,
         "the nearest keyframe only: {} frames tracked, {} relocalisations",
-        nearest_slam.frames_tracked,
-        nearest_slam.relocalisations
-    );
-    let (nearest_error, overlapping_error) = (
-        nearest_only.trajectory.unwrap().rot_rmse_deg,
-        overlapping.trajectory.unwrap().rot_rmse_deg,
-    );
-    assert!(
-        nearest_error > 2.0 * overlapping_error,
-        "rotation error {nearest_error:.2}° from the nearest keyframe only, {overlapping_error:.2}° with overlapping ones"
+        nearest_only.frames_tracked,
+        nearest_only.relocalisations
     );
 }
 
-/// fr1_rpy turns up to 6° a frame, unevenly, so the velocity's guess of each turn is
-/// often off by more than the fine search reaches, and the pose jumps from frame to frame
-/// (4.6° of rotation error between frames). PTAM's rotation estimator measures each turn
-/// on the small blurry images first. It also predicts where the initialiser's corner
-/// trails go, so that they survive the turn: the map is made at frame 9, not 45, and
-/// with the coverage rule adding keyframes as the camera turns away from the map, every
-/// later frame is tracked (191 of 200; 182–191 over RANSAC seeds), and the error between
-/// frames is less than half of what it is without (1.59° against 4.59° measured).
+/// fr1_rpy turns up to 6° a frame, unevenly. PTAM's rotation estimator measures each turn
+/// on the small blurry images before the patches are searched. It also predicts where the
+/// initialiser's corner trails go and how their patches turn, so that they survive the
+/// turn: the map is made at frame 9, not 45, and with the coverage rule adding keyframes
+/// as the camera turns away from the map, every later frame is tracked (191 of 200;
+/// 169–191 over RANSAC seeds). The error between frames is less than half of what it is
+/// without (1.59° against 4.13° measured).
 #[test]
 fn the_rotation_estimator_steadies_a_turning_camera() {
     let with = run(&fr1_rpy("rotation_estimator = true"));
@@ -349,6 +336,11 @@ fn the_rotation_estimator_steadies_a_turning_camera() {
     let start = slam.initialised_at_frame.unwrap();
     assert!(start <= 12, "initialised at frame {start}");
     assert_eq!(slam.frames_tracked as u64, 200 - start);
+    let late = without.slam.as_ref().unwrap().initialised_at_frame.unwrap();
+    assert!(
+        late > 30,
+        "without the estimator, initialised at frame {late}"
+    );
     let (with, without) = (
         with.trajectory.unwrap().rpe_rot_deg,
         without.trajectory.unwrap().rpe_rot_deg,

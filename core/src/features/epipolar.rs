@@ -17,6 +17,10 @@ pub struct EpipolarOptions {
     pub max_score_per_sample: f64,
     /// The best match must beat every other one more than 2 px away by this factor.
     pub uniqueness: f64,
+    /// Warp the source patch by the turn between the views (their infinite homography)
+    /// before comparing it along the line: under a roll of the camera an unwarped patch
+    /// matches nothing.
+    pub warp_by_rotation: bool,
 }
 
 impl Default for EpipolarOptions {
@@ -27,6 +31,7 @@ impl Default for EpipolarOptions {
             patch_size: 8,
             max_score_per_sample: 60.0,
             uniqueness: 1.4,
+            warp_by_rotation: false,
         }
     }
 }
@@ -51,7 +56,23 @@ pub fn search(
     target_from_source: &Isometry3<f64>,
     options: &EpipolarOptions,
 ) -> Option<EpipolarMatch> {
-    let reference = Patch::sample(source, source_pixel.x, source_pixel.y, options.patch_size)?;
+    let reference = if options.warp_by_rotation {
+        let steps = rotation_warp(
+            source_camera,
+            source_pixel,
+            target_camera,
+            target_from_source,
+        )?;
+        Patch::sample_warped(
+            source,
+            source_pixel.x,
+            source_pixel.y,
+            options.patch_size,
+            &steps,
+        )?
+    } else {
+        Patch::sample(source, source_pixel.x, source_pixel.y, options.patch_size)?
+    };
     let samples = (options.patch_size * options.patch_size) as f64;
     if reference.variance_sum() < samples * 25.0 {
         return None;
@@ -117,6 +138,34 @@ pub fn search(
 
 /// Sub-pixel refinement of a match: a small 2D search by ZMSSD around `start`, then a
 /// parabola through the neighbours in x and in y.
+/// Source pixels per unit step of the target image at `source_pixel`'s image under the
+/// turn alone (the scene at infinity): the Jacobian of target → source of the infinite
+/// homography, by central differences.
+fn rotation_warp(
+    source_camera: &Camera,
+    source_pixel: Point2<f64>,
+    target_camera: &Camera,
+    target_from_source: &Isometry3<f64>,
+) -> Option<nalgebra::Matrix2<f64>> {
+    let source_from_target = target_from_source.rotation.inverse();
+    let in_target = target_camera
+        .project(&(target_from_source.rotation * source_camera.unproject(&source_pixel)?))?;
+    let back = |dx: f64, dy: f64| {
+        let ray = target_camera.unproject(&Point2::new(in_target.x + dx, in_target.y + dy))?;
+        source_camera.project(&(source_from_target * ray))
+    };
+    let (right, left, down, up) = (
+        back(1.0, 0.0)?,
+        back(-1.0, 0.0)?,
+        back(0.0, 1.0)?,
+        back(0.0, -1.0)?,
+    );
+    Some(nalgebra::Matrix2::from_columns(&[
+        (right - left) / 2.0,
+        (down - up) / 2.0,
+    ]))
+}
+
 pub fn refine(
     reference: &Patch,
     target: &GrayImage,
@@ -231,6 +280,69 @@ mod tests {
             (found.pixel - Point2::new(f64::from(x) - 5.0, f64::from(y))).norm() < 0.3,
             "{:?}",
             found.pixel
+        );
+    }
+
+    #[test]
+    fn a_patch_warped_by_the_turn_is_found_in_a_rolled_view() {
+        // The same plane at depth 2, seen by a camera rolled 30° about its axis and 10 cm
+        // aside: target pixel = R(30°)·(source − c) + c − (5, 0).
+        let texture = make_texture(
+            128,
+            Material {
+                dark: [20.0; 3],
+                light: [230.0; 3],
+                mark_density: 20.0,
+            },
+            9,
+        )
+        .to_gray();
+        let (c, angle) = (63.5, 30f64.to_radians());
+        let roll = nalgebra::Rotation2::new(angle);
+        let mut rolled = GrayImage::filled(128, 128, 0);
+        for y in 0..128u32 {
+            for x in 0..128u32 {
+                let offset = nalgebra::Vector2::new(f64::from(x) - c + 5.0, f64::from(y) - c);
+                let source = roll.inverse() * offset;
+                if let Some(v) = texture.bilinear(source.x + c, source.y + c) {
+                    rolled.set(x, y, v.round() as u8);
+                }
+            }
+        }
+        let camera = Camera::pinhole(128, 128, Pinhole::ideal(100.0, 100.0, c, c));
+        let target_from_source = Isometry3::from_parts(
+            nalgebra::Translation3::new(-0.1, 0.0, 0.0),
+            nalgebra::UnitQuaternion::from_axis_angle(&nalgebra::Vector3::z_axis(), angle),
+        );
+        let source_pixel = Point2::new(60.0, 66.0);
+        let expected = Point2::from(
+            roll * (source_pixel.coords - nalgebra::Vector2::new(c, c))
+                + nalgebra::Vector2::new(c - 5.0, c),
+        );
+        let search_with = |warp_by_rotation: bool| {
+            search(
+                &texture,
+                &camera,
+                source_pixel,
+                &rolled,
+                &camera,
+                &target_from_source,
+                &EpipolarOptions {
+                    warp_by_rotation,
+                    max_score_per_sample: 400.0,
+                    ..Default::default()
+                },
+            )
+        };
+        let warped = search_with(true).expect("the warped patch is found");
+        assert!(
+            (warped.pixel - expected).norm() < 0.5,
+            "{:?} against {expected:?}",
+            warped.pixel
+        );
+        assert!(
+            search_with(false).is_none_or(|m| (m.pixel - expected).norm() > 1.0),
+            "an unwarped patch matched under a 30° roll"
         );
     }
 }

@@ -47,6 +47,35 @@ impl Patch {
         })
     }
 
+    /// Samples the patch bilinearly along the columns of `steps`: sample (i, j) lies at
+    /// the centre + `steps` · (i − h, j − h), so a patch seen under a known warp can be
+    /// compared with an axis-aligned one of another view. `None` when it leaves the image.
+    pub fn sample_warped(
+        image: &GrayImage,
+        x: f64,
+        y: f64,
+        size: usize,
+        steps: &nalgebra::Matrix2<f64>,
+    ) -> Option<Patch> {
+        let half = size as f64 / 2.0 - 0.5;
+        let mut centred = Vec::with_capacity(size * size);
+        for row in 0..size {
+            for col in 0..size {
+                let offset = steps * nalgebra::Vector2::new(col as f64 - half, row as f64 - half);
+                centred.push(image.bilinear(x + offset.x, y + offset.y)? as f32);
+            }
+        }
+        let mean = lane_sum(&centred, |v| v) / centred.len() as f32;
+        for v in &mut centred {
+            *v -= mean;
+        }
+        Some(Patch {
+            size,
+            variance_sum: f64::from(lane_sum(&centred, |v| v * v)),
+            centred,
+        })
+    }
+
     /// Zero-mean sum of squared differences; 0 for identical patches up to brightness.
     pub fn zmssd(&self, other: &Patch) -> f64 {
         if self.centred.len() != other.centred.len() {

@@ -250,8 +250,9 @@ impl NewPointSearch {
                 min_depth: self.depth * 0.3,
                 max_depth: self.depth * 3.0,
                 patch_size: search::PATCH,
-                max_score_per_sample: options.max_zmssd_per_sample.min(100.0),
+                max_score_per_sample: options.new_point_max_zmssd_per_sample,
                 uniqueness: 1.4,
+                warp_by_rotation: options.new_point_warp_by_rotation,
             };
             let (tried, before) = (corners.len(), made.len());
             for corner in corners {

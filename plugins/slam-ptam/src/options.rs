@@ -62,6 +62,15 @@ pub struct Options {
     /// least this Shi–Tomasi score (smaller eigenvalue of the 8×8 structure tensor / 64).
     pub new_point_cell_px: u32,
     pub min_shi_tomasi: f64,
+    /// Largest zero-mean SSD per sample (grey levels²) of an epipolar match for a new
+    /// point. Stricter than the tracker's: on fr1_rpy the tracker's 400 makes 2–3 times
+    /// the points and a rotation error about 0.2° lower on average over RANSAC seeds, but
+    /// tracking is lost for 50–100 frames on three seeds of eight (at 100: none).
+    pub new_point_max_zmssd_per_sample: f64,
+    /// The epipolar search for new points warps each corner's patch by the turn between
+    /// the keyframes first (PTAM compares unwarped patches). On fr1_rpy, whose camera
+    /// rolls, it finds 15–80 % more points, with no clear gain in accuracy.
+    pub new_point_warp_by_rotation: bool,
     /// New points are searched in the nearest keyframe (as PTAM does) and then in at most
     /// this many more, those that share the most points with the new one (under rotation
     /// the nearest may not see the same part of the scene; 0 is PTAM's rule)…
@@ -116,6 +125,8 @@ impl Default for Options {
             keyframe_coverage_min_frames: 5,
             new_point_cell_px: 10,
             min_shi_tomasi: 30.0,
+            new_point_max_zmssd_per_sample: 100.0,
+            new_point_warp_by_rotation: false,
             new_point_partners: 2,
             new_point_min_baseline_ratio: 0.02,
             local_ba_neighbours: 4,
@@ -139,6 +150,10 @@ impl Options {
             ("coarse_radius_px", self.coarse_radius_px),
             ("fine_radius_px", self.fine_radius_px),
             ("max_zmssd_per_sample", self.max_zmssd_per_sample),
+            (
+                "new_point_max_zmssd_per_sample",
+                self.new_point_max_zmssd_per_sample,
+            ),
             ("keyframe_distance_ratio", self.keyframe_distance_ratio),
         ])?;
         if let Some(limit) = self.relocalise_max_sbi_difference {
