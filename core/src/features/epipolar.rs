@@ -230,11 +230,9 @@ mod tests {
         synthetic::texture::{make_texture, Material},
     };
 
-    #[test]
-    fn finds_a_textured_plane_point_in_a_translated_view() {
-        // A fronto-parallel textured plane at depth 2 seen by two cameras 10 cm apart: the
-        // view is the texture shifted by f·b/z = 100·0.1/2 = 5 px.
-        let texture = make_texture(
+    /// Dark marks on light, 128 pixels square: the plane the tests' cameras see.
+    fn marked_texture() -> GrayImage {
+        make_texture(
             128,
             Material {
                 dark: [20.0; 3],
@@ -243,7 +241,14 @@ mod tests {
             },
             9,
         )
-        .to_gray();
+        .to_gray()
+    }
+
+    #[test]
+    fn finds_a_textured_plane_point_in_a_translated_view() {
+        // A fronto-parallel textured plane at depth 2 seen by two cameras 10 cm apart: the
+        // view is the texture shifted by f·b/z = 100·0.1/2 = 5 px.
+        let texture = marked_texture();
         let mut shifted = GrayImage::filled(128, 128, 0);
         for y in 0..128 {
             for x in 0..128u32 {
@@ -287,16 +292,7 @@ mod tests {
     fn a_patch_warped_by_the_turn_is_found_in_a_rolled_view() {
         // The same plane at depth 2, seen by a camera rolled 30° about its axis and 10 cm
         // aside: target pixel = R(30°)·(source − c) + c − (5, 0).
-        let texture = make_texture(
-            128,
-            Material {
-                dark: [20.0; 3],
-                light: [230.0; 3],
-                mark_density: 20.0,
-            },
-            9,
-        )
-        .to_gray();
+        let texture = marked_texture();
         let (c, angle) = (63.5, 30f64.to_radians());
         let roll = nalgebra::Rotation2::new(angle);
         let mut rolled = GrayImage::filled(128, 128, 0);

@@ -34,17 +34,22 @@ impl Patch {
     /// Samples the patch bilinearly; `None` when it does not fit inside the image.
     pub fn sample(image: &GrayImage, x: f64, y: f64, size: usize) -> Option<Patch> {
         let half = size as f64 / 2.0 - 0.5;
-        let mut centred = vec![0f32; size * size];
-        image.bilinear_grid(x - half, y - half, size, size, &mut centred)?;
-        let mean = lane_sum(&centred, |v| v) / centred.len() as f32;
-        for v in &mut centred {
+        let mut samples = vec![0f32; size * size];
+        image.bilinear_grid(x - half, y - half, size, size, &mut samples)?;
+        Some(Patch::centred(size, samples))
+    }
+
+    /// The patch of `samples` (row-major), less their mean.
+    fn centred(size: usize, mut samples: Vec<f32>) -> Patch {
+        let mean = lane_sum(&samples, |v| v) / samples.len() as f32;
+        for v in &mut samples {
             *v -= mean;
         }
-        Some(Patch {
+        Patch {
             size,
-            variance_sum: f64::from(lane_sum(&centred, |v| v * v)),
-            centred,
-        })
+            variance_sum: f64::from(lane_sum(&samples, |v| v * v)),
+            centred: samples,
+        }
     }
 
     /// Samples the patch bilinearly along the columns of `steps`: sample (i, j) lies at
@@ -58,22 +63,14 @@ impl Patch {
         steps: &nalgebra::Matrix2<f64>,
     ) -> Option<Patch> {
         let half = size as f64 / 2.0 - 0.5;
-        let mut centred = Vec::with_capacity(size * size);
+        let mut samples = Vec::with_capacity(size * size);
         for row in 0..size {
             for col in 0..size {
                 let offset = steps * nalgebra::Vector2::new(col as f64 - half, row as f64 - half);
-                centred.push(image.bilinear(x + offset.x, y + offset.y)? as f32);
+                samples.push(image.bilinear(x + offset.x, y + offset.y)? as f32);
             }
         }
-        let mean = lane_sum(&centred, |v| v) / centred.len() as f32;
-        for v in &mut centred {
-            *v -= mean;
-        }
-        Some(Patch {
-            size,
-            variance_sum: f64::from(lane_sum(&centred, |v| v * v)),
-            centred,
-        })
+        Some(Patch::centred(size, samples))
     }
 
     /// Zero-mean sum of squared differences; 0 for identical patches up to brightness.
