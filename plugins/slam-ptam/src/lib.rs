@@ -393,19 +393,24 @@ impl SlamBackend for Ptam {
             .last_sbi
             .replace((tracking.sbi.clone(), tracking.sbi_size));
         // The rotation estimator: the turn from the last frame to this one by aligning
-        // their small blurred images.
-        let turned = last_sbi
-            .filter(|(sbi, size)| {
-                self.options.rotation_estimator
-                    && *size == tracking.sbi_size
-                    && sbi.len() == tracking.sbi.len()
-            })
-            .map(|(sbi, size)| tracker::sbi_rotation(&camera, &sbi, &tracking.sbi, size));
+        // their small blurred images (not needed while lost).
+        let rotation_estimator = self.options.rotation_estimator;
+        let turned = |tracking: &TrackingFrame| {
+            last_sbi
+                .as_ref()
+                .filter(|(sbi, size)| {
+                    rotation_estimator
+                        && *size == tracking.sbi_size
+                        && sbi.len() == tracking.sbi.len()
+                })
+                .map(|(sbi, size)| tracker::sbi_rotation(&camera, sbi, &tracking.sbi, *size))
+        };
         let shared = self.map.clone();
         let mut map = lock(&shared);
         if map.is_empty() {
             drop(map);
-            return self.initialise(&camera, frame, tracking, turned);
+            let turn = turned(&tracking);
+            return self.initialise(&camera, frame, tracking, turn);
         }
         let previous = self.camera_from_world.unwrap_or_else(Isometry3::identity);
         let lost = self.state == TrackingState::Lost;
@@ -416,7 +421,7 @@ impl SlamBackend for Ptam {
                 None => return Ok(self.output(false, false)),
             }
         } else {
-            let moved = match turned {
+            let moved = match turned(&tracking) {
                 Some(rotation) => self.motion.predict_turned(&previous, steps, &rotation),
                 None => self.motion.predict(&previous, steps),
             };
