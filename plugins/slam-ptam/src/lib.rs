@@ -200,14 +200,16 @@ impl Ptam {
             .initialiser
             .track(camera, &tracking, &self.options, attempt, turned);
         let Step::Ready(ready) = step else {
-            verbose(&format!(
-                "ptam: frame {}: {}",
-                frame.index,
-                self.initialiser
-                    .last_attempt
-                    .as_deref()
-                    .unwrap_or("following trails")
-            ));
+            verbose(|| {
+                format!(
+                    "ptam: frame {}: {}",
+                    frame.index,
+                    self.initialiser
+                        .last_attempt
+                        .as_deref()
+                        .unwrap_or("following trails")
+                )
+            });
             return Ok(self.output(false, false));
         };
         let (first, pose) = *ready;
@@ -278,10 +280,12 @@ impl Ptam {
         mapper::bundle_adjust(&mut map, camera, None, self.options.ba_iterations * 2);
         mapper::add_new_points(&mut map, camera, 1, &self.options);
         mapper::bundle_adjust(&mut map, camera, None, self.options.ba_iterations);
-        verbose(&format!(
-            "ptam: {}",
-            self.initialiser.last_attempt.as_deref().unwrap_or("")
-        ));
+        verbose(|| {
+            format!(
+                "ptam: {}",
+                self.initialiser.last_attempt.as_deref().unwrap_or("")
+            )
+        });
         self.state = TrackingState::Good;
         self.camera_from_world = Some(map.keyframes[1].camera_from_world);
         self.tracked_at = frame.timestamp;
@@ -350,10 +354,11 @@ impl Ptam {
     }
 }
 
-/// Progress messages go to stderr only when asked for (`REMAR_PTAM_VERBOSE=1`).
-pub(crate) fn verbose(message: &str) {
+/// Progress messages go to stderr only when asked for (`REMAR_PTAM_VERBOSE=1`); the
+/// message is made only then, as some are per frame.
+pub(crate) fn verbose(message: impl FnOnce() -> String) {
     if std::env::var_os("REMAR_PTAM_VERBOSE").is_some() {
-        eprintln!("{message}");
+        eprintln!("{}", message());
     }
 }
 
@@ -456,17 +461,19 @@ impl SlamBackend for Ptam {
         }
         let Some(tracked) = tracked.filter(|t| t.quality >= self.options.quality_lost) else {
             if !lost {
-                verbose(&format!("ptam: lost at frame {}", frame.index));
+                verbose(|| format!("ptam: lost at frame {}", frame.index));
             }
             self.state = TrackingState::Lost;
             self.motion.stop();
             return Ok(self.output(false, false));
         };
         if lost {
-            verbose(&format!(
-                "ptam: frame {}: relocalisation tracked with quality {:.2}",
-                frame.index, tracked.quality
-            ));
+            verbose(|| {
+                format!(
+                    "ptam: frame {}: relocalisation tracked with quality {:.2}",
+                    frame.index, tracked.quality
+                )
+            });
         }
         if lost && tracked.quality < self.options.quality_good {
             // A relocalisation must be convincing before tracking resumes.
@@ -502,15 +509,17 @@ impl SlamBackend for Ptam {
             &tracked.camera_from_world,
             &tracked.found,
         );
-        verbose(&format!(
-            "ptam: frame {}: quality {:.2}, {} found, {} missed, {} points in the map{}",
-            frame.index,
-            tracked.quality,
-            tracked.found.len(),
-            tracked.missed.len(),
-            map.points.len(),
-            if wanted { ", wants a keyframe" } else { "" }
-        ));
+        verbose(|| {
+            format!(
+                "ptam: frame {}: quality {:.2}, {} found, {} missed, {} points in the map{}",
+                frame.index,
+                tracked.quality,
+                tracked.found.len(),
+                tracked.missed.len(),
+                map.points.len(),
+                if wanted { ", wants a keyframe" } else { "" }
+            )
+        });
         drop(map);
         let queued = self.mapping()?.queued();
         self.timings.max_queue = self.timings.max_queue.max(queued);

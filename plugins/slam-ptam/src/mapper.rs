@@ -308,12 +308,14 @@ impl NewPointSearch {
                     colour,
                 });
             }
-            crate::verbose(&format!(
+            crate::verbose(|| {
+                format!(
                 "ptam: keyframe {}: level {level}: {} new points from {tried} corners, {} partners",
                 self.keyframe,
                 made.len() - before,
                 self.partners.len()
-            ));
+            )
+            });
         }
         NewPoints {
             keyframe: self.keyframe,

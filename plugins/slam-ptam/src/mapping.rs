@@ -263,11 +263,13 @@ impl Context {
         }
         let mut map = lock(&self.map);
         let retired = mapper::retire_missed_points(&mut map, &self.options);
-        crate::verbose(&format!(
-            "ptam: keyframe {} at frame {frame_index}: {} good points, {retired} retired",
-            map.keyframes.len(),
-            map.good_points(),
-        ));
+        crate::verbose(|| {
+            format!(
+                "ptam: keyframe {} at frame {frame_index}: {} good points, {retired} retired",
+                map.keyframes.len(),
+                map.good_points(),
+            )
+        });
     }
 
     /// Global adjustment on a copy, two iterations at a time, written back after each pair

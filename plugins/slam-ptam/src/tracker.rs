@@ -295,9 +295,11 @@ pub fn relocalisation_prior(
             (k, f64::from(ssd) / frame.sbi.len().max(1) as f64)
         })
         .min_by(|a, b| a.1.total_cmp(&b.1))?;
-    crate::verbose(&format!(
+    crate::verbose(|| {
+        format!(
         "ptam: relocalisation: keyframe {best} is nearest, small-image difference {difference:.0}"
-    ));
+    )
+    });
     if options
         .relocalise_max_sbi_difference
         .is_some_and(|limit| difference > limit)
