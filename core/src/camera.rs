@@ -5,7 +5,7 @@
 //! "Normalised" coordinates are the undistorted `(x/z, y/z)`; "distorted" ones are what the
 //! lens makes of them before the intrinsics.
 use abi_stable::StableAbi;
-use nalgebra::{Matrix2, Matrix2x3, Point2, Vector2, Vector3};
+use nalgebra::{Matrix2, Matrix2x3, Point2, UnitQuaternion, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// Pinhole intrinsics (pixels) with OpenCV's radial-tangential distortion.
@@ -347,6 +347,41 @@ impl Camera {
             model,
         }
     }
+}
+
+/// Where pixel `pixel` of camera `from` lands in camera `to` when the two differ only by
+/// the turn `to_from_from` about a shared centre (or the scene is at infinity).
+pub fn turned_pixel(
+    from: &Camera,
+    to: &Camera,
+    to_from_from: &UnitQuaternion<f64>,
+    pixel: &Point2<f64>,
+) -> Option<Point2<f64>> {
+    to.project(&(to_from_from * from.unproject(pixel)?))
+}
+
+/// The local linear map of [`turned_pixel`] at `pixel`: pixels of `to` per unit step in
+/// `from` (by central differences), the warp of a patch under a pure turn.
+pub fn turn_jacobian(
+    from: &Camera,
+    to: &Camera,
+    to_from_from: &UnitQuaternion<f64>,
+    pixel: &Point2<f64>,
+) -> Option<Matrix2<f64>> {
+    let at = |dx: f64, dy: f64| {
+        turned_pixel(
+            from,
+            to,
+            to_from_from,
+            &Point2::new(pixel.x + dx, pixel.y + dy),
+        )
+    };
+    let (right, left) = (at(1.0, 0.0)?, at(-1.0, 0.0)?);
+    let (down, up) = (at(0.0, 1.0)?, at(0.0, -1.0)?);
+    Some(Matrix2::from_columns(&[
+        (right - left) / 2.0,
+        (down - up) / 2.0,
+    ]))
 }
 
 #[cfg(test)]

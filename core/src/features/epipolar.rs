@@ -4,7 +4,10 @@
 use nalgebra::{Isometry3, Point2, Point3};
 
 use super::patch::Patch;
-use crate::{camera::Camera, image::GrayImage};
+use crate::{
+    camera::{turn_jacobian, turned_pixel, Camera},
+    image::GrayImage,
+};
 
 #[derive(Clone, Copy, Debug)]
 pub struct EpipolarOptions {
@@ -57,12 +60,15 @@ pub fn search(
     options: &EpipolarOptions,
 ) -> Option<EpipolarMatch> {
     let reference = if options.warp_by_rotation {
-        let steps = rotation_warp(
+        // Source pixels per step of the target image, where the point lies if far away.
+        let source_from_target = target_from_source.rotation.inverse();
+        let far = turned_pixel(
             source_camera,
-            source_pixel,
             target_camera,
-            target_from_source,
+            &target_from_source.rotation,
+            &source_pixel,
         )?;
+        let steps = turn_jacobian(target_camera, source_camera, &source_from_target, &far)?;
         Patch::sample_warped(
             source,
             source_pixel.x,
@@ -138,34 +144,6 @@ pub fn search(
 
 /// Sub-pixel refinement of a match: a small 2D search by ZMSSD around `start`, then a
 /// parabola through the neighbours in x and in y.
-/// Source pixels per unit step of the target image at `source_pixel`'s image under the
-/// turn alone (the scene at infinity): the Jacobian of target → source of the infinite
-/// homography, by central differences.
-fn rotation_warp(
-    source_camera: &Camera,
-    source_pixel: Point2<f64>,
-    target_camera: &Camera,
-    target_from_source: &Isometry3<f64>,
-) -> Option<nalgebra::Matrix2<f64>> {
-    let source_from_target = target_from_source.rotation.inverse();
-    let in_target = target_camera
-        .project(&(target_from_source.rotation * source_camera.unproject(&source_pixel)?))?;
-    let back = |dx: f64, dy: f64| {
-        let ray = target_camera.unproject(&Point2::new(in_target.x + dx, in_target.y + dy))?;
-        source_camera.project(&(source_from_target * ray))
-    };
-    let (right, left, down, up) = (
-        back(1.0, 0.0)?,
-        back(-1.0, 0.0)?,
-        back(0.0, 1.0)?,
-        back(0.0, -1.0)?,
-    );
-    Some(nalgebra::Matrix2::from_columns(&[
-        (right - left) / 2.0,
-        (down - up) / 2.0,
-    ]))
-}
-
 pub fn refine(
     reference: &Patch,
     target: &GrayImage,

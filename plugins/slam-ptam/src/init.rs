@@ -3,9 +3,10 @@
 //! relative pose from a homography or essential matrix, the trails triangulated and the
 //! scale fixed by the baseline.
 use remar_core::{
+    camera::{turn_jacobian, turned_pixel},
     features::fast,
     image::RgbImage,
-    nalgebra::{Isometry3, Matrix2, Point2, UnitQuaternion, Vector2, Vector3},
+    nalgebra::{Isometry3, Matrix2, Point2, UnitQuaternion, Vector2},
     Camera,
 };
 
@@ -30,40 +31,6 @@ pub struct FirstView {
     /// The camera's turn since the first view, summed from the rotation estimator's
     /// frame-to-frame turns; it predicts where trails go and how their patches warp.
     pub current_from_first: UnitQuaternion<f64>,
-}
-
-/// Where `pixel` goes when the camera turns by `turn` (as `after_from_before`) about its
-/// centre.
-fn turned_pixel(
-    camera: &Camera,
-    turn: &UnitQuaternion<f64>,
-    pixel: &Point2<f64>,
-) -> Option<Point2<f64>> {
-    let normalised = camera.pixel_to_normalised(pixel)?;
-    camera.project(&(turn * Vector3::new(normalised.x, normalised.y, 1.0)))
-}
-
-/// The local linear map of a pure camera turn at `pixel`, from unit steps in the image
-/// after the turn to pixels before it: the patch warp when the scene is far compared
-/// with the camera's travel, as it is while initialisation waits for parallax.
-fn turn_jacobian(
-    camera: &Camera,
-    before_from_after: &UnitQuaternion<f64>,
-    pixel: &Point2<f64>,
-) -> Option<Matrix2<f64>> {
-    let at = |dx: f64, dy: f64| {
-        turned_pixel(
-            camera,
-            before_from_after,
-            &Point2::new(pixel.x + dx, pixel.y + dy),
-        )
-    };
-    let (right, left) = (at(1.0, 0.0)?, at(-1.0, 0.0)?);
-    let (down, up) = (at(0.0, 1.0)?, at(0.0, -1.0)?);
-    Some(Matrix2::from_columns(&[
-        (right - left) / 2.0,
-        (down - up) / 2.0,
-    ]))
 }
 
 /// Whether a frame may complete the pair.
@@ -157,9 +124,10 @@ impl Initialiser {
                 pixel: trail.start,
                 camera_from_world: &identity,
             };
-            let predicted = turned_pixel(camera, &turn, &trail.current).unwrap_or(trail.current);
+            let predicted =
+                turned_pixel(camera, camera, &turn, &trail.current).unwrap_or(trail.current);
             let warp = Warp {
-                source_from_current: turn_jacobian(camera, &first_from_current, &predicted)
+                source_from_current: turn_jacobian(camera, camera, &first_from_current, &predicted)
                     .unwrap_or_else(Matrix2::identity),
                 search_level: 0,
             };
