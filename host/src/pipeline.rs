@@ -441,12 +441,12 @@ pub fn run(
     let reference = info.truth.as_ref().map(|t| t.instructions.clone());
     let depth_m = reference_depth(&evaluated_pairs, reference.as_ref());
     let overlay_alignment = overlay_alignment(&evaluated_pairs, depth_m, &alignment);
-    let map_alignment = map_alignment(
+    let keyframe_pairs = keyframes_with_truth(
         snapshot.as_ref().map_or(&[][..], |s| &s.keyframes[..]),
         &info,
-        depth_m,
-        &overlay_alignment,
     );
+    let map_alignment = map_alignment(&keyframe_pairs, depth_m, &overlay_alignment);
+    let keyframe_trajectory = keyframe_trajectory(&keyframe_pairs, &mut skipped);
     let truth = truth_poses(&info);
     let sweep_views = sweep_views(&kept_frames, &truth);
     let placed = run_display(
@@ -554,6 +554,7 @@ pub fn run(
         },
         slam: slam_section,
         trajectory: trajectory_section,
+        keyframe_trajectory,
         reconstruction_update,
         mesh: mesh.as_ref().map(|m| {
             let keyframes = snapshot.as_ref().map_or(&[][..], |s| &s.keyframes[..]);
@@ -806,15 +807,26 @@ fn overlay_alignment(
 /// away from the frame each frame was tracked in (PTAM's scale by 2 % over the first half
 /// of the synthetic default). The trajectory's fit where fewer than 3 keyframes have truth.
 fn map_alignment(
-    keyframes: &[remar_core::Keyframe],
-    info: &remar_core::dataset::DatasetInfo,
+    (estimated, truth): &(Vec<Isometry3<f64>>, Vec<Isometry3<f64>>),
     depth_m: f64,
     trajectory: &Fit,
 ) -> Fit {
+    if estimated.len() < 3 {
+        return trajectory.clone();
+    }
+    metrics::trajectory::align_poses(estimated, truth, depth_m).or_else(|_| trajectory.clone())
+}
+
+/// The snapshot's keyframe poses (world_from_camera) and the truth at their timestamps,
+/// for the keyframes that have it.
+fn keyframes_with_truth(
+    keyframes: &[remar_core::Keyframe],
+    info: &remar_core::dataset::DatasetInfo,
+) -> (Vec<Isometry3<f64>>, Vec<Isometry3<f64>>) {
     let truth = truth_poses(info);
     // Keyframes are frames: their times are the frames' own.
     let times: Vec<f64> = keyframes.iter().map(|k| k.timestamp).collect();
-    let (estimated, truth): (Vec<_>, Vec<_>) = formats::tum::associate(&times, &truth, 1e-6)
+    formats::tum::associate(&times, &truth, 1e-6)
         .into_iter()
         .zip(keyframes)
         .filter_map(|(i, k)| {
@@ -823,11 +835,26 @@ fn map_alignment(
                 truth[i?].world_from_camera,
             ))
         })
-        .unzip();
+        .unzip()
+}
+
+/// The trajectory errors of the map's keyframes as the map ends (after its last
+/// adjustment), where at least 3 have truth: the keyframe ATE that DSO and ORB-SLAM report.
+fn keyframe_trajectory(
+    (estimated, truth): &(Vec<Isometry3<f64>>, Vec<Isometry3<f64>>),
+    skipped: &mut Vec<StageNote>,
+) -> Option<metrics::trajectory::TrajectoryErrors> {
     if estimated.len() < 3 {
-        return trajectory.clone();
+        return None;
     }
-    metrics::trajectory::align_poses(&estimated, &truth, depth_m).or_else(|_| trajectory.clone())
+    metrics::trajectory::evaluate(estimated, truth, Alignment::Sim3)
+        .map_err(|e| {
+            skipped.push(StageNote {
+                stage: "keyframe trajectory".into(),
+                message: format!("not evaluated: {e}"),
+            })
+        })
+        .ok()
 }
 
 /// The dataset's ground-truth poses, in time order.

@@ -17,6 +17,10 @@ pub struct Report {
     pub slam: Option<SlamSection>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub trajectory: Option<TrajectoryErrors>,
+    /// The same errors over the map's keyframes as the map ends, after its last bundle
+    /// adjustment (`trajectory` is each frame as it was tracked).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub keyframe_trajectory: Option<TrajectoryErrors>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mesh: Option<MeshSection>,
     /// With `pipeline.measure_update`: an update against the full build.
@@ -208,6 +212,12 @@ impl Report {
             md += &format!(
                 "\n## Trajectory\n\n| | |\n| --- | --- |\n| alignment | {:?} (scale {:.4}) |\n| ATE RMSE | {:.4} m |\n| ATE of a motionless estimate | {:.4} m |\n| rotation RMSE | {:.3}° |\n| RPE per frame | {:.4} m, {:.3}° |\n| frames evaluated | {} |\n\n![trajectory](trajectory.svg)\n\n![position error](trajectory-error.svg)\n",
                 t.alignment, t.scale, t.ate_rmse_m, t.ate_static_m, t.rot_rmse_deg, t.rpe_trans, t.rpe_rot_deg, t.evaluated_frames
+            );
+        }
+        if let Some(t) = &self.keyframe_trajectory {
+            md += &format!(
+                "\n## Keyframes as the map ends\n\n| | |\n| --- | --- |\n| ATE RMSE | {:.4} m (scale {:.4}) |\n| ATE of a motionless estimate | {:.4} m |\n| rotation RMSE | {:.3}° |\n| keyframes evaluated | {} |\n",
+                t.ate_rmse_m, t.scale, t.ate_static_m, t.rot_rmse_deg, t.evaluated_frames
             );
         }
         if !self.filters.is_empty() {

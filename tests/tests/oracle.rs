@@ -32,6 +32,10 @@ fn synthetic_default_maps_from_depth_with_exact_poses() {
     assert_eq!(slam.frames_tracked, 300);
     assert!(slam.points > 5000, "{} points", slam.points);
     assert!(report.trajectory.unwrap().ate_rmse_m < 1e-6);
+    // Its keyframes are true frames too, each matched to its own frame's truth.
+    let keyframes = report.keyframe_trajectory.unwrap();
+    assert_eq!(keyframes.evaluated_frames, slam.keyframes);
+    assert!(keyframes.ate_rmse_m < 1e-6 && keyframes.rot_rmse_deg < 1e-6);
     // Points come from the rendered depth: they reproject exactly where they were seen.
     assert!(slam.reprojection_px.unwrap().p95 < 0.01);
 }
