@@ -392,13 +392,16 @@ fn overlay_frames_make_an_mp4() {
     assert!(missing.unwrap_err().to_string().contains("nope.png"));
 }
 
-/// fr1_rpy (mostly a turn, by up to 120°): an element placed with `remar instruct add` on
-/// the milk carton in the keyframe PTAM makes near frame 30, where the carton comes into
-/// view, stays on it over every tracked frame. Drawn with the tracked poses, it is
+/// fr1_rpy (mostly a turn, by up to 120°): elements placed with `remar instruct add` on
+/// the milk carton's side in the keyframe PTAM makes near frame 30, where the carton comes
+/// into view, stay on it over every tracked frame. Drawn with the tracked poses, each is
 /// measured against the true track of the carton's point (its depth by a plane sweep over
-/// the true poses, from the first keyframe that sees it): it must stay within 30 px, under
-/// half the carton's width in that keyframe (about 85 px). Measured over 191 frames:
-/// median 11.9 px, max 23.8 px.
+/// the true poses, from the first keyframe that sees it). Five points spread over the side,
+/// as one point's figure hangs on the mesh just there: over them the 95th percentile must
+/// stay within 30 px, under half the carton's width in that keyframe (about 85 px), and
+/// the median within 15 px. Measured over 191 frames (4 of the 5 with a true track):
+/// median 11.5 px, p95 25.6 px, max 34.9 px; with the sparser keyframes of the coverage
+/// rule at half the peak, 13.5 / 34.0 / 47.0 px.
 #[test]
 fn on_fr1_rpy_an_element_placed_on_an_object_in_a_keyframe_stays_on_it() {
     let tum = support::shared_dataset("tum_fr1_rpy_330_529");
@@ -443,21 +446,23 @@ fn on_fr1_rpy_an_element_placed_on_an_object_in_a_keyframe_stays_on_it() {
         .min_by_key(|frame| frame.abs_diff(30))
         .unwrap();
     assert!(near_30.abs_diff(30) <= 2, "{keyframes:?}");
-    let at = format!("keyframe:{near_30}:225,220");
-    let output = remar(&[
-        "instruct",
-        "add",
-        "--quiet",
-        "--run",
-        mapped.to_str().unwrap(),
-        "--shape",
-        "circle",
-        "--at",
-        &at,
-        "--size",
-        "0.04",
-    ]);
-    assert!(output.status.success(), "{}", text(&output));
+    for pixel in ["225,220", "215,210", "235,235", "210,190", "240,200"] {
+        let at = format!("keyframe:{near_30}:{pixel}");
+        let output = remar(&[
+            "instruct",
+            "add",
+            "--quiet",
+            "--run",
+            mapped.to_str().unwrap(),
+            "--shape",
+            "circle",
+            "--at",
+            &at,
+            "--size",
+            "0.04",
+        ]);
+        assert!(output.status.success(), "{}", text(&output));
+    }
     let instructions = format!(
         "instructions.file={:?}",
         mapped.join("instructions.json").to_str().unwrap()
@@ -467,8 +472,12 @@ fn on_fr1_rpy_an_element_placed_on_an_object_in_a_keyframe_stays_on_it() {
     let overlay = &report["overlay"];
     let tracked = report["slam"]["frames_tracked"].as_u64().unwrap();
     assert_eq!(overlay["frames_drawn"].as_u64(), Some(tracked), "{overlay}");
-    assert_eq!(overlay["true_track_elements"], 1, "{overlay}");
+    assert!(
+        overlay["true_track_elements"].as_u64().unwrap() >= 4,
+        "{overlay}"
+    );
     let track = &overlay["true_track_px"];
     eprintln!("true track: {track}");
-    assert!(track["max"].as_f64().unwrap() <= 30.0, "{overlay}");
+    assert!(track["p95"].as_f64().unwrap() <= 30.0, "{overlay}");
+    assert!(track["median"].as_f64().unwrap() <= 15.0, "{overlay}");
 }

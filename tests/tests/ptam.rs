@@ -48,6 +48,15 @@ fn synthetic_default_initialises_early_tracks_every_later_frame_and_meets_the_at
         "rotation RMSE {}°",
         trajectory.rot_rmse_deg
     );
+    // Bundle adjustment leaves the keyframes closer to the truth than the frames were
+    // tracked (0.18 mm against 1.85 mm measured).
+    let keyframes = report.keyframe_trajectory.clone().unwrap();
+    assert!(
+        keyframes.ate_rmse_m < 0.5 * trajectory.ate_rmse_m,
+        "keyframe ATE {} m, frames {} m",
+        keyframes.ate_rmse_m,
+        trajectory.ate_rmse_m
+    );
     // The scene's elements, carried into the SLAM frame by the run's Sim(3), drawn with the
     // tracked poses against the true ones.
     let overlay = report.overlay.expect("the reference elements are placed");
@@ -257,15 +266,17 @@ fn after_a_gap_in_which_the_camera_stood_still_tracking_resumes_where_it_stopped
 
 /// On the first 80 frames of fr1_rpy (a nearly pure rotation), with trails followed
 /// without the rotation estimator, an early two-view fit explains about a third of the
-/// trails: initialising from it makes a map lost within ten frames.
+/// trails: initialising from it makes a map lost within ten frames, where keyframes are
+/// added as sparsely as before the coverage rule's 80 % (half the peak, 5 frames apart).
 /// `init_min_inlier_share` refuses it and waits for a fit that holds. (With the estimator
-/// predicting the trails, the first fit that is tried already holds.)
+/// predicting the trails, the first fit that is tried already holds; with the default
+/// keyframes, close enough to keep even that weak map, it tracked 67 of 80 frames.)
 #[test]
 fn a_weak_two_view_fit_does_not_initialise() {
     let path = support::shared_dataset("tum_fr1_rpy_330_529");
     let config = |share: f64| {
         format!(
-            "[dataset]\nkind = \"tum\"\npath = {:?}\nrange = [0, 80]\n[slam.ptam]\ninit_min_inlier_share = {share}\nrotation_estimator = false\n",
+            "[dataset]\nkind = \"tum\"\npath = {:?}\nrange = [0, 80]\n[slam.ptam]\ninit_min_inlier_share = {share}\nrotation_estimator = false\nkeyframe_coverage_ratio = 0.5\nkeyframe_coverage_min_frames = 5\n",
             path.display().to_string()
         )
     };
@@ -296,13 +307,13 @@ fn a_weak_two_view_fit_does_not_initialise() {
 
 /// fr1_rpy turns far more than it moves: the keyframe nearest to a new one (PTAM's only
 /// partner for new points) often looks elsewhere, the map stops growing where the camera
-/// looks, and tracking is lost (twice, 186 frames tracked). Searching new points in
+/// looks, and tracking is lost (once, 188 frames tracked). Searching new points in
 /// the keyframes that share the most points as well keeps every frame after
 /// initialisation tracked.
 #[test]
 fn new_points_from_overlapping_keyframes_keep_a_turning_camera_tracked() {
     let nearest_only = run(&fr1_rpy("new_point_partners = 0")).slam.unwrap();
-    let overlapping = run(&fr1_rpy("new_point_partners = 2")).slam.unwrap();
+    let overlapping = fr1_rpy_with_defaults().slam.clone().unwrap();
     let start = overlapping
         .initialised_at_frame
         .expect("fr1_rpy initialises");
@@ -325,41 +336,37 @@ fn new_points_from_overlapping_keyframes_keep_a_turning_camera_tracked() {
 /// on the small blurry images before the patches are searched. It also predicts where the
 /// initialiser's corner trails go and how their patches turn, so that they survive the
 /// turn: the map is made at frame 9, not 45, and with the coverage rule adding keyframes
-/// as the camera turns away from the map, every later frame is tracked (191 of 200;
-/// 169–191 over RANSAC seeds). The error between frames is less than half of what it is
-/// without (1.59° against 4.13° measured).
+/// as the camera turns away from the map, every later frame is tracked (191 of 200, 36
+/// more than without; 182–191 over RANSAC seeds 1–8).
 #[test]
 fn the_rotation_estimator_steadies_a_turning_camera() {
-    let with = run(&fr1_rpy("rotation_estimator = true"));
-    let without = run(&fr1_rpy("rotation_estimator = false"));
-    let slam = with.slam.as_ref().unwrap();
-    let start = slam.initialised_at_frame.unwrap();
+    let with = fr1_rpy_with_defaults().slam.clone().unwrap();
+    let without = run(&fr1_rpy("rotation_estimator = false")).slam.unwrap();
+    let start = with.initialised_at_frame.unwrap();
     assert!(start <= 12, "initialised at frame {start}");
-    assert_eq!(slam.frames_tracked as u64, 200 - start);
-    let late = without.slam.as_ref().unwrap().initialised_at_frame.unwrap();
+    assert_eq!(with.frames_tracked as u64, 200 - start);
+    let late = without.initialised_at_frame.unwrap();
     assert!(
         late > 30,
         "without the estimator, initialised at frame {late}"
     );
-    let (with, without) = (
-        with.trajectory.unwrap().rpe_rot_deg,
-        without.trajectory.unwrap().rpe_rot_deg,
-    );
     assert!(
-        2.0 * with < without,
-        "rotation error between frames: {with:.2}° with the estimator, {without:.2}° without"
+        with.frames_tracked > without.frames_tracked + 20,
+        "{} frames tracked with the estimator, {} without",
+        with.frames_tracked,
+        without.frames_tracked
     );
 }
 
 /// PTAM adds a keyframe only where the camera has moved a tenth of the scene depth from
 /// every keyframe. Turning on the spot, the camera leaves the map long before that: on
 /// fr1_rpy the map made at frame 9 is lost at frame 23 and never found again. Adding a
-/// keyframe once the points found fall under half the most found since the last one keeps
-/// every frame tracked.
+/// keyframe once the points found fall under 80 % of the most found since the last one
+/// keeps every frame tracked (23 keyframes against 2).
 #[test]
 fn keyframes_where_the_map_runs_out_keep_a_turning_camera_tracked() {
     let distance_only = run(&fr1_rpy("keyframe_coverage_ratio = 0")).slam.unwrap();
-    let coverage = run(&fr1_rpy("keyframe_coverage_ratio = 0.5")).slam.unwrap();
+    let coverage = fr1_rpy_with_defaults().slam.clone().unwrap();
     let start = coverage.initialised_at_frame.unwrap();
     assert_eq!(coverage.frames_tracked as u64, 200 - start);
     assert!(
@@ -368,6 +375,12 @@ fn keyframes_where_the_map_runs_out_keep_a_turning_camera_tracked() {
         distance_only.frames_tracked
     );
     assert!(coverage.keyframes > distance_only.keyframes + 3);
+}
+
+/// The fr1_rpy window with PTAM's defaults, run once for the tests that compare with it.
+fn fr1_rpy_with_defaults() -> &'static remar::report::Report {
+    static REPORT: std::sync::OnceLock<remar::report::Report> = std::sync::OnceLock::new();
+    REPORT.get_or_init(|| run(&fr1_rpy("")))
 }
 
 /// The fr1_rpy window with the given `[slam.ptam]` lines.

@@ -55,6 +55,9 @@ pub struct Options {
     /// A turning camera leaves its map before it has moved far: a keyframe is also wanted
     /// once the points found fall under this share of the most found since the last
     /// keyframe (as ORB-SLAM's 90 % of its reference keyframe's; 0 turns the rule off)…
+    /// On fr1_rpy over RANSAC seeds 1–8, 0.8 after 3 frames tracks 182–191 frames with a
+    /// rotation error of 1.7–2.0°; 0.5 after 5 tracked 169–191 with 1.9–3.1°, its sparser
+    /// keyframes holding too few points to pin their poses.
     pub keyframe_coverage_ratio: f64,
     /// …and at least this many frames have passed since the last one.
     pub keyframe_coverage_min_frames: u64,
@@ -121,8 +124,8 @@ impl Default for Options {
             rotation_estimator: true,
             keyframe_min_frames: 20,
             keyframe_distance_ratio: 0.1,
-            keyframe_coverage_ratio: 0.5,
-            keyframe_coverage_min_frames: 5,
+            keyframe_coverage_ratio: 0.8,
+            keyframe_coverage_min_frames: 3,
             new_point_cell_px: 10,
             min_shi_tomasi: 30.0,
             new_point_max_zmssd_per_sample: 100.0,
