@@ -49,7 +49,7 @@ pub struct Delaunay3 {
     vertex_tet: Vec<u32>,
     journal: Option<Journal>,
     /// Scratch for `link_around` and the cavity, kept to spare allocations per insertion.
-    open_edges: Vec<(u64, u32, u8)>,
+    open_faces: OpenFaces,
     cavity: Vec<u32>,
     boundary: Vec<(u32, usize)>,
     created: Vec<u32>,
@@ -75,6 +75,29 @@ fn coord(p: &[f64; 3]) -> Coord3D<f64> {
 /// counterclockwise seen from above).
 pub fn orient(a: &[f64; 3], b: &[f64; 3], c: &[f64; 3], d: &[f64; 3]) -> f64 {
     orient3d(coord(a), coord(b), coord(c), coord(d))
+}
+
+/// Shewchuk's orient3d, det[a−d, b−d, c−d], in plain floating point when its magnitude is
+/// clear of the rounding error (the bound of his static filter), exactly otherwise.
+#[inline(always)]
+pub fn fast_orient(a: &[f64; 3], b: &[f64; 3], c: &[f64; 3], d: &[f64; 3]) -> f64 {
+    let (ax, ay, az) = (a[0] - d[0], a[1] - d[1], a[2] - d[2]);
+    let (bx, by, bz) = (b[0] - d[0], b[1] - d[1], b[2] - d[2]);
+    let (cx, cy, cz) = (c[0] - d[0], c[1] - d[1], c[2] - d[2]);
+    let (bxcy, cxby) = (bx * cy, cx * by);
+    let (cxay, axcy) = (cx * ay, ax * cy);
+    let (axby, bxay) = (ax * by, bx * ay);
+    let det = az * (bxcy - cxby) + bz * (cxay - axcy) + cz * (axby - bxay);
+    let permanent = (bxcy.abs() + cxby.abs()) * az.abs()
+        + (cxay.abs() + axcy.abs()) * bz.abs()
+        + (axby.abs() + bxay.abs()) * cz.abs();
+    // Shewchuk's o3derrboundA = (7 + 56ε)ε with ε = 2⁻⁵³.
+    const ERROR_BOUND: f64 = 7.771561172376103e-16;
+    if det.abs() > ERROR_BOUND * permanent {
+        det
+    } else {
+        orient(a, b, c, d)
+    }
 }
 
 /// Shewchuk's insphere in plain floating point when its magnitude clears his static error
@@ -135,6 +158,76 @@ fn fast_insphere(
         det
     } else {
         insphere(a, b, c, d, e)
+    }
+}
+
+/// Per pair of distinct slots (k, f), the other two slots, in order.
+const EDGE_BESIDE: [[[usize; 2]; 4]; 4] = {
+    let mut table = [[[0; 2]; 4]; 4];
+    let mut k = 0;
+    while k < 4 {
+        let mut f = 0;
+        while f < 4 {
+            let mut n = 0;
+            let mut s = 0;
+            while s < 4 {
+                if s != k && s != f && n < 2 {
+                    table[k][f][n] = s;
+                    n += 1;
+                }
+                s += 1;
+            }
+            f += 1;
+        }
+        k += 1;
+    }
+    table
+};
+
+/// The faces around a new vertex still waiting for the face they share an edge with: an
+/// open-addressing table keyed by that edge. Its entries count only under the current
+/// stamp, so it is never cleared between insertions (sorting the faces to pair them cost
+/// a fifth of an insertion).
+#[derive(Default)]
+struct OpenFaces {
+    /// (stamp, edge key, tetrahedron, face) per slot; a power of two of them.
+    slots: Vec<(u32, u64, u32, u8)>,
+    stamp: u32,
+}
+
+impl OpenFaces {
+    /// Starts a round of at most `faces` faces.
+    fn start(&mut self, faces: usize) {
+        let wanted = (faces * 2).next_power_of_two().max(64);
+        if self.slots.len() < wanted {
+            self.slots = vec![(0, 0, 0, 0); wanted];
+            self.stamp = 0;
+        }
+        self.stamp = self.stamp.wrapping_add(1);
+        if self.stamp == 0 {
+            self.slots.fill((0, 0, 0, 0));
+            self.stamp = 1;
+        }
+    }
+
+    /// The face waiting with `key`, if one is; otherwise `tet`'s `face` waits.
+    fn pair(&mut self, key: u64, tet: u32, face: u8) -> Option<(u32, u8)> {
+        let mask = self.slots.len() - 1;
+        let bits = self.slots.len().trailing_zeros();
+        let mut i = (key.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> (64 - bits)) as usize;
+        loop {
+            let slot = &mut self.slots[i];
+            if slot.0 != self.stamp {
+                *slot = (self.stamp, key, tet, face);
+                return None;
+            }
+            if slot.1 == key {
+                // Each edge is shared by two faces, so no third comes for this slot; it stays
+                // taken, as emptying it would cut the probe sequences that pass it.
+                return Some((slot.2, slot.3));
+            }
+            i = (i + 1) & mask;
+        }
     }
 }
 
@@ -243,7 +336,7 @@ impl Delaunay3 {
             vertex_of_input: vec![NONE; points.len()],
             vertex_tet: vec![0; 4],
             journal: None,
-            open_edges: Vec::new(),
+            open_faces: OpenFaces::default(),
             cavity: Vec::new(),
             boundary: Vec::new(),
             created: Vec::new(),
@@ -315,7 +408,7 @@ impl Delaunay3 {
                 self.points[t.vertices[k] as usize]
             }
         };
-        orient(&at(0), &at(1), &at(2), &at(3))
+        fast_orient(&at(0), &at(1), &at(2), &at(3))
     }
 
     fn in_conflict(&self, t: u32, p: &[f64; 3]) -> bool {
@@ -461,35 +554,27 @@ impl Delaunay3 {
     /// infinite one at the seed): each such face holds the vertex and one edge of the
     /// cavity's boundary, by which they pair up.
     fn link_around(&mut self, vertex: u32, created: &[u32]) {
-        let mut open = std::mem::take(&mut self.open_edges);
-        open.clear();
+        let mut open = std::mem::take(&mut self.open_faces);
+        open.start(created.len() * 3);
         for &t in created {
             let tet = self.tets[t as usize];
-            for face in 0..4 {
-                if tet.vertices[face] == vertex {
+            let Some(at) = tet.vertices.iter().position(|&v| v == vertex) else {
+                continue;
+            };
+            for (face, &[i, j]) in EDGE_BESIDE[at].iter().enumerate() {
+                if face == at {
                     continue;
                 }
-                let mut edge = [0u32; 2];
-                let mut n = 0;
-                for (k, &v) in tet.vertices.iter().enumerate() {
-                    if k != face && v != vertex {
-                        edge[n] = v;
-                        n += 1;
-                    }
+                // The face opposite `face` holds the vertex and the edge of the other two.
+                let (a, b) = (tet.vertices[i], tet.vertices[j]);
+                let key = (u64::from(a.min(b)) << 32) | u64::from(a.max(b));
+                if let Some((other, other_face)) = open.pair(key, t, face as u8) {
+                    self.tets[t as usize].neighbours[face] = other;
+                    self.tets[other as usize].neighbours[other_face as usize] = t;
                 }
-                let key = (u64::from(edge[0].min(edge[1])) << 32) | u64::from(edge[0].max(edge[1]));
-                open.push((key, t, face as u8));
             }
         }
-        open.sort_unstable_by_key(|(key, _, _)| *key);
-        for pair in open.chunks_exact(2) {
-            let ((ka, ta, fa), (kb, tb, fb)) = (pair[0], pair[1]);
-            if ka == kb {
-                self.tets[ta as usize].neighbours[fa as usize] = tb;
-                self.tets[tb as usize].neighbours[fb as usize] = ta;
-            }
-        }
-        self.open_edges = open;
+        self.open_faces = open;
     }
 
     fn allocate(&mut self, tet: Tet) -> u32 {
@@ -655,6 +740,24 @@ impl Delaunay3 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_filtered_orientation_agrees_with_the_exact_one() {
+        let mut rng = Pcg32::new(5, 5);
+        for _ in 0..20_000 {
+            let [a, b, c, off_plane] =
+                [(); 4].map(|_| [rng.uniform(), rng.uniform(), rng.uniform()]);
+            // Near-degenerate too: d on the plane of a, b, c up to rounding.
+            let (u, v) = (rng.uniform(), rng.uniform());
+            let on_plane = [0, 1, 2].map(|k| a[k] + u * (b[k] - a[k]) + v * (c[k] - a[k]));
+            for d in [off_plane, on_plane] {
+                assert_eq!(
+                    fast_orient(&a, &b, &c, &d).signum(),
+                    orient(&a, &b, &c, &d).signum()
+                );
+            }
+        }
+    }
 
     #[test]
     fn the_filtered_insphere_agrees_with_the_exact_one() {

@@ -1,5 +1,5 @@
 //! Walking camera-to-point rays through the tetrahedra and collecting their votes.
-use remar_core::delaunay::{orient, Delaunay3, Tet};
+use remar_core::delaunay::{fast_orient, orient, Delaunay3, Tet};
 
 /// One ray's whole vote in the fixed-point units votes are counted in. Integer sums do not
 /// depend on their order, so rays can be cast in any number of parallel chunks and an
@@ -64,29 +64,6 @@ impl Votes {
 
     pub fn clear(&mut self, slot: u32) {
         self.tets[slot as usize] = TetVotes::default();
-    }
-}
-
-/// Shewchuk's orient3d, det[a−d, b−d, c−d], in plain floating point when its magnitude is
-/// clear of the rounding error (the bound of his static filter), exactly otherwise.
-#[inline(always)]
-fn fast_orient(a: &[f64; 3], b: &[f64; 3], c: &[f64; 3], d: &[f64; 3]) -> f64 {
-    let (ax, ay, az) = (a[0] - d[0], a[1] - d[1], a[2] - d[2]);
-    let (bx, by, bz) = (b[0] - d[0], b[1] - d[1], b[2] - d[2]);
-    let (cx, cy, cz) = (c[0] - d[0], c[1] - d[1], c[2] - d[2]);
-    let (bxcy, cxby) = (bx * cy, cx * by);
-    let (cxay, axcy) = (cx * ay, ax * cy);
-    let (axby, bxay) = (ax * by, bx * ay);
-    let det = az * (bxcy - cxby) + bz * (cxay - axcy) + cz * (axby - bxay);
-    let permanent = (bxcy.abs() + cxby.abs()) * az.abs()
-        + (cxay.abs() + axcy.abs()) * bz.abs()
-        + (axby.abs() + bxay.abs()) * cz.abs();
-    // Shewchuk's o3derrboundA = (7 + 56ε)ε with ε = 2⁻⁵³.
-    const ERROR_BOUND: f64 = 7.771561172376103e-16;
-    if det.abs() > ERROR_BOUND * permanent {
-        det
-    } else {
-        orient(a, b, c, d)
     }
 }
 
@@ -315,11 +292,7 @@ fn walk_line(
             // the face opposite the point.
             None => tet.vertices.iter().position(|&v| v == vertex),
         };
-        // The segment leaves through a face the target lies beyond; when several, the one
-        // whose triangle it passes through.
-        let mut candidates = [0usize; 4];
-        let mut count = 0;
-        match by_edges {
+        let exit = match by_edges {
             // The segment ends here unless the target lies beyond the face it leaves by.
             Some(exit)
                 if cell == TargetCell::Unknown
@@ -327,40 +300,18 @@ fn walk_line(
             {
                 return
             }
-            Some(_) => {}
-            None => {
-                for f in 0..4 {
-                    if Some(f) != entry && orient_with(&tet, points, f, target) < 0.0 {
-                        candidates[count] = f;
-                        count += 1;
-                    }
-                }
-            }
-        }
+            Some(exit) => exit,
+            None => match exit_by_faces(&tet, points, entry, p, target) {
+                Some(exit) => exit,
+                None => return,
+            },
+        };
         let corners = |f: usize| {
             let mut corner = [[0.0; 3]; 3];
             for (n, k) in (0..4).filter(|&k| k != f).enumerate() {
                 corner[n] = points[tet.vertices[k] as usize];
             }
             corner
-        };
-        let exit = match (by_edges, count) {
-            (Some(exit), _) => exit,
-            (None, 0) => return,
-            (None, 1) => candidates[0],
-            (None, _) => candidates[..count]
-                .iter()
-                .copied()
-                .find(|&f| {
-                    let corner = corners(f);
-                    let s = [
-                        fast_orient(p, target, &corner[0], &corner[1]),
-                        fast_orient(p, target, &corner[1], &corner[2]),
-                        fast_orient(p, target, &corner[2], &corner[0]),
-                    ];
-                    s.iter().all(|v| *v >= 0.0) || s.iter().all(|v| *v <= 0.0)
-                })
-                .unwrap_or(candidates[0]),
         };
         let left_at = if entered_at >= near {
             near
@@ -387,6 +338,49 @@ fn walk_line(
         entry = Some(back);
         entered_at = left_at;
         current = next;
+    }
+}
+
+/// The face a segment from `p` to `target` leaves `tet` by, having entered through face
+/// `entry` (if any), tested face by face: where it meets an edge or a vertex, or starts in
+/// the tetrahedron. It leaves through a face the target lies beyond; when several, the one
+/// whose triangle it passes through. `None` where the target lies inside. Rare, so kept out
+/// of the walk's loop, whose registers it would otherwise crowd.
+#[inline(never)]
+#[cold]
+fn exit_by_faces(
+    tet: &Tet,
+    points: &[[f64; 3]],
+    entry: Option<usize>,
+    p: &[f64; 3],
+    target: &[f64; 3],
+) -> Option<usize> {
+    let mut candidates = [0usize; 4];
+    let mut count = 0;
+    for f in 0..4 {
+        if Some(f) != entry && orient_with(tet, points, f, target) < 0.0 {
+            candidates[count] = f;
+            count += 1;
+        }
+    }
+    match count {
+        0 => None,
+        1 => Some(candidates[0]),
+        _ => Some(
+            candidates[..count]
+                .iter()
+                .copied()
+                .find(|&f| {
+                    let corner = OTHER_SLOTS[f].map(|k| &points[tet.vertices[k] as usize]);
+                    let s = [
+                        fast_orient(p, target, corner[0], corner[1]),
+                        fast_orient(p, target, corner[1], corner[2]),
+                        fast_orient(p, target, corner[2], corner[0]),
+                    ];
+                    s.iter().all(|v| *v >= 0.0) || s.iter().all(|v| *v <= 0.0)
+                })
+                .unwrap_or(candidates[0]),
+        ),
     }
 }
 
@@ -646,23 +640,6 @@ mod tests {
     /// Four points in the unit cube.
     fn four_points(rng: &mut Pcg32) -> [[f64; 3]; 4] {
         [(); 4].map(|_| [rng.uniform(), rng.uniform(), rng.uniform()])
-    }
-
-    #[test]
-    fn the_filtered_orientation_agrees_with_the_exact_one() {
-        let mut rng = Pcg32::new(5, 5);
-        for _ in 0..20_000 {
-            let [a, b, c, off_plane] = four_points(&mut rng);
-            // Near-degenerate too: d on the plane of a, b, c up to rounding.
-            let (u, v) = (rng.uniform(), rng.uniform());
-            let on_plane = [0, 1, 2].map(|k| a[k] + u * (b[k] - a[k]) + v * (c[k] - a[k]));
-            for d in [off_plane, on_plane] {
-                assert_eq!(
-                    fast_orient(&a, &b, &c, &d).signum(),
-                    orient(&a, &b, &c, &d).signum()
-                );
-            }
-        }
     }
 
     #[test]
