@@ -187,7 +187,7 @@ const EDGE_BESIDE: [[[usize; 2]; 4]; 4] = {
 /// The faces around a new vertex still waiting for the face they share an edge with: an
 /// open-addressing table keyed by that edge. Its entries count only under the current
 /// stamp, so it is never cleared between insertions (sorting the faces to pair them cost
-/// a fifth of an insertion).
+/// about a quarter of an insertion).
 #[derive(Default)]
 struct OpenFaces {
     /// (stamp, edge key, tetrahedron, face) per slot; a power of two of them.

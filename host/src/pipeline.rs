@@ -441,13 +441,13 @@ pub fn run(
     let reference = info.truth.as_ref().map(|t| t.instructions.clone());
     let depth_m = reference_depth(&evaluated_pairs, reference.as_ref());
     let overlay_alignment = overlay_alignment(&evaluated_pairs, depth_m, &alignment);
+    let truth = truth_poses(&info);
     let keyframe_pairs = keyframes_with_truth(
         snapshot.as_ref().map_or(&[][..], |s| &s.keyframes[..]),
-        &info,
+        &truth,
     );
     let map_alignment = map_alignment(&keyframe_pairs, depth_m, &overlay_alignment);
     let keyframe_trajectory = keyframe_trajectory(&keyframe_pairs, &mut skipped);
-    let truth = truth_poses(&info);
     let sweep_views = sweep_views(&kept_frames, &truth);
     let placed = run_display(
         config,
@@ -817,16 +817,15 @@ fn map_alignment(
     metrics::trajectory::align_poses(estimated, truth, depth_m).or_else(|_| trajectory.clone())
 }
 
-/// The snapshot's keyframe poses (world_from_camera) and the truth at their timestamps,
-/// for the keyframes that have it.
+/// The snapshot's keyframe poses (world_from_camera) and the truth (in time order) at their
+/// timestamps, for the keyframes that have it.
 fn keyframes_with_truth(
     keyframes: &[remar_core::Keyframe],
-    info: &remar_core::dataset::DatasetInfo,
+    truth: &[StampedPose],
 ) -> (Vec<Isometry3<f64>>, Vec<Isometry3<f64>>) {
-    let truth = truth_poses(info);
     // Keyframes are frames: their times are the frames' own.
     let times: Vec<f64> = keyframes.iter().map(|k| k.timestamp).collect();
-    formats::tum::associate(&times, &truth, 1e-6)
+    formats::tum::associate(&times, truth, 1e-6)
         .into_iter()
         .zip(keyframes)
         .filter_map(|(i, k)| {

@@ -345,7 +345,7 @@ fn walk_line(
 /// `entry` (if any), tested face by face: where it meets an edge or a vertex, or starts in
 /// the tetrahedron. It leaves through a face the target lies beyond; when several, the one
 /// whose triangle it passes through. `None` where the target lies inside. Rare, so kept out
-/// of the walk's loop, whose registers it would otherwise crowd.
+/// of the walk's loop.
 #[inline(never)]
 #[cold]
 fn exit_by_faces(
