@@ -42,6 +42,23 @@ fn subdivide(mesh: &Mesh, count: usize) -> Mesh {
     }
 }
 
+/// 64-bit FNV-1a, enough to tell two renderings apart.
+struct Fnv1a(u64);
+
+impl Default for Fnv1a {
+    fn default() -> Self {
+        Fnv1a(0xcbf2_9ce4_8422_2325)
+    }
+}
+
+impl Fnv1a {
+    fn bytes(&mut self, bytes: impl IntoIterator<Item = u8>) {
+        for b in bytes {
+            self.0 = (self.0 ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+}
+
 fn main() {
     // The synthetic default, rendering only the frames used: the views are every tenth
     // frame of the first 200, the poses those half way between them.
@@ -88,8 +105,10 @@ fn main() {
         .skip(1)
         .filter(|a| !a.starts_with('-'))
         .collect();
-    // The minimum is the steadiest figure on a shared machine; compare builds by it.
-    println!("executor  mode       set_scene_s  min_ms  median_ms  p95_ms  max_ms");
+    // The minimum is the steadiest figure on a shared machine; compare builds by it. The
+    // digest covers every frame's colour, coverage and depth: an optimisation that leaves
+    // it unchanged changed no pixel.
+    println!("executor  mode       set_scene_s  min_ms  median_ms  p95_ms  max_ms  digest");
     for (executor, mode) in [Executor::Cpu, Executor::Gpu]
         .into_iter()
         .flat_map(|e| [Mode::Nearest, Mode::Linear, Mode::Filtered].map(|m| (e, m)))
@@ -119,24 +138,32 @@ fn main() {
             let _ = ibr.render(&camera, pose);
         }
         let mut ms: Vec<f64> = Vec::new();
+        let mut digest = Fnv1a::default();
         for pose in &poses {
             let start = Instant::now();
-            if let Err(e) = ibr.render(&camera, pose) {
-                eprintln!("render: {}", e.message());
-                return;
-            }
+            let view = match ibr.render(&camera, pose) {
+                Ok(view) => view,
+                Err(e) => {
+                    eprintln!("render: {}", e.message());
+                    return;
+                }
+            };
             ms.push(start.elapsed().as_secs_f64() * 1e3);
+            digest.bytes(view.image.data().iter().flatten().copied());
+            digest.bytes(view.coverage.data().iter().copied());
+            digest.bytes(view.depth.data().iter().flat_map(|d| d.to_le_bytes()));
         }
         ms.sort_by(f64::total_cmp);
         let at = |q: f64| ms[((ms.len() - 1) as f64 * q).round() as usize];
         println!(
-            "{:<9} {:<10} {set_scene_s:>11.2} {:>7.1} {:>10.1} {:>7.1} {:>7.1}",
+            "{:<9} {:<10} {set_scene_s:>11.2} {:>7.1} {:>10.1} {:>7.1} {:>7.1}  {:016x}",
             format!("{executor:?}").to_lowercase(),
             format!("{mode:?}").to_lowercase(),
             at(0.0),
             at(0.5),
             at(0.95),
-            at(1.0)
+            at(1.0),
+            digest.0
         );
         if executor == Executor::Gpu {
             println!("          on {}", ibr.executor());

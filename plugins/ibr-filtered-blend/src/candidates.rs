@@ -46,9 +46,12 @@ impl CandidateViews {
     }
 
     /// Penalty and image of `point` in every candidate, block by block, into `out`.
+    #[inline(always)]
     pub fn see(&self, penalties: &Penalties, point: &Point3<f64>, out: &mut Vec<Seen>) {
         out.clear();
-        out.extend(self.blocks.iter().map(|b| see(b, penalties, point)));
+        for block in &self.blocks {
+            out.push(see(block, penalties, point));
+        }
     }
 }
 

@@ -23,6 +23,26 @@ pub fn render(
     camera: &Camera,
     world_from_camera: &Isometry3<f64>,
 ) -> Result<RenderedView, PluginError> {
+    render_by(scene, options, camera, world_from_camera, Build::Detected)
+}
+
+/// Which compilation of the per-pixel code shades the rows.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Build {
+    /// The fastest this processor runs.
+    Detected,
+    /// The target's baseline, whatever the processor has.
+    #[cfg_attr(not(test), allow(dead_code))]
+    Baseline,
+}
+
+fn render_by(
+    scene: &Scene,
+    options: &Options,
+    camera: &Camera,
+    world_from_camera: &Isometry3<f64>,
+    build: Build,
+) -> Result<RenderedView, PluginError> {
     let camera_from_world = world_from_camera.inverse();
     let pinhole = raster::Pinhole::of(camera);
     let (model_depth, triangle_ids) = raster::render_depth_and_ids(
@@ -52,17 +72,15 @@ pub fn render(
         .zip(depth.par_chunks_mut(w))
         .enumerate()
         .for_each(|(y, ((colour, coverage), depth))| {
-            let mut scratch = Scratch::default();
-            for x in 0..w {
-                let pixel = Point2::new(x as f64, y as f64);
-                let Some(point) = frame.surface_point(&pixel) else {
-                    continue;
-                };
-                if let Some(rgb) = shade(scene, &frame, &point, &candidates, &mut scratch) {
-                    colour[x] = rgb;
-                    coverage[x] = 255;
-                    depth[x] = point.depth as f32;
-                }
+            let row = Row {
+                y,
+                colour,
+                coverage,
+                depth,
+            };
+            match build {
+                Build::Detected => shade_row_dispatched(scene, &frame, &candidates, row),
+                Build::Baseline => shade_row(scene, &frame, &candidates, row),
             }
         });
     let internal = |e: remar_core::image::ImageError| PluginError::internal(e.to_string());
@@ -71,6 +89,67 @@ pub fn render(
         coverage: GrayImage::from_vec(camera.width, camera.height, coverage).map_err(internal)?,
         depth: DepthImage::from_vec(camera.width, camera.height, depth).map_err(internal)?,
     })
+}
+
+/// One output row's buffers.
+struct Row<'a> {
+    y: usize,
+    colour: &'a mut [[u8; 3]],
+    coverage: &'a mut [u8],
+    depth: &'a mut [f32],
+}
+
+/// [`shade_row`] compiled for AVX2 and FMA where the processor has them, which makes a frame
+/// about a tenth faster, else for the baseline. The pixels are the same either way: Rust
+/// never fuses a multiply and an add on its own, so FMA changes no rounding.
+fn shade_row_dispatched(
+    scene: &Scene,
+    frame: &VirtualView<'_>,
+    candidates: &CandidateViews,
+    row: Row<'_>,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the processor has both features, checked just above.
+        unsafe { shade_row_avx2(scene, frame, candidates, row) };
+        return;
+    }
+    shade_row(scene, frame, candidates, row);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn shade_row_avx2(
+    scene: &Scene,
+    frame: &VirtualView<'_>,
+    candidates: &CandidateViews,
+    row: Row<'_>,
+) {
+    shade_row(scene, frame, candidates, row);
+}
+
+/// Shades every pixel of one row. Inlined into each of its callers, so the per-pixel code
+/// beneath it is compiled for their target features.
+#[inline(always)]
+fn shade_row(scene: &Scene, frame: &VirtualView<'_>, candidates: &CandidateViews, row: Row<'_>) {
+    let Row {
+        y,
+        colour,
+        coverage,
+        depth,
+    } = row;
+    let mut scratch = Scratch::default();
+    for x in 0..colour.len() {
+        let pixel = Point2::new(x as f64, y as f64);
+        let Some(point) = frame.surface_point(&pixel) else {
+            continue;
+        };
+        if let Some(rgb) = shade(scene, frame, &point, candidates, &mut scratch) {
+            colour[x] = rgb;
+            coverage[x] = 255;
+            depth[x] = point.depth as f32;
+        }
+    }
 }
 
 /// The view being rendered and the mesh's depth in it (ideal pinhole).
@@ -97,6 +176,7 @@ struct SurfacePoint {
 }
 
 impl VirtualView<'_> {
+    #[inline(always)]
     fn surface_point(&self, pixel: &Point2<f64>) -> Option<SurfacePoint> {
         // One inversion of the lens model gives both the ray and where the ideal pinhole
         // (the depth buffer's camera) sees it.
@@ -162,6 +242,7 @@ pub fn candidate_views(
 
 /// Whether a view sees the point, and where: its depth map must agree and the point must
 /// project inside its image.
+#[inline(always)]
 fn sight(
     view: &View,
     index: usize,
@@ -220,6 +301,7 @@ struct Scratch {
 }
 
 /// The blended colour of one surface point, or `None` when no view sees it.
+#[inline(always)]
 fn shade(
     scene: &Scene,
     frame: &VirtualView<'_>,
@@ -279,6 +361,7 @@ fn shade(
 }
 
 /// Samples one view at its candidate pixel with the filter the mode asks for.
+#[inline(always)]
 fn sample_view(
     view: &View,
     candidate: &Candidate,
@@ -371,7 +454,61 @@ fn rank_key(penalty: f64, index: usize, slot: usize) -> u128 {
 
 #[cfg(test)]
 mod tests {
-    use super::{mip_level, rank_key};
+    use remar_core::{
+        abi_stable::std_types::{RArc, ROption},
+        map::Keyframe,
+        synthetic::{SyntheticOptions, SyntheticSequence},
+    };
+
+    use super::*;
+
+    #[test]
+    fn every_build_of_the_pixel_code_renders_the_same_pixels() {
+        let sequence = SyntheticSequence::new(SyntheticOptions {
+            width: 160,
+            height: 120,
+            focal_px: 130.0,
+            ..SyntheticOptions::default()
+        })
+        .unwrap();
+        let camera = sequence.camera;
+        let views: Vec<Keyframe> = (0..60)
+            .step_by(10)
+            .map(|index| {
+                let frame = sequence.render(index);
+                let ROption::RSome(pose) = frame.ground_truth else {
+                    panic!("frame {index} has no pose")
+                };
+                Keyframe {
+                    id: frame.index,
+                    timestamp: frame.timestamp,
+                    world_from_camera: pose,
+                    camera,
+                    image: RArc::new(frame.image),
+                    revision: 0,
+                }
+            })
+            .collect();
+        let scene = Scene::new(&sequence.scene.mesh, &views).unwrap();
+        let pose = sequence.world_from_camera[25];
+        for mode in [Mode::Nearest, Mode::Linear, Mode::Filtered] {
+            let options = Options {
+                mode,
+                depth_uncertainty: 0.02,
+                ..Options::default()
+            };
+            let detected = render_by(&scene, &options, &camera, &pose, Build::Detected).unwrap();
+            let baseline = render_by(&scene, &options, &camera, &pose, Build::Baseline).unwrap();
+            let covered = baseline.coverage.data().iter().filter(|&&c| c > 0).count();
+            assert!(
+                covered > 160 * 120 / 2,
+                "{mode:?}: {covered} pixels covered"
+            );
+            assert_eq!(detected.image, baseline.image, "{mode:?}");
+            assert_eq!(detected.coverage, baseline.coverage, "{mode:?}");
+            assert_eq!(detected.depth, baseline.depth, "{mode:?}");
+        }
+    }
 
     #[test]
     fn mip_level_is_the_log2_of_at_least_one_texel() {

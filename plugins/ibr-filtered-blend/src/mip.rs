@@ -65,6 +65,7 @@ impl MipChain {
 
     /// The colour around level-0 pixel `(x, y)` (centres at integers) filtered to mip level
     /// `level` (fractional: blends the two nearest levels).
+    #[inline(always)]
     pub fn sample(&self, x: f64, y: f64, level: f64) -> [f32; 3] {
         let top = (self.levels.len() - 1) as f64;
         let level = level.clamp(0.0, top);
@@ -85,6 +86,7 @@ impl MipChain {
 
     /// Bilinear sample of one level, clamped at the edges; all four lanes alike, so that
     /// they run as one vector.
+    #[inline(always)]
     fn bilinear(&self, level: usize, x: f64, y: f64) -> [f32; 4] {
         let image = &self.levels[level];
         // A power of two: multiplying by its inverse is exactly the division.

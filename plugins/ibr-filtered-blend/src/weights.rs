@@ -99,6 +99,7 @@ pub fn fast_acos(x: f64) -> f64 {
 /// an input view seen from its own pose takes nearly all the weight; with k or fewer
 /// candidates there is no (k+1)-th penalty and the weights are inverse penalties. When
 /// every weight is zero (ties, border fades) the best candidate alone is used.
+#[inline(always)]
 pub fn choose(candidates: &[Candidate], k: usize, epsilon: f64, out: &mut Vec<(Candidate, f64)>) {
     out.clear();
     if candidates.is_empty() {
