@@ -4,6 +4,8 @@ use std::path::Path;
 
 use abi_stable::{std_types::RVec, StableAbi};
 
+use crate::simd::{self, Build};
+
 /// A row-major image of `T` pixels.
 #[repr(C)]
 #[derive(StableAbi, Clone, Debug, PartialEq)]
@@ -239,27 +241,36 @@ impl GrayImage {
 
     /// Half resolution by 2×2 box averaging (odd last rows and columns are dropped).
     pub fn half_sample(&self) -> GrayImage {
+        self.half_sample_by(Build::Detected)
+    }
+
+    fn half_sample_by(&self, build: Build) -> GrayImage {
         let (w, h) = ((self.width / 2).max(1), (self.height / 2).max(1));
         if self.width >= 2 && self.height >= 2 {
             // Every output pixel has its full 2×2 block: pair the rows and columns directly,
             // which the compiler vectorises.
-            let mut data = Vec::with_capacity(w as usize * h as usize);
-            for y in 0..h {
-                let top = &self.row(2 * y)[..2 * w as usize];
-                let bottom = &self.row(2 * y + 1)[..2 * w as usize];
-                data.extend(
-                    top.chunks_exact(2)
-                        .zip(bottom.chunks_exact(2))
-                        .map(|(t, b)| {
-                            ((u16::from(t[0])
-                                + u16::from(t[1])
-                                + u16::from(b[0])
-                                + u16::from(b[1])
-                                + 2)
-                                / 4) as u8
-                        }),
-                );
-            }
+            let data = simd::run(
+                build,
+                #[inline(always)]
+                || {
+                    let mut data = Vec::with_capacity(w as usize * h as usize);
+                    for y in 0..h {
+                        let top = &self.row(2 * y)[..2 * w as usize];
+                        let bottom = &self.row(2 * y + 1)[..2 * w as usize];
+                        data.extend(top.chunks_exact(2).zip(bottom.chunks_exact(2)).map(
+                            |(t, b)| {
+                                ((u16::from(t[0])
+                                    + u16::from(t[1])
+                                    + u16::from(b[0])
+                                    + u16::from(b[1])
+                                    + 2)
+                                    / 4) as u8
+                            },
+                        ));
+                    }
+                    data
+                },
+            );
             return Image {
                 width: w,
                 height: h,
@@ -301,6 +312,7 @@ impl GrayImage {
 /// division: `⌊⌊v / 8⌋ / 125⌋ = ⌊v / 1000⌋`, and the multiply-shift is exact for
 /// `v / 8 < 2¹⁵` (checked over the whole range in the tests). It keeps the conversion in
 /// 32-bit lanes, which vectorise.
+#[inline(always)]
 fn luma_601(weighted: u32) -> u8 {
     (((weighted >> 3) * 33_555) >> 22) as u8
 }
@@ -308,9 +320,27 @@ fn luma_601(weighted: u32) -> u8 {
 impl RgbImage {
     /// Luma by the Rec. 601 weights, as OpenCV's RGB→grey conversion.
     pub fn to_gray(&self) -> GrayImage {
-        self.map(|&[r, g, b]| {
-            luma_601(299 * u32::from(r) + 587 * u32::from(g) + 114 * u32::from(b) + 500)
-        })
+        self.to_gray_by(Build::Detected)
+    }
+
+    fn to_gray_by(&self, build: Build) -> GrayImage {
+        let data: Vec<u8> = simd::run(
+            build,
+            #[inline(always)]
+            || {
+                self.data
+                    .iter()
+                    .map(|&[r, g, b]| {
+                        luma_601(299 * u32::from(r) + 587 * u32::from(g) + 114 * u32::from(b) + 500)
+                    })
+                    .collect()
+            },
+        );
+        Image {
+            width: self.width,
+            height: self.height,
+            data: RVec::from(data),
+        }
     }
 
     /// Reads a PNG or JPEG file (grey images are replicated to three channels).
@@ -435,6 +465,26 @@ impl Pyramid {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_build_of_grey_and_halving_gives_the_same_pixels() {
+        let mut rng = crate::rng::Pcg32::new(3, 2);
+        let (w, h) = (161u32, 45u32);
+        let mut rgb = RgbImage::filled(w, h, [0, 0, 0]);
+        for y in 0..h {
+            for x in 0..w {
+                let mut c = || rng.below(256) as u8;
+                rgb.set(x, y, [c(), c(), c()]);
+            }
+        }
+        let grey = rgb.to_gray_by(Build::Baseline);
+        assert_eq!(rgb.to_gray_by(Build::Detected), grey);
+        assert_eq!(
+            grey.half_sample_by(Build::Detected),
+            grey.half_sample_by(Build::Baseline)
+        );
+        assert_ne!(grey.data().iter().min(), grey.data().iter().max());
+    }
 
     #[test]
     fn a_bilinear_grid_matches_sample_by_sample_and_refuses_the_outside() {

@@ -22,6 +22,7 @@ pub mod motion;
 pub mod rng;
 pub mod roles;
 pub mod shapes;
+pub mod simd;
 pub mod spatial;
 pub mod synthetic;
 

@@ -2,7 +2,10 @@
 //! 16 on a circle of radius 3 are all brighter or all darker than it by a threshold. The
 //! score is the largest threshold for which it stays a corner; non-maximum suppression over
 //! 3×3 keeps one corner per blob.
-use crate::image::GrayImage;
+use crate::{
+    image::GrayImage,
+    simd::{self, Build},
+};
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Corner {
@@ -107,6 +110,7 @@ fn segment_test<const L: usize>(
 
 /// The largest threshold for which it stays a corner: over every arc of 9 and both
 /// polarities, the arc's smallest difference from the centre, less one (the test is strict).
+#[inline(always)]
 fn score(ring: &[i16; 16], centre: i16) -> u16 {
     // Minima over every window of 9 around the ring (doubled so windows do not wrap), by
     // doubling windows 1 → 2 → 4 → 8 and one more: fixed-size steps that vectorise.
@@ -138,16 +142,26 @@ fn score(ring: &[i16; 16], centre: i16) -> u16 {
 /// Corners with score above `threshold` (grey levels), at least 3 pixels from the border,
 /// after 3×3 non-maximum suppression, in row-major order.
 pub fn detect(image: &GrayImage, threshold: u8) -> Vec<Corner> {
+    detect_by(Build::Detected, image, threshold)
+}
+
+/// [`detect`] by the given compilation of the segment test.
+fn detect_by(build: Build, image: &GrayImage, threshold: u8) -> Vec<Corner> {
     let (w, h) = (image.width() as usize, image.height() as usize);
     if w < 7 || h < 7 {
         return Vec::new();
     }
-    let (scores, corners) = corner_scores(image, threshold);
+    let (scores, corners) = simd::run(
+        build,
+        #[inline(always)]
+        || corner_scores(image, threshold),
+    );
     suppress_non_maxima(&scores, &corners, w)
 }
 
 /// Per pixel, row-major: its score where it is a corner at `threshold`, else 0; and the
 /// indices of the corners, in row-major order. The image is at least 7×7.
+#[inline(always)]
 fn corner_scores(image: &GrayImage, threshold: u8) -> (Vec<u16>, Vec<usize>) {
     let (width, height) = (image.width() as usize, image.height() as usize);
     let data = image.data();
@@ -229,6 +243,34 @@ pub fn spread(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_build_of_the_segment_test_finds_the_same_corners() {
+        let mut rng = crate::rng::Pcg32::new(7, 1);
+        // Blocks of random grey with noise: corners everywhere, rows not a multiple of the
+        // lanes.
+        let (w, h) = (203u32, 77u32);
+        let blocks: Vec<u8> = (0..(w / 4 + 1) * (h / 4 + 1))
+            .map(|_| rng.below(256) as u8)
+            .collect();
+        let mut image = GrayImage::filled(w, h, 0);
+        for y in 0..h {
+            for x in 0..w {
+                let block = blocks[((y / 4) * (w / 4 + 1) + x / 4) as usize];
+                image.set(x, y, block.saturating_add(rng.below(12) as u8));
+            }
+        }
+        for threshold in [5, 20, 60] {
+            let detected = detect_by(Build::Detected, &image, threshold);
+            let baseline = detect_by(Build::Baseline, &image, threshold);
+            assert!(
+                baseline.len() > 50,
+                "{threshold}: {} corners",
+                baseline.len()
+            );
+            assert_eq!(detected, baseline, "threshold {threshold}");
+        }
+    }
 
     #[test]
     fn bright_square_has_corners_at_its_four_corners_only() {

@@ -5,6 +5,7 @@ use rayon::prelude::*;
 use remar_core::{
     nalgebra::{Isometry3, Point2, Point3, Vector3},
     roles::RenderedView,
+    simd::{self, Build},
     synthetic::raster,
     Camera, DepthImage, GrayImage, PluginError, RgbImage,
 };
@@ -24,16 +25,6 @@ pub fn render(
     world_from_camera: &Isometry3<f64>,
 ) -> Result<RenderedView, PluginError> {
     render_by(scene, options, camera, world_from_camera, Build::Detected)
-}
-
-/// Which compilation of the per-pixel code shades the rows.
-#[derive(Clone, Copy, PartialEq, Eq, Debug)]
-enum Build {
-    /// The fastest this processor runs.
-    Detected,
-    /// The target's baseline, whatever the processor has.
-    #[cfg_attr(not(test), allow(dead_code))]
-    Baseline,
 }
 
 fn render_by(
@@ -78,10 +69,12 @@ fn render_by(
                 coverage,
                 depth,
             };
-            match build {
-                Build::Detected => shade_row_dispatched(scene, &frame, &candidates, row),
-                Build::Baseline => shade_row(scene, &frame, &candidates, row),
-            }
+            // About a tenth faster with AVX2 and FMA (the same pixels).
+            simd::run(
+                build,
+                #[inline(always)]
+                || shade_row(scene, &frame, &candidates, row),
+            );
         });
     let internal = |e: remar_core::image::ImageError| PluginError::internal(e.to_string());
     Ok(RenderedView {
@@ -99,37 +92,8 @@ struct Row<'a> {
     depth: &'a mut [f32],
 }
 
-/// [`shade_row`] compiled for AVX2 and FMA where the processor has them, which makes a frame
-/// about a tenth faster, else for the baseline. The pixels are the same either way: Rust
-/// never fuses a multiply and an add on its own, so FMA changes no rounding.
-fn shade_row_dispatched(
-    scene: &Scene,
-    frame: &VirtualView<'_>,
-    candidates: &CandidateViews,
-    row: Row<'_>,
-) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-        // SAFETY: the processor has both features, checked just above.
-        unsafe { shade_row_avx2(scene, frame, candidates, row) };
-        return;
-    }
-    shade_row(scene, frame, candidates, row);
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn shade_row_avx2(
-    scene: &Scene,
-    frame: &VirtualView<'_>,
-    candidates: &CandidateViews,
-    row: Row<'_>,
-) {
-    shade_row(scene, frame, candidates, row);
-}
-
 /// Shades every pixel of one row. Inlined into each of its callers, so the per-pixel code
-/// beneath it is compiled for their target features.
+/// beneath it is compiled for their target features (see [`simd::run`]).
 #[inline(always)]
 fn shade_row(scene: &Scene, frame: &VirtualView<'_>, candidates: &CandidateViews, row: Row<'_>) {
     let Row {
