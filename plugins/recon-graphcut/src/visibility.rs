@@ -182,8 +182,58 @@ impl TargetCell {
 }
 
 /// The finite tetrahedron of `star` (the tetrahedra at `vertex`) whose corner at `vertex`
-/// holds the direction towards `target`.
+/// holds the direction towards `target`: the first in `star`'s order where several do.
+///
+/// Found by walking from corner to corner across the faces at `vertex` that the direction
+/// lies beyond, a few steps where testing the star in order took about half of it (a
+/// tenth of a reconstruction). Where the walk ends on a face (a zero orientation), steps
+/// outside the hull or goes on too long, the star is tested in order, so the answer is
+/// always the ordered search's.
 fn cone_containing(
+    tets: &[Tet],
+    points: &[[f64; 3]],
+    star: &[u32],
+    vertex: u32,
+    target: &[f64; 3],
+) -> Option<u32> {
+    let mut current = star
+        .iter()
+        .copied()
+        .find(|&t| !tets[t as usize].is_infinite())?;
+    for _ in 0..star.len() {
+        let tet = &tets[current as usize];
+        let mut beyond = None;
+        let mut on_a_face = false;
+        for slot in 0..4 {
+            if tet.vertices[slot] == vertex {
+                continue;
+            }
+            let side = orient_with(tet, points, slot, target);
+            if side < 0.0 {
+                beyond = Some(slot);
+                break;
+            }
+            on_a_face |= side == 0.0;
+        }
+        match beyond {
+            // Strictly inside one cone: no other holds the direction.
+            None if !on_a_face => return Some(current),
+            None => break,
+            Some(slot) => {
+                let next = tet.neighbours[slot];
+                if tets[next as usize].is_infinite() {
+                    break;
+                }
+                current = next;
+            }
+        }
+    }
+    cone_containing_in_order(tets, points, star, vertex, target)
+}
+
+/// [`cone_containing`] by testing the star's tetrahedra in order.
+#[cold]
+fn cone_containing_in_order(
     tets: &[Tet],
     points: &[[f64; 3]],
     star: &[u32],
