@@ -195,23 +195,42 @@ fn cone_containing(
     star: &[u32],
     vertex: u32,
     target: &[f64; 3],
+    extent: f64,
 ) -> Option<u32> {
     let mut current = star
         .iter()
         .copied()
         .find(|&t| !tets[t as usize].is_infinite())?;
+    let p = &points[vertex as usize];
+    let line = Line::new(p, target, extent);
     for _ in 0..star.len() {
         let tet = &tets[current as usize];
-        let mut beyond = None;
+        let Some(at) = tet.vertices.iter().position(|&v| v == vertex) else {
+            break;
+        };
+        let [ia, ib, ic] = OTHER_SLOTS[at];
+        let corner = |k: usize| &points[tet.vertices[k] as usize];
+        let (a, b, c) = (corner(ia), corner(ib), corner(ic));
+        // orient_with(tet, k, target) for the faces at the point, in slot order, as the
+        // line's orientation against each face's far edge: the same sign, exactly.
+        let sign = &CONE_FACE_SIGN[at];
+        let towards_c = line.towards(c);
         let mut on_a_face = false;
-        for slot in 0..4 {
-            if tet.vertices[slot] == vertex {
-                continue;
-            }
-            let side = orient_with(tet, points, slot, target);
+        let mut beyond = None;
+        for (j, side) in [
+            (0, sign[0] * line.side(b, &towards_c)),
+            (1, sign[1] * line.side(a, &towards_c)),
+        ] {
             if side < 0.0 {
-                beyond = Some(slot);
+                beyond = Some(j);
                 break;
+            }
+            on_a_face |= side == 0.0;
+        }
+        if beyond.is_none() {
+            let side = sign[2] * line.side(a, &line.towards(b));
+            if side < 0.0 {
+                beyond = Some(2);
             }
             on_a_face |= side == 0.0;
         }
@@ -219,8 +238,8 @@ fn cone_containing(
             // Strictly inside one cone: no other holds the direction.
             None if !on_a_face => return Some(current),
             None => break,
-            Some(slot) => {
-                let next = tet.neighbours[slot];
+            Some(j) => {
+                let next = tet.neighbours[OTHER_SLOTS[at][j]];
                 if tets[next as usize].is_infinite() {
                     break;
                 }
@@ -229,6 +248,47 @@ fn cone_containing(
         }
     }
     cone_containing_in_order(tets, points, star, vertex, target)
+}
+
+/// Per slot of the point, per face at it (opposite the other slots in order): the sign
+/// that turns orient3d(p, target, x, y), x and y the face's other corners in slot order,
+/// into the orientation of the tetrahedron with the opposite corner moved to the target.
+/// The determinant changes sign with each swap of its rows: the parity of the slot order
+/// (p, target, x, y).
+const CONE_FACE_SIGN: [[f64; 3]; 4] = cone_face_signs();
+
+const fn cone_face_signs() -> [[f64; 3]; 4] {
+    let mut signs = [[0.0; 3]; 4];
+    let mut at = 0;
+    while at < 4 {
+        let others = OTHER_SLOTS[at];
+        let mut j = 0;
+        while j < 3 {
+            // The face opposite others[j]; its other corners keep their slot order.
+            let (x, y) = match j {
+                0 => (others[1], others[2]),
+                1 => (others[0], others[2]),
+                _ => (others[0], others[1]),
+            };
+            let order = [at, others[j], x, y];
+            let mut inversions = 0;
+            let mut m = 0;
+            while m < 4 {
+                let mut n = m + 1;
+                while n < 4 {
+                    if order[m] > order[n] {
+                        inversions += 1;
+                    }
+                    n += 1;
+                }
+                m += 1;
+            }
+            signs[at][j] = if inversions % 2 == 0 { 1.0 } else { -1.0 };
+            j += 1;
+        }
+        at += 1;
+    }
+    signs
 }
 
 /// [`cone_containing`] by testing the star's tetrahedra in order.
@@ -588,7 +648,7 @@ impl<'a> Caster<'a> {
             return;
         }
         let behind = [0, 1, 2].map(|k| p[k] - self.sigma * to_camera[k] / length);
-        let Some(cone) = cone_containing(tets, points, star, vertex, &behind) else {
+        let Some(cone) = cone_containing(tets, points, star, vertex, &behind, self.extent) else {
             left_at_point(tets, star, BEHIND, path);
             return;
         };
@@ -635,7 +695,8 @@ impl<'a> Caster<'a> {
         let (tets, points) = (self.delaunay.slots(), self.delaunay.points());
         let first = match start {
             Start::AtPoint(star) => {
-                let Some(cone) = cone_containing(tets, points, star, vertex, centre) else {
+                let Some(cone) = cone_containing(tets, points, star, vertex, centre, self.extent)
+                else {
                     left_at_point(tets, star, 0, path);
                     return;
                 };
@@ -751,6 +812,91 @@ mod tests {
             }
         }
         assert!(checked > 1000 && tets.len() > 500);
+    }
+
+    #[test]
+    fn the_walk_around_a_point_finds_the_cone_the_ordered_search_does() {
+        let mut rng = Pcg32::new(5, 3);
+        // Random points, and a grid (co-planar and co-spherical sets): directions along
+        // faces and edges, and hull points whose stars hold infinite tetrahedra.
+        let mut points: Vec<[f64; 3]> = (0..300)
+            .map(|_| [rng.uniform(), rng.uniform(), rng.uniform()])
+            .collect();
+        for i in 0..5 {
+            for j in 0..5 {
+                for k in 0..5 {
+                    points.push([2.0 + f64::from(i), f64::from(j), f64::from(k)]);
+                }
+            }
+        }
+        let delaunay = Delaunay3::new(&points).unwrap();
+        let (tets, all) = (delaunay.slots(), delaunay.points());
+        let extent = 7.0;
+        let (mut found, mut none) = (0, 0);
+        for (i, p) in points.iter().enumerate() {
+            let vertex = delaunay.vertex_of_input()[i];
+            let star = delaunay.star(vertex);
+            let grid = [p[0].round(), p[1].round(), p[2].round()];
+            let targets = [
+                [
+                    rng.range(-1.0, 8.0),
+                    rng.range(-2.0, 6.0),
+                    rng.range(-2.0, 6.0),
+                ],
+                [grid[0] + 1.0, grid[1], grid[2]],
+                [grid[0] + 1.0, grid[1] + 1.0, grid[2] - 1.0],
+                [p[0], p[1], p[2] - 0.5],
+            ];
+            for target in &targets {
+                let walked = cone_containing(tets, all, &star, vertex, target, extent);
+                let ordered = cone_containing_in_order(tets, all, &star, vertex, target);
+                assert_eq!(walked, ordered, "point {i}, target {target:?}");
+                if walked.is_some() {
+                    found += 1;
+                } else {
+                    none += 1;
+                }
+            }
+        }
+        assert!(
+            found > 1000 && none > 50,
+            "{found} found, {none} outside the hull"
+        );
+    }
+
+    #[test]
+    fn cone_face_signs_match_the_tetrahedron_orientation() {
+        let mut rng = Pcg32::new(9, 4);
+        for _ in 0..200 {
+            let corners = four_points(&mut rng);
+            let points: Vec<[f64; 3]> = corners.to_vec();
+            let positive = orient(&corners[0], &corners[1], &corners[2], &corners[3]) > 0.0;
+            let tet = Tet {
+                vertices: if positive { [0, 1, 2, 3] } else { [1, 0, 2, 3] },
+                neighbours: [0; 4],
+            };
+            let target = [
+                rng.range(-1.0, 2.0),
+                rng.range(-1.0, 2.0),
+                rng.range(-1.0, 2.0),
+            ];
+            for at in 0..4 {
+                let p = &points[tet.vertices[at] as usize];
+                let line = Line::new(p, &target, 4.0);
+                let [ia, ib, ic] = OTHER_SLOTS[at];
+                let corner = |k: usize| &points[tet.vertices[k] as usize];
+                let sides = [
+                    line.side(corner(ib), &line.towards(corner(ic))),
+                    line.side(corner(ia), &line.towards(corner(ic))),
+                    line.side(corner(ia), &line.towards(corner(ib))),
+                ];
+                for j in 0..3 {
+                    let by_line = CONE_FACE_SIGN[at][j] * sides[j];
+                    let by_tet = orient_with(&tet, &points, OTHER_SLOTS[at][j], &target);
+                    assert_eq!(by_line.signum(), by_tet.signum(), "slot {at}, face {j}");
+                }
+            }
+        }
     }
 
     #[test]
