@@ -6,7 +6,7 @@ pub mod scene;
 pub mod texture;
 pub mod trajectory;
 
-use abi_stable::std_types::ROption;
+use abi_stable::std_types::{RArc, ROption};
 use nalgebra::{Isometry3, Point3, Similarity3};
 use serde::{Deserialize, Serialize};
 
@@ -16,7 +16,7 @@ use crate::{
     camera::{Camera, Pinhole},
     geometry::Se3,
     image::RgbImage,
-    map::{Frame, MapPoint},
+    map::{Frame, Keyframe, MapPoint},
     rng::Pcg32,
 };
 
@@ -143,6 +143,20 @@ impl SyntheticSequence {
         }
     }
 
+    /// Frame `index` rendered as a keyframe at its true pose (its id the frame's index), as
+    /// the views of a scene whose poses are known.
+    pub fn keyframe(&self, index: usize) -> Keyframe {
+        let frame = self.render(index);
+        Keyframe {
+            id: frame.index,
+            timestamp: frame.timestamp,
+            world_from_camera: Se3::from_isometry(&self.world_from_camera[index]),
+            camera: self.camera,
+            image: RArc::new(frame.image),
+            revision: 0,
+        }
+    }
+
     /// The signed relative depth error (positive: too far) of every `every`-th point of a
     /// map made from this sequence: carried into the true world by `truth_from_estimate`,
     /// its depth along its first camera's ray against the true depth at the pixel it lands
@@ -209,6 +223,21 @@ mod tests {
             ..Default::default()
         })
         .unwrap()
+    }
+
+    #[test]
+    fn a_keyframe_is_its_frame_at_the_true_pose() {
+        let sequence = small();
+        let frame = sequence.render(7);
+        let keyframe = sequence.keyframe(7);
+        assert_eq!(keyframe.id, 7);
+        assert_eq!(keyframe.timestamp, frame.timestamp);
+        assert_eq!(
+            ROption::RSome(keyframe.world_from_camera),
+            frame.ground_truth
+        );
+        assert_eq!(*keyframe.image, frame.image);
+        assert_eq!(keyframe.camera, sequence.camera);
     }
 
     #[test]

@@ -4,8 +4,6 @@
 use std::time::Instant;
 
 use remar_core::{
-    abi_stable::std_types::{RArc, ROption},
-    map::Keyframe,
     roles::{IbrBackend, Plugin},
     synthetic::{SyntheticOptions, SyntheticSequence},
     Mesh, Se3,
@@ -76,18 +74,7 @@ fn main() {
     mesh = subdivide(&mesh, missing.div_ceil(3));
     let (mut views, mut poses) = (Vec::new(), Vec::new());
     for index in (0..200.min(sequence.world_from_camera.len())).step_by(10) {
-        let frame = sequence.render(index);
-        let ROption::RSome(pose) = frame.ground_truth else {
-            continue;
-        };
-        views.push(Keyframe {
-            id: frame.index,
-            timestamp: frame.timestamp,
-            world_from_camera: pose,
-            camera,
-            image: RArc::new(frame.image),
-            revision: 0,
-        });
+        views.push(sequence.keyframe(index));
         if let Some(between) = sequence.world_from_camera.get(index + 5) {
             poses.push(Se3::from_isometry(between));
         }

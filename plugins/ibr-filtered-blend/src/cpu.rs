@@ -418,11 +418,7 @@ fn rank_key(penalty: f64, index: usize, slot: usize) -> u128 {
 
 #[cfg(test)]
 mod tests {
-    use remar_core::{
-        abi_stable::std_types::{RArc, ROption},
-        map::Keyframe,
-        synthetic::{SyntheticOptions, SyntheticSequence},
-    };
+    use remar_core::synthetic::{SyntheticOptions, SyntheticSequence};
 
     use super::*;
 
@@ -436,23 +432,7 @@ mod tests {
         })
         .unwrap();
         let camera = sequence.camera;
-        let views: Vec<Keyframe> = (0..60)
-            .step_by(10)
-            .map(|index| {
-                let frame = sequence.render(index);
-                let ROption::RSome(pose) = frame.ground_truth else {
-                    panic!("frame {index} has no pose")
-                };
-                Keyframe {
-                    id: frame.index,
-                    timestamp: frame.timestamp,
-                    world_from_camera: pose,
-                    camera,
-                    image: RArc::new(frame.image),
-                    revision: 0,
-                }
-            })
-            .collect();
+        let views: Vec<_> = (0..60).step_by(10).map(|i| sequence.keyframe(i)).collect();
         let scene = Scene::new(&sequence.scene.mesh, &views).unwrap();
         let pose = sequence.world_from_camera[25];
         for mode in [Mode::Nearest, Mode::Linear, Mode::Filtered] {
