@@ -1,6 +1,6 @@
 //! Hot loops compiled for AVX2 and FMA where the processor has them, chosen at run time.
 //!
-//! The build targets the x86-64 baseline (SSE2) so that it runs anywhere; [`fastest`] lets a
+//! The build targets the x86-64 baseline (SSE2) so that it runs anywhere; [`run`] lets a
 //! loop use the wider vectors of the processor it finds. Results are bit-identical to the
 //! baseline build: integer lanes have no rounding, and Rust never contracts a multiply and
 //! an add into an FMA on its own.
@@ -26,15 +26,10 @@ pub fn has_avx2_fma() -> bool {
     }
 }
 
-/// Calls `f` compiled for AVX2 and FMA where the processor has them, else as built. What
-/// `f` inlines is compiled the same way, so its hot callees should be `#[inline(always)]`;
-/// a call it does not inline runs the baseline code.
-#[inline(always)]
-pub fn fastest<R>(f: impl FnOnce() -> R) -> R {
-    run(Build::Detected, f)
-}
-
-/// [`fastest`], or the baseline where `build` asks for it.
+/// Calls `f`, compiled for AVX2 and FMA where `build` is [`Build::Detected`] and the
+/// processor has them, else as built. Only code inlined into the call is compiled so: mark
+/// the closure itself `#[inline(always)]` (otherwise it stays one function, compiled for the
+/// baseline, that both branches call) and its hot callees too.
 #[inline(always)]
 pub fn run<R>(build: Build, f: impl FnOnce() -> R) -> R {
     #[cfg(target_arch = "x86_64")]
