@@ -253,20 +253,21 @@ impl GrayImage {
                 build,
                 #[inline(always)]
                 || {
-                    let mut data = Vec::with_capacity(w as usize * h as usize);
-                    for y in 0..h {
+                    // Plain loops, not `extend`: its inner fold is a call the closure does
+                    // not inline, which would stay baseline code.
+                    let mut data = vec![0u8; w as usize * h as usize];
+                    for (y, out) in (0..h).zip(data.chunks_exact_mut(w as usize)) {
                         let top = &self.row(2 * y)[..2 * w as usize];
                         let bottom = &self.row(2 * y + 1)[..2 * w as usize];
-                        data.extend(top.chunks_exact(2).zip(bottom.chunks_exact(2)).map(
-                            |(t, b)| {
-                                ((u16::from(t[0])
-                                    + u16::from(t[1])
-                                    + u16::from(b[0])
-                                    + u16::from(b[1])
-                                    + 2)
-                                    / 4) as u8
-                            },
-                        ));
+                        let pairs = top.chunks_exact(2).zip(bottom.chunks_exact(2));
+                        for (o, (t, b)) in out.iter_mut().zip(pairs) {
+                            *o = ((u16::from(t[0])
+                                + u16::from(t[1])
+                                + u16::from(b[0])
+                                + u16::from(b[1])
+                                + 2)
+                                / 4) as u8;
+                        }
                     }
                     data
                 },

@@ -63,17 +63,25 @@ fn render_by(
         .zip(depth.par_chunks_mut(w))
         .enumerate()
         .for_each(|(y, ((colour, coverage), depth))| {
-            let row = Row {
-                y,
-                colour,
-                coverage,
-                depth,
-            };
-            // About a tenth faster with AVX2 and FMA (the same pixels).
+            // About a tenth faster with AVX2 and FMA (the same pixels): what the closure
+            // inlines, `shade` and all beneath it, is compiled for them (see `simd::run`).
             simd::run(
                 build,
                 #[inline(always)]
-                || shade_row(scene, &frame, &candidates, row),
+                || {
+                    let mut scratch = Scratch::default();
+                    for x in 0..colour.len() {
+                        let pixel = Point2::new(x as f64, y as f64);
+                        let Some(point) = frame.surface_point(&pixel) else {
+                            continue;
+                        };
+                        if let Some(rgb) = shade(scene, &frame, &point, &candidates, &mut scratch) {
+                            colour[x] = rgb;
+                            coverage[x] = 255;
+                            depth[x] = point.depth as f32;
+                        }
+                    }
+                },
             );
         });
     let internal = |e: remar_core::image::ImageError| PluginError::internal(e.to_string());
@@ -82,38 +90,6 @@ fn render_by(
         coverage: GrayImage::from_vec(camera.width, camera.height, coverage).map_err(internal)?,
         depth: DepthImage::from_vec(camera.width, camera.height, depth).map_err(internal)?,
     })
-}
-
-/// One output row's buffers.
-struct Row<'a> {
-    y: usize,
-    colour: &'a mut [[u8; 3]],
-    coverage: &'a mut [u8],
-    depth: &'a mut [f32],
-}
-
-/// Shades every pixel of one row. Inlined into each of its callers, so the per-pixel code
-/// beneath it is compiled for their target features (see [`simd::run`]).
-#[inline(always)]
-fn shade_row(scene: &Scene, frame: &VirtualView<'_>, candidates: &CandidateViews, row: Row<'_>) {
-    let Row {
-        y,
-        colour,
-        coverage,
-        depth,
-    } = row;
-    let mut scratch = Scratch::default();
-    for x in 0..colour.len() {
-        let pixel = Point2::new(x as f64, y as f64);
-        let Some(point) = frame.surface_point(&pixel) else {
-            continue;
-        };
-        if let Some(rgb) = shade(scene, frame, &point, candidates, &mut scratch) {
-            colour[x] = rgb;
-            coverage[x] = 255;
-            depth[x] = point.depth as f32;
-        }
-    }
 }
 
 /// The view being rendered and the mesh's depth in it (ideal pinhole).

@@ -185,10 +185,10 @@ impl TargetCell {
 /// holds the direction towards `target`: the first in `star`'s order where several do.
 ///
 /// Found by walking from corner to corner across the faces at `vertex` that the direction
-/// lies beyond, a few steps where testing the star in order took about half of it (a
-/// tenth of a reconstruction). Where the walk ends on a face (a zero orientation), steps
-/// outside the hull or goes on too long, the star is tested in order, so the answer is
-/// always the ordered search's.
+/// lies beyond: a few steps, where testing the star in order cost a tenth of a
+/// reconstruction. Where the walk ends on a face (a zero orientation), steps outside the
+/// hull or goes on too long, the star is tested in order, so the answer is always the
+/// ordered search's.
 fn cone_containing(
     tets: &[Tet],
     points: &[[f64; 3]],
@@ -217,20 +217,16 @@ fn cone_containing(
         let towards_c = line.towards(c);
         let mut on_a_face = false;
         let mut beyond = None;
-        for (j, side) in [
-            (0, sign[0] * line.side(b, &towards_c)),
-            (1, sign[1] * line.side(a, &towards_c)),
-        ] {
+        for (j, sign) in sign.iter().enumerate() {
+            let side = sign
+                * match j {
+                    0 => line.side(b, &towards_c),
+                    1 => line.side(a, &towards_c),
+                    _ => line.side(a, &line.towards(b)),
+                };
             if side < 0.0 {
                 beyond = Some(j);
                 break;
-            }
-            on_a_face |= side == 0.0;
-        }
-        if beyond.is_none() {
-            let side = sign[2] * line.side(a, &line.towards(b));
-            if side < 0.0 {
-                beyond = Some(2);
             }
             on_a_face |= side == 0.0;
         }
