@@ -279,6 +279,36 @@ fn tum_fr1_rpy_runs_to_the_end_with_an_honest_report() {
     );
 }
 
+/// On fr1_rpy with seed 2 the camera turns away from the first keyframe before its depth
+/// converges. Handing the depth on to the frame that leaves it keeps the map going; without
+/// it the map started again from random depth at frame 25 and initialised only at frame 59.
+#[test]
+fn on_fr1_rpy_the_first_keyframe_hands_its_depth_on_instead_of_starting_again() {
+    let path = support::shared_dataset("tum_fr1_rpy_330_529");
+    let slam = run(&format!(
+        "[dataset]\nkind = \"tum\"\npath = {:?}\n[slam.direct]\nseed = 2\n",
+        path.display().to_string()
+    ))
+    .slam
+    .unwrap();
+    eprintln!(
+        "fr1_rpy seed 2: initialised at {:?}, {} of 200 tracked",
+        slam.initialised_at_frame, slam.frames_tracked
+    );
+    // Measured: frame 28 and 172 frames tracked; with `init_handover_usage = 0`, frame 59
+    // and 141.
+    assert!(
+        slam.initialised_at_frame.is_some_and(|f| f <= 35),
+        "initialised at {:?}",
+        slam.initialised_at_frame
+    );
+    assert!(
+        slam.frames_tracked >= 165,
+        "{} frames tracked",
+        slam.frames_tracked
+    );
+}
+
 /// A saved map loads into a fresh instance, which relocalises into it on the next frames;
 /// a damaged manifest is refused naming the file.
 #[test]

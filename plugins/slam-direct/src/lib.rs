@@ -197,6 +197,47 @@ impl Direct {
         self.status = "random inverse depth on the first keyframe, waiting for motion".into();
     }
 
+    /// The camera is leaving the first keyframe before its depth has converged: this frame
+    /// becomes the first keyframe, starting from the estimates moved into it (random depth
+    /// where none lands), so what has converged so far is kept rather than thrown away.
+    fn hand_over_initial_map(&mut self, frame: DirectFrame, new_from_old: &Isometry3<f64>) {
+        let old = &self.keyframes[0];
+        let Some((level, old_coarse)) = old.coarse.as_ref() else {
+            return;
+        };
+        let level = *level;
+        let options = &self.options;
+        let moved = |depth: &DepthMap, from: &crate::frame::Level, to: &crate::frame::Level| {
+            let mut moved = depth.propagate(from, to, new_from_old, options);
+            moved.regularise(to, options);
+            moved.overlaid_on(&DepthMap::random(to, options), 0)
+        };
+        let coarse = moved(old_coarse, &old.frame.levels[level], &frame.levels[level]);
+        let fine = old
+            .fine
+            .as_ref()
+            .map(|f| moved(f, old.frame.finest(), frame.finest()));
+        let upsampled = coarse.upsample(level, frame.finest(), options);
+        let depth = match &fine {
+            Some(f) => f.overlaid_on(&upsampled, options.init_min_observations as u16),
+            None => upsampled,
+        };
+        let revision = self.bump();
+        let mut keyframe = Keyframe::new(frame, depth, Sim3::identity(), None, revision);
+        keyframe.coarse = Some((level, coarse));
+        keyframe.fine = fine;
+        verbose(|| {
+            format!(
+                "direct: frame {}: the camera leaves the first keyframe; it hands its depth on",
+                keyframe.id()
+            )
+        });
+        self.keyframes = vec![keyframe];
+        self.constraints.clear();
+        self.current = 0;
+        self.keyframe_from_frame = Isometry3::identity();
+    }
+
     fn tracking_fits(&self, alignment: &Alignment) -> bool {
         alignment.good_share >= self.options.quality_lost && alignment.usage >= 0.05
     }
@@ -852,6 +893,9 @@ impl Direct {
                 || converged as f64 >= self.options.init_min_converged_area * area;
             if !enough {
                 self.state = TrackingState::Initialising;
+                if alignment.usage < self.options.init_handover_usage {
+                    self.hand_over_initial_map(frame, &frame_from_keyframe);
+                }
                 return Ok(self.output(false, false));
             }
             // The map's scale: mean inverse depth one on the first keyframe.

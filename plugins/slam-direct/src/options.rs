@@ -93,6 +93,15 @@ pub struct Options {
     pub init_min_converged_area: f64,
     pub init_min_observations: u32,
     pub init_max_std: f64,
+    /// While the first keyframe's depth converges, a camera that turns away leaves it: once
+    /// the share of its depth pixels a frame still sees falls under this, that frame
+    /// becomes the first keyframe, starting from the estimates moved into it (as LSD-SLAM
+    /// hands depth to each new keyframe), where the map would otherwise start again from
+    /// random depth once tracking fails. 0 turns it off. On fr1_rpy, seeds 1–8 (mean, least
+    /// to most): off, 158.6 frames tracked, rotation error 4.81°; 0.3: 175.5 (169–186),
+    /// 3.79° (1.30–11.12); 0.4: 161.9 (70–186), 2.69°; 0.5: 174.5 (161–186), 2.84°
+    /// (1.79–3.90); 0.6: 170.8 (132–186), 4.60°; 0.7: 143.0 (73–177), 2.46°.
+    pub init_handover_usage: f64,
     /// The first keyframe's random depth is refined on the first pyramid level at most
     /// this wide (pixels) until it converges, then at full resolution: coarse stereo
     /// tolerates the poses that tracking against a random map gives (a deviation from the
@@ -182,6 +191,7 @@ impl Default for Options {
             init_min_converged_area: 0.02,
             init_min_observations: 5,
             init_max_std: 0.1,
+            init_handover_usage: 0.5,
             init_width_px: 80,
             init_bootstrap_rounds: 2,
             seed: 1,
@@ -263,6 +273,7 @@ impl Options {
             ("min_epipolar_angle_sq", self.min_epipolar_angle_sq),
             ("init_min_converged_share", self.init_min_converged_share),
             ("init_min_converged_area", self.init_min_converged_area),
+            ("init_handover_usage", self.init_handover_usage),
             ("track_convergence", self.track_convergence),
             ("refine_min_ncc", self.refine_min_ncc),
             ("refine_corner_ratio", self.refine_corner_ratio),
