@@ -26,11 +26,11 @@ pub struct Options {
     /// measured by aligning the two frames' small blurry images, replaces the prior's
     /// rotation (and its sideways translation, which that image shift was taken to be).
     /// Rotation needs no depth, so it holds while the first keyframe's random depth is
-    /// still converging. Off by default: on fr1_rpy over seeds 1–8 it lowers the rotation
-    /// error from 4.81° to 3.13° on average, but tracks 152 frames against 159 (the camera
-    /// still turns away from the first keyframe before its depth converges), and on 60
-    /// synthetic frames its merged cloud misses the depth bounds the default meets
-    /// (median 2.5 %, p90 6 %).
+    /// still converging. Off by default: on fr1_rpy over seeds 1–8, with the first
+    /// keyframe's hand-over (`init_handover_usage`), it lowers the rotation error from
+    /// 2.84° to 2.33° on average but tracks 143.0 frames (64–186) against 174.5 (161–186),
+    /// two seeds losing track for over 100 frames; and on 60 synthetic frames its merged
+    /// cloud misses the depth bounds the default meets (median 2.5 %, p90 6 %).
     pub rotation_prior: bool,
     /// Huber threshold on the variance-normalised photometric residual.
     pub huber: f64,
