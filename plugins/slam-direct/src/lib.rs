@@ -115,6 +115,22 @@ impl Plugin for Direct {
 }
 
 /// Progress messages go to stderr only when asked for (`REMAR_DIRECT_VERBOSE=1`).
+/// The first keyframe's depth while it initialises: the full-resolution estimates that
+/// enough stereo matches confirmed, the coarse map's elsewhere.
+fn initial_depth(
+    coarse: &DepthMap,
+    level: usize,
+    fine: Option<&DepthMap>,
+    finest: &frame::Level,
+    options: &options::Options,
+) -> DepthMap {
+    let upsampled = coarse.upsample(level, finest, options);
+    match fine {
+        Some(fine) => fine.overlaid_on(&upsampled, options.init_min_observations as u16),
+        None => upsampled,
+    }
+}
+
 fn verbose(message: impl FnOnce() -> String) {
     if std::env::var_os("REMAR_DIRECT_VERBOSE").is_some() {
         eprintln!("{}", message());
@@ -207,7 +223,7 @@ impl Direct {
         };
         let level = *level;
         let options = &self.options;
-        let moved = |depth: &DepthMap, from: &crate::frame::Level, to: &crate::frame::Level| {
+        let moved = |depth: &DepthMap, from: &frame::Level, to: &frame::Level| {
             let mut moved = depth.propagate(from, to, new_from_old, options);
             moved.regularise(to, options);
             moved.overlaid_on(&DepthMap::random(to, options), 0)
@@ -217,11 +233,7 @@ impl Direct {
             .fine
             .as_ref()
             .map(|f| moved(f, old.frame.finest(), frame.finest()));
-        let upsampled = coarse.upsample(level, frame.finest(), options);
-        let depth = match &fine {
-            Some(f) => f.overlaid_on(&upsampled, options.init_min_observations as u16),
-            None => upsampled,
-        };
+        let depth = initial_depth(&coarse, level, fine.as_ref(), frame.finest(), options);
         let revision = self.bump();
         let mut keyframe = Keyframe::new(frame, depth, Sim3::identity(), None, revision);
         keyframe.coarse = Some((level, coarse));
@@ -842,11 +854,7 @@ impl Direct {
                 &self.options,
             );
             fine.regularise(finest, &self.options);
-            let min_observations = self.options.init_min_observations as u16;
-            keyframe.depth = fine.overlaid_on(
-                &coarse.upsample(*level, finest, &self.options),
-                min_observations,
-            );
+            keyframe.depth = initial_depth(coarse, *level, Some(fine), finest, &self.options);
             keyframe.rebuild_levels();
         } else if !keyframe.finished {
             let stats = keyframe.depth.observe(
