@@ -242,15 +242,20 @@ fn interruptions_are_lost_and_tracking_resumes_by_relocalising() {
     }
 }
 
+/// The plugin on the shared fr1_rpy window, with these `[slam.direct]` lines.
+fn run_fr1_rpy(direct_options: &str) -> remar::report::Report {
+    let path = support::shared_dataset("tum_fr1_rpy_330_529");
+    run(&format!(
+        "[dataset]\nkind = \"tum\"\npath = {:?}\n[slam.direct]\n{direct_options}",
+        path.display().to_string()
+    ))
+}
+
 /// fr1_rpy is a hand-held rotation with little translation: the run ends, most frames are
 /// tracked, and the trajectory beats standing still.
 #[test]
 fn tum_fr1_rpy_runs_to_the_end_with_an_honest_report() {
-    let path = support::shared_dataset("tum_fr1_rpy_330_529");
-    let report = run(&format!(
-        "[dataset]\nkind = \"tum\"\npath = {:?}\n",
-        path.display().to_string()
-    ));
+    let report = run_fr1_rpy("");
     let slam = report.slam.unwrap();
     assert_eq!(slam.frames, 200);
     eprintln!(
@@ -284,13 +289,7 @@ fn tum_fr1_rpy_runs_to_the_end_with_an_honest_report() {
 /// it the map started again from random depth at frame 25 and initialised only at frame 59.
 #[test]
 fn on_fr1_rpy_the_first_keyframe_hands_its_depth_on_instead_of_starting_again() {
-    let path = support::shared_dataset("tum_fr1_rpy_330_529");
-    let slam = run(&format!(
-        "[dataset]\nkind = \"tum\"\npath = {:?}\n[slam.direct]\nseed = 2\n",
-        path.display().to_string()
-    ))
-    .slam
-    .unwrap();
+    let slam = run_fr1_rpy("seed = 2\n").slam.unwrap();
     eprintln!(
         "fr1_rpy seed 2: initialised at {:?}, {} of 200 tracked",
         slam.initialised_at_frame, slam.frames_tracked
