@@ -928,7 +928,7 @@ mod tests {
             let plan = plan(&text, &origin, &|id| id == "ptam" || id == "direct").unwrap();
             assert!(!plan.combinations.is_empty(), "{origin}");
             if path.ends_with("fr1-rpy-seeds.toml") {
-                assert_eq!(plan.combinations.len(), 16, "{origin}");
+                assert_eq!(plan.combinations.len(), 32, "{origin}");
             }
             seen += 1;
         }
