@@ -55,22 +55,22 @@ pub struct Options {
     /// A turning camera leaves its map before it has moved far: a keyframe is also wanted
     /// once the points found fall under this share of the most found since the last
     /// keyframe (as ORB-SLAM's 90 % of its reference keyframe's; 0 turns the rule off)…
-    /// On fr1_rpy over RANSAC seeds 1–8, 0.8 after 3 frames tracks 182–191 frames with a
-    /// rotation error of 1.7–2.0°; 0.5 after 5 tracked 169–191 with 1.9–3.1°, its sparser
-    /// keyframes holding too few points to pin their poses.
+    /// On fr1_rpy (where every RANSAC seed now gives the same run), 0.8 after 3 frames
+    /// tracks 191 frames with a rotation error of 1.56°; 0.5 after 5 tracks 191 with 3.87°,
+    /// its sparser keyframes (9 against 22) holding too few points to pin their poses.
     pub keyframe_coverage_ratio: f64,
     /// …and at least this many frames have passed since the last one.
     pub keyframe_coverage_min_frames: u64,
     /// New points: FAST corners at most one per this many pixels of each level, with at
     /// least this Shi–Tomasi score (smaller eigenvalue of the 8×8 structure tensor / 64).
-    /// More points do not help on fr1_rpy (rotation error over RANSAC seeds 1–8, mean,
-    /// against 1.86° with the defaults): a cell of 6 px gives 2.16°, a score of 15 1.97°.
+    /// More points do not help on fr1_rpy (rotation error against 1.56° with the
+    /// defaults): a cell of 6 px gives 2.02°, a score of 15 1.81°.
     pub new_point_cell_px: u32,
     pub min_shi_tomasi: f64,
     /// Largest zero-mean SSD per sample (grey levels²) of an epipolar match for a new
-    /// point. Stricter than the tracker's: on fr1_rpy the tracker's 400 makes 2–3 times
-    /// the points and a rotation error about 0.2° lower on average over RANSAC seeds, but
-    /// tracking is lost for 50–100 frames on three seeds of eight (at 100: none).
+    /// point. Stricter than the tracker's: on fr1_rpy the tracker's 400 makes twice the
+    /// points (1,733 against 876) and a rotation error of 2.11° against 1.56°. (Before
+    /// the two-view fit was refined, it also lost tracking on three RANSAC seeds of eight.)
     pub new_point_max_zmssd_per_sample: f64,
     /// The epipolar search for new points warps each corner's patch by the turn between
     /// the keyframes first (PTAM compares unwarped patches). On fr1_rpy, whose camera
