@@ -545,6 +545,15 @@ mod tests {
         )
     }
 
+    /// The angle between the estimated and the true direction of translation.
+    fn direction_error_deg(pose: &TwoViewPose, truth: &Isometry3<f64>) -> f64 {
+        pose.camera2_from_camera1
+            .translation
+            .vector
+            .angle(&truth.translation.vector.normalize())
+            .to_degrees()
+    }
+
     fn check(points: Vec<Point3<f64>>, expected: Model) {
         let truth = motion();
         let (q1, q2) = views(&points, &truth, 0.5 / 500.0);
@@ -564,12 +573,7 @@ mod tests {
             .rotation
             .angle_to(&truth.rotation)
             .to_degrees();
-        let direction = pose
-            .camera2_from_camera1
-            .translation
-            .vector
-            .angle(&truth.translation.vector.normalize())
-            .to_degrees();
+        let direction = direction_error_deg(&pose, &truth);
         assert!(
             angle < 0.5 && direction < 5.0,
             "rotation {angle}°, translation direction {direction}°"
@@ -699,14 +703,10 @@ mod tests {
                 "{a} vs {b}"
             );
         }
-        let direction = poses[0]
-            .camera2_from_camera1
-            .translation
-            .vector
-            .angle(&truth.translation.vector.normalize())
-            .to_degrees();
+        // 8.7° measured: 40 matches at 1.5–4 m fix 10 cm of translation only roughly.
+        let direction = direction_error_deg(&poses[0], &truth);
         assert!(
-            direction < 20.0,
+            direction < 15.0,
             "translation direction off by {direction}°"
         );
     }
