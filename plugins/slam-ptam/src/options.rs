@@ -74,20 +74,21 @@ pub struct Options {
     pub new_point_max_zmssd_per_sample: f64,
     /// The epipolar search for new points warps each corner's patch by the turn between
     /// the keyframes first (PTAM compares unwarped patches). On fr1_rpy, whose camera
-    /// rolls, it finds 15–80 % more points, with no clear gain in accuracy.
+    /// rolls, it finds 49 % more points (1,306 against 876) but a rotation error of 1.77°
+    /// against 1.56°.
     pub new_point_warp_by_rotation: bool,
     /// New points are searched in the nearest keyframe (as PTAM does) and then in at most
     /// this many more, those that share the most points with the new one (under rotation
-    /// the nearest may not see the same part of the scene; 0 is PTAM's rule; 4 gives
-    /// 2.11° on fr1_rpy against 1.86°, as above)…
+    /// the nearest may not see the same part of the scene; 0 is PTAM's rule, 2.21° on
+    /// fr1_rpy; 4 gives 2.78°, against 1.56° with 2)…
     pub new_point_partners: usize,
     /// …with a baseline of at least this share of the scene depth.
     pub new_point_min_baseline_ratio: f64,
     /// Local bundle adjustment: the new keyframe and this many nearest ones move.
     pub local_ba_neighbours: usize,
     /// Iterations of each bundle adjustment, local and global, at most. A larger local
-    /// window or more iterations fit fr1_rpy worse, not better (8 neighbours: 2.07°, 20
-    /// iterations: 1.94°, against 1.86°, as above): what is left there is not for want of
+    /// window or more iterations fit fr1_rpy worse, not better (8 neighbours: 1.75°, 20
+    /// iterations: 1.87°, against 1.56°): what is left there is not for want of
     /// optimisation.
     pub ba_iterations: usize,
     /// After each keyframe's local adjustment, adjust the whole map, as PTAM's mapper does
