@@ -38,6 +38,11 @@ pub struct Options {
     pub beta_init: f64,
     /// The points' noise as a multiple of their median nearest-neighbour spacing: rays say
     /// "free" only softly within it of their point, and "occupied" this far behind it.
+    /// SLAM points scatter in depth by more than their spacing: on the noisy bunny (tests/
+    /// graphcut.rs) 2 gives an accuracy p90 of 0.253 % of the diagonal against 0.270 % with
+    /// 1 (completeness 96.3 % with both); the synthetic default's mesh keeps its accuracy
+    /// (p90 0.4 mm) and completeness (87.0 % against 86.2 %). Build time is the same (7.3 s
+    /// at 100,000 points).
     pub sigma_spacing: f64,
     /// Drop surface facets with an edge longer than this many times the median surface edge
     /// (0: keep all). Dropping opens the surface there.
@@ -61,7 +66,7 @@ impl Default for Options {
             alpha_occ: 1.0,
             beta_vis: 1.0,
             beta_init: 1.0,
-            sigma_spacing: 1.0,
+            sigma_spacing: 2.0,
             max_edge_ratio: 30.0,
             manifold: true,
             min_component_facets: 50,
