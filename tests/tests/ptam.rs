@@ -264,71 +264,69 @@ fn after_a_gap_in_which_the_camera_stood_still_tracking_resumes_where_it_stopped
     }
 }
 
-/// On the first 80 frames of fr1_rpy (a nearly pure rotation), with trails followed
-/// without the rotation estimator, an early two-view fit explains about a third of the
-/// trails: initialising from it makes a map lost within ten frames, where keyframes are
-/// added as sparsely as before the coverage rule's 80 % (half the peak, 5 frames apart).
-/// `init_min_inlier_share` refuses it and waits for a fit that holds. (With the estimator
-/// predicting the trails, the first fit that is tried already holds; with the default
-/// keyframes, close enough to keep even that weak map, it tracked 67 of 80 frames.)
-#[test]
-fn a_weak_two_view_fit_does_not_initialise() {
-    let path = support::shared_dataset("tum_fr1_rpy_330_529");
-    let config = |share: f64| {
-        format!(
-            "[dataset]\nkind = \"tum\"\npath = {:?}\nrange = [0, 80]\n[slam.ptam]\ninit_min_inlier_share = {share}\nrotation_estimator = false\nkeyframe_coverage_ratio = 0.5\nkeyframe_coverage_min_frames = 5\n",
-            path.display().to_string()
-        )
-    };
-    let weak = run(&config(0.0)).slam.unwrap();
-    let guarded = run(&config(0.5)).slam.unwrap();
-    let weak_start = weak
-        .initialised_at_frame
-        .expect("the unguarded run initialises");
-    assert!(weak_start < 20, "unguarded: initialised at {weak_start}");
-    assert!(
-        guarded.initialised_at_frame.is_none_or(|f| f > 30),
-        "guarded: initialised at {:?}",
-        guarded.initialised_at_frame
-    );
-    // The unguarded map is lost soon after it is made; the guarded one keeps tracking.
-    assert!(
-        weak.frames_tracked < 20,
-        "unguarded: {} frames tracked",
-        weak.frames_tracked
-    );
-    assert!(
-        guarded.frames_tracked > weak.frames_tracked,
-        "guarded {} against unguarded {} frames tracked",
-        guarded.frames_tracked,
-        weak.frames_tracked
-    );
-}
-
 /// fr1_rpy turns far more than it moves: the keyframe nearest to a new one (PTAM's only
-/// partner for new points) often looks elsewhere, the map stops growing where the camera
-/// looks, and tracking is lost (once, 188 frames tracked). Searching new points in
-/// the keyframes that share the most points as well keeps every frame after
-/// initialisation tracked.
+/// partner for new points) often looks elsewhere, and the map grows slowly where the camera
+/// looks. Searching new points in the keyframes that share the most points as well makes
+/// three times the points (876 against 272) and pins the poses better: rotation error
+/// 1.56° against 2.21°, ATE 2.80 cm against 4.29 cm. (Before the two-view fit was
+/// refined, nearest-only also lost tracking once, 188 frames tracked.)
 #[test]
-fn new_points_from_overlapping_keyframes_keep_a_turning_camera_tracked() {
-    let nearest_only = run(&fr1_rpy("new_point_partners = 0")).slam.unwrap();
-    let overlapping = fr1_rpy_with_defaults().slam.clone().unwrap();
-    let start = overlapping
-        .initialised_at_frame
-        .expect("fr1_rpy initialises");
+fn new_points_from_overlapping_keyframes_keep_a_turning_camera_accurate() {
+    let nearest_only = run(&fr1_rpy("new_point_partners = 0"));
+    let overlapping = fr1_rpy_with_defaults();
+    let (near, over) = (
+        nearest_only.slam.as_ref().unwrap(),
+        overlapping.slam.as_ref().unwrap(),
+    );
+    let start = over.initialised_at_frame.expect("fr1_rpy initialises");
     assert_eq!(
-        overlapping.frames_tracked as u64,
+        over.frames_tracked as u64,
         200 - start,
         "initialised at {start}"
     );
-    assert_eq!(overlapping.relocalisations, 0);
+    assert_eq!(over.relocalisations, 0);
     assert!(
-        nearest_only.relocalisations > 0
-            && nearest_only.frames_tracked < overlapping.frames_tracked,
-        "the nearest keyframe only: {} frames tracked, {} relocalisations",
-        nearest_only.frames_tracked,
-        nearest_only.relocalisations
+        over.points > 2 * near.points,
+        "{} points against {} from the nearest keyframe only",
+        over.points,
+        near.points
+    );
+    let (near_rot, over_rot) = (
+        nearest_only.trajectory.as_ref().unwrap().rot_rmse_deg,
+        overlapping.trajectory.as_ref().unwrap().rot_rmse_deg,
+    );
+    assert!(
+        over_rot + 0.3 < near_rot,
+        "rotation error {over_rot:.2}° against {near_rot:.2}° from the nearest keyframe only"
+    );
+}
+
+/// fr1_rpy's camera turns far more than it moves, so two views barely fix the translation
+/// of the two-view fit: RANSAC samples land in several basins of its score, and which one
+/// held the best raw sample used to depend on the seed (the map was made at frame 9 or at
+/// 15–18, 182–191 frames tracked over seeds 1–16). Refining every good sample's fit on its
+/// inliers (LO-RANSAC) finds the same best fit for every seed: the same frame, the same
+/// map, and trajectories that agree to about 1e-6.
+#[test]
+fn the_ransac_seed_does_not_change_the_run() {
+    let seeded = run(&fr1_rpy("seed = 7"));
+    let default = fr1_rpy_with_defaults();
+    let (a, b) = (
+        seeded.slam.as_ref().unwrap(),
+        default.slam.as_ref().unwrap(),
+    );
+    assert_eq!(a.initialised_at_frame, b.initialised_at_frame);
+    assert_eq!(a.frames_tracked, b.frames_tracked);
+    assert_eq!(a.keyframes, b.keyframes);
+    let (a, b) = (
+        seeded.trajectory.as_ref().unwrap(),
+        default.trajectory.as_ref().unwrap(),
+    );
+    assert!(
+        (a.rot_rmse_deg - b.rot_rmse_deg).abs() < 0.01,
+        "rotation error {} with seed 7 against {} with seed 1",
+        a.rot_rmse_deg,
+        b.rot_rmse_deg
     );
 }
 
@@ -337,7 +335,7 @@ fn new_points_from_overlapping_keyframes_keep_a_turning_camera_tracked() {
 /// initialiser's corner trails go and how their patches turn, so that they survive the
 /// turn: the map is made at frame 9, not 45, and with the coverage rule adding keyframes
 /// as the camera turns away from the map, every later frame is tracked (191 of 200, 36
-/// more than without; 182–191 over RANSAC seeds 1–8).
+/// more than without; the same for every RANSAC seed).
 #[test]
 fn the_rotation_estimator_steadies_a_turning_camera() {
     let with = fr1_rpy_with_defaults().slam.clone().unwrap();
@@ -362,7 +360,7 @@ fn the_rotation_estimator_steadies_a_turning_camera() {
 /// every keyframe. Turning on the spot, the camera leaves the map long before that: on
 /// fr1_rpy the map made at frame 9 is lost at frame 23 and never found again. Adding a
 /// keyframe once the points found fall under 80 % of the most found since the last one
-/// keeps every frame tracked (23 keyframes against 2).
+/// keeps every frame tracked (22 keyframes against 2).
 #[test]
 fn keyframes_where_the_map_runs_out_keep_a_turning_camera_tracked() {
     let distance_only = run(&fr1_rpy("keyframe_coverage_ratio = 0")).slam.unwrap();

@@ -185,22 +185,9 @@ impl Initialiser {
                 seed: options.seed,
             },
         );
-        let share = |pose: &two_view::TwoViewPose| {
-            let inliers = match pose.model {
-                two_view::Model::Homography => pose.homography_inliers,
-                two_view::Model::Essential => pose.essential_inliers,
-            };
-            inliers as f64 / q1.len().max(1) as f64
-        };
         match estimate {
-            Some(pose) if share(&pose) < options.init_min_inlier_share => {
-                self.last_attempt = Some(format!(
-                    "the {:?} model explains {:.0} % of {} trails, under init_min_inlier_share = {}",
-                    pose.model,
-                    100.0 * share(&pose),
-                    q1.len(),
-                    options.init_min_inlier_share
-                ));
+            Some(pose) if weak_fit(&pose, q1.len(), options.init_min_inlier_share).is_some() => {
+                self.last_attempt = weak_fit(&pose, q1.len(), options.init_min_inlier_share);
                 Step::Waiting
             }
             Some(mut pose) if pose.median_parallax_deg >= options.init_min_parallax_deg => {
@@ -232,5 +219,76 @@ impl Initialiser {
                 Step::Waiting
             }
         }
+    }
+}
+
+/// Why a two-view fit of `trails` trails is too weak to initialise from: its model explains
+/// under `min_share` of them (`None`: it is not).
+fn weak_fit(pose: &TwoViewPose, trails: usize, min_share: f64) -> Option<String> {
+    let inliers = match pose.model {
+        two_view::Model::Homography => pose.homography_inliers,
+        two_view::Model::Essential => pose.essential_inliers,
+    };
+    let share = inliers as f64 / trails.max(1) as f64;
+    (share < min_share).then(|| {
+        format!(
+            "the {:?} model explains {:.0} % of {trails} trails, under init_min_inlier_share = {min_share}",
+            pose.model,
+            100.0 * share,
+        )
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use remar_core::{
+        nalgebra::{Point3, Vector3},
+        rng::Pcg32,
+    };
+
+    /// Matches of 60 points between two views 10 cm and 6° apart, 1 px of noise, of which
+    /// all but `consistent` are moved at random in the second view.
+    fn matches(consistent: usize) -> (Vec<Vector2<f64>>, Vec<Vector2<f64>>) {
+        let motion = Isometry3::new(
+            Vector3::new(0.09, -0.04, 0.02),
+            Vector3::new(0.03, 0.09, -0.02),
+        );
+        let mut rng = Pcg32::new(21, 5);
+        let (mut q1, mut q2) = (Vec::new(), Vec::new());
+        for i in 0..60 {
+            let p = Point3::new(
+                rng.range(-1.0, 1.0),
+                rng.range(-0.8, 0.8),
+                rng.range(1.5, 4.0),
+            );
+            let seen = motion * p;
+            let noise = |rng: &mut Pcg32| Vector2::new(rng.gaussian(), rng.gaussian()) / 500.0;
+            q1.push(Vector2::new(p.x / p.z, p.y / p.z) + noise(&mut rng));
+            let mut q = Vector2::new(seen.x / seen.z, seen.y / seen.z) + noise(&mut rng);
+            if i >= consistent {
+                q += Vector2::new(rng.range(-0.3, 0.3), rng.range(-0.3, 0.3));
+            }
+            q2.push(q);
+        }
+        (q1, q2)
+    }
+
+    #[test]
+    fn a_fit_that_explains_too_few_trails_is_refused_and_says_why() {
+        let options = TwoViewOptions {
+            threshold: 2.0 / 500.0,
+            iterations: 300,
+            seed: 1,
+        };
+        let (q1, q2) = matches(27);
+        let pose = two_view::estimate(&q1, &q2, &options).expect("a pose from 27 good matches");
+        let reason = weak_fit(&pose, q1.len(), 0.5).expect("45 % is under half");
+        assert!(reason.contains("init_min_inlier_share = 0.5"), "{reason}");
+        assert_eq!(weak_fit(&pose, q1.len(), 0.0), None);
+
+        let (q1, q2) = matches(48);
+        let pose = two_view::estimate(&q1, &q2, &options).expect("a pose from 48 good matches");
+        assert_eq!(weak_fit(&pose, q1.len(), 0.5), None);
     }
 }

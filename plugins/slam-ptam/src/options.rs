@@ -55,39 +55,40 @@ pub struct Options {
     /// A turning camera leaves its map before it has moved far: a keyframe is also wanted
     /// once the points found fall under this share of the most found since the last
     /// keyframe (as ORB-SLAM's 90 % of its reference keyframe's; 0 turns the rule off)…
-    /// On fr1_rpy over RANSAC seeds 1–8, 0.8 after 3 frames tracks 182–191 frames with a
-    /// rotation error of 1.7–2.0°; 0.5 after 5 tracked 169–191 with 1.9–3.1°, its sparser
-    /// keyframes holding too few points to pin their poses.
+    /// On fr1_rpy (where every RANSAC seed now gives the same run), 0.8 after 3 frames
+    /// tracks 191 frames with a rotation error of 1.56°; 0.5 after 5 tracks 191 with 3.87°,
+    /// its sparser keyframes (9 against 22) holding too few points to pin their poses.
     pub keyframe_coverage_ratio: f64,
     /// …and at least this many frames have passed since the last one.
     pub keyframe_coverage_min_frames: u64,
     /// New points: FAST corners at most one per this many pixels of each level, with at
     /// least this Shi–Tomasi score (smaller eigenvalue of the 8×8 structure tensor / 64).
-    /// More points do not help on fr1_rpy (rotation error over RANSAC seeds 1–8, mean,
-    /// against 1.86° with the defaults): a cell of 6 px gives 2.16°, a score of 15 1.97°.
+    /// More points do not help on fr1_rpy (rotation error against 1.56° with the
+    /// defaults): a cell of 6 px gives 2.02°, a score of 15 1.81°.
     pub new_point_cell_px: u32,
     pub min_shi_tomasi: f64,
     /// Largest zero-mean SSD per sample (grey levels²) of an epipolar match for a new
-    /// point. Stricter than the tracker's: on fr1_rpy the tracker's 400 makes 2–3 times
-    /// the points and a rotation error about 0.2° lower on average over RANSAC seeds, but
-    /// tracking is lost for 50–100 frames on three seeds of eight (at 100: none).
+    /// point. Stricter than the tracker's: on fr1_rpy the tracker's 400 makes twice the
+    /// points (1,733 against 876) and a rotation error of 2.11° against 1.56°. (Before
+    /// the two-view fit was refined, it also lost tracking on three RANSAC seeds of eight.)
     pub new_point_max_zmssd_per_sample: f64,
     /// The epipolar search for new points warps each corner's patch by the turn between
     /// the keyframes first (PTAM compares unwarped patches). On fr1_rpy, whose camera
-    /// rolls, it finds 15–80 % more points, with no clear gain in accuracy.
+    /// rolls, it finds 49 % more points (1,306 against 876) but a rotation error of 1.77°
+    /// against 1.56°.
     pub new_point_warp_by_rotation: bool,
     /// New points are searched in the nearest keyframe (as PTAM does) and then in at most
     /// this many more, those that share the most points with the new one (under rotation
-    /// the nearest may not see the same part of the scene; 0 is PTAM's rule; 4 gives
-    /// 2.11° on fr1_rpy against 1.86°, as above)…
+    /// the nearest may not see the same part of the scene; 0 is PTAM's rule, 2.21° on
+    /// fr1_rpy; 4 gives 2.78°, against 1.56° with 2)…
     pub new_point_partners: usize,
     /// …with a baseline of at least this share of the scene depth.
     pub new_point_min_baseline_ratio: f64,
     /// Local bundle adjustment: the new keyframe and this many nearest ones move.
     pub local_ba_neighbours: usize,
     /// Iterations of each bundle adjustment, local and global, at most. A larger local
-    /// window or more iterations fit fr1_rpy worse, not better (8 neighbours: 2.07°, 20
-    /// iterations: 1.94°, against 1.86°, as above): what is left there is not for want of
+    /// window or more iterations fit fr1_rpy worse, not better (8 neighbours: 1.75°, 20
+    /// iterations: 1.87°, against 1.56°): what is left there is not for want of
     /// optimisation.
     pub ba_iterations: usize,
     /// After each keyframe's local adjustment, adjust the whole map, as PTAM's mapper does

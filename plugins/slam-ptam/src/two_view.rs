@@ -1,9 +1,13 @@
 //! Relative pose of two views from matched normalised coordinates: a homography (DLT,
 //! decomposed after Faugeras & Lustman 1988) and an essential matrix (five-point), each
-//! by RANSAC; the model that explains the matches better gives the pose, and the pose with
-//! the most points triangulated in front of both cameras at a small reprojection error wins.
+//! by RANSAC, the essential matrix refined on its inliers (LO-RANSAC); the model that
+//! explains the matches better gives the pose, and the pose with the most points
+//! triangulated in front of both cameras at a small reprojection error wins.
 use remar_core::{
-    nalgebra::{DMatrix, Isometry3, Matrix3, Point3, Translation3, Vector2, Vector3},
+    nalgebra::{
+        DMatrix, Isometry3, Matrix3, Matrix5, Point3, Rotation3, Translation3, Vector2, Vector3,
+        Vector5,
+    },
     rng::Pcg32,
 };
 
@@ -138,6 +142,130 @@ pub fn decompose_homography(h: &Matrix3<f64>) -> Vec<(Matrix3<f64>, Vector3<f64>
     motions
 }
 
+/// Signed Sampson distance of a match to `q2ᵀ E q1 = 0` (its square is [`sampson`]).
+fn signed_sampson(e: &Matrix3<f64>, q1: &Vector2<f64>, q2: &Vector2<f64>) -> f64 {
+    let (a, b) = (homogeneous(q1), homogeneous(q2));
+    let e_a = e * a;
+    let et_b = e.transpose() * b;
+    let denominator = e_a.x.powi(2) + e_a.y.powi(2) + et_b.x.powi(2) + et_b.y.powi(2);
+    if denominator <= 0.0 {
+        return 0.0;
+    }
+    b.dot(&e_a) / denominator.sqrt()
+}
+
+/// The essential matrix of motion (`r`, `t`) moved by `delta`: a turn of `delta[0..3]`
+/// (radians, applied after `r`) and a step of `t` on the unit sphere along `basis`.
+fn moved_essential(
+    r: &Matrix3<f64>,
+    t: &Vector3<f64>,
+    basis: &[Vector3<f64>; 2],
+    delta: &Vector5<f64>,
+) -> (Matrix3<f64>, Vector3<f64>) {
+    let turn = Rotation3::new(Vector3::new(delta[0], delta[1], delta[2]));
+    let r = turn.matrix() * r;
+    let t = (t + basis[0] * delta[3] + basis[1] * delta[4]).normalize();
+    (r, t)
+}
+
+/// Refines an essential matrix on its inliers: Levenberg–Marquardt over the five degrees
+/// of freedom of the motion (rotation, direction of translation) on their Sampson
+/// distances, Huber-weighted at `threshold`. A RANSAC minimal sample fits five matches
+/// exactly and the rest only roughly; fitted to all inliers, the motion triangulates them
+/// consistently, which is what the choice between the four motions then tests (local
+/// optimisation, as LO-RANSAC and COLMAP's two-view geometry do).
+fn refine_essential(
+    e: &Matrix3<f64>,
+    q1: &[Vector2<f64>],
+    q2: &[Vector2<f64>],
+    inliers: &[usize],
+    threshold: f64,
+) -> Matrix3<f64> {
+    let Some(&(mut r, mut t)) = decompose_essential(e).first() else {
+        return *e;
+    };
+    let cost = |e: &Matrix3<f64>| -> f64 {
+        inliers
+            .iter()
+            .map(|&i| {
+                let d = signed_sampson(e, &q1[i], &q2[i]).abs();
+                if d <= threshold {
+                    0.5 * d * d
+                } else {
+                    threshold * (d - 0.5 * threshold)
+                }
+            })
+            .sum()
+    };
+    let essential = |r: &Matrix3<f64>, t: &Vector3<f64>| remar_core::lie::hat(t) * r;
+    let mut current = cost(&essential(&r, &t));
+    let mut damping = 1e-3;
+    const STEP: f64 = 1e-7;
+    for _ in 0..20 {
+        // A basis of the tangent plane of the unit sphere at t.
+        let helper = if t.x.abs() < 0.9 {
+            Vector3::x()
+        } else {
+            Vector3::y()
+        };
+        let b0 = t.cross(&helper).normalize();
+        let basis = [b0, t.cross(&b0)];
+        // The matrix and its ten neighbours along the five directions, for central
+        // differences.
+        let at = essential(&r, &t);
+        let neighbours: [(Matrix3<f64>, Matrix3<f64>); 5] = std::array::from_fn(|k| {
+            let mut delta = Vector5::zeros();
+            delta[k] = STEP;
+            let (rp, tp) = moved_essential(&r, &t, &basis, &delta);
+            delta[k] = -STEP;
+            let (rm, tm) = moved_essential(&r, &t, &basis, &delta);
+            (essential(&rp, &tp), essential(&rm, &tm))
+        });
+        let mut normal = Matrix5::zeros();
+        let mut gradient = Vector5::zeros();
+        for &i in inliers {
+            let residual = signed_sampson(&at, &q1[i], &q2[i]);
+            let jacobian = Vector5::from_fn(|k, _| {
+                let (plus, minus) = &neighbours[k];
+                (signed_sampson(plus, &q1[i], &q2[i]) - signed_sampson(minus, &q1[i], &q2[i]))
+                    / (2.0 * STEP)
+            });
+            let weight = if residual.abs() <= threshold {
+                1.0
+            } else {
+                threshold / residual.abs()
+            };
+            normal += jacobian * jacobian.transpose() * weight;
+            gradient += jacobian * (residual * weight);
+        }
+        let mut improved = false;
+        while damping < 1e6 {
+            let mut damped = normal;
+            for k in 0..5 {
+                damped[(k, k)] += damping * normal[(k, k)].max(1e-12);
+            }
+            let Some(step) = damped.lu().solve(&(-gradient)) else {
+                damping *= 10.0;
+                continue;
+            };
+            let (r_new, t_new) = moved_essential(&r, &t, &basis, &step);
+            let trial = cost(&essential(&r_new, &t_new));
+            if trial < current {
+                let gain = current - trial;
+                (r, t, current) = (r_new, t_new, trial);
+                damping = (damping * 0.1).max(1e-9);
+                improved = gain > 1e-12 * current.max(f64::MIN_POSITIVE);
+                break;
+            }
+            damping *= 10.0;
+        }
+        if !improved {
+            break;
+        }
+    }
+    essential(&r, &t)
+}
+
 /// The four motions an essential matrix allows.
 fn decompose_essential(e: &Matrix3<f64>) -> Vec<(Matrix3<f64>, Vector3<f64>)> {
     let svd = e.svd(true, true);
@@ -238,6 +366,9 @@ fn sample_distinct(rng: &mut Pcg32, n: usize, k: usize) -> Vec<usize> {
     chosen
 }
 
+/// Samples whose essential matrix scores at least this share of the best so far are refined.
+const LOCAL_OPTIMISATION_SHARE: f64 = 0.8;
+
 /// Both models by RANSAC (MSAC scores), the better one decomposed; `None` when neither
 /// gives a pose that triangulates most of its inliers unambiguously.
 pub fn estimate(
@@ -271,6 +402,26 @@ pub fn estimate(
             0.0
         }
     };
+    let inliers_of =
+        |e: &Matrix3<f64>| -> Vec<usize> { (0..n).filter(|&i| e_score(e, i) > 0.0).collect() };
+    let score_of = |e: &Matrix3<f64>| -> f64 { (0..n).map(|i| e_score(e, i)).sum() };
+    // Local optimisation (LO-RANSAC): a sample's matrix refitted to all its inliers, and to
+    // those of the refit, while its score rises. Under a rotation-dominated motion the
+    // matches barely fix the translation; samples then land in several basins of the score,
+    // and the best raw sample is often not in the best basin. Refining every sample within
+    // `LOCAL_OPTIMISATION_SHARE` of the best score finds it whatever the seed: on fr1_rpy
+    // every seed from 1 to 16 then initialises at the same frame with the same motion.
+    let optimised = |mut score: f64, mut e: Matrix3<f64>| -> (f64, Matrix3<f64>) {
+        for _ in 0..3 {
+            let refined = refine_essential(&e, q1, q2, &inliers_of(&e), options.threshold);
+            let refined_score = score_of(&refined);
+            if refined_score <= score {
+                break;
+            }
+            (score, e) = (refined_score, refined);
+        }
+        (score, e)
+    };
     let mut rng = Pcg32::new(options.seed, 0x2f1e);
     let mut best_e: Option<(f64, Matrix3<f64>)> = None;
     let mut best_h: Option<(f64, Matrix3<f64>)> = None;
@@ -279,9 +430,15 @@ pub fn estimate(
         let a: [Vector2<f64>; 5] = std::array::from_fn(|k| q1[sample[k]]);
         let b: [Vector2<f64>; 5] = std::array::from_fn(|k| q2[sample[k]]);
         for e in five_point::essential_matrices(&a, &b) {
-            let score: f64 = (0..n).map(|i| e_score(&e, i)).sum();
-            if best_e.as_ref().is_none_or(|(s, _)| score > *s) {
-                best_e = Some((score, e));
+            let score = score_of(&e);
+            if best_e
+                .as_ref()
+                .is_none_or(|(s, _)| score > LOCAL_OPTIMISATION_SHARE * *s)
+            {
+                let (score, e) = optimised(score, e);
+                if best_e.as_ref().is_none_or(|(s, _)| score > *s) {
+                    best_e = Some((score, e));
+                }
             }
         }
         if let Some(h) = homography(&a[..4], &b[..4]) {
@@ -295,7 +452,7 @@ pub fn estimate(
     }
     let e_inliers: Vec<usize> = best_e
         .as_ref()
-        .map(|(_, e)| (0..n).filter(|&i| e_score(e, i) > 0.0).collect())
+        .map(|(_, e)| inliers_of(e))
         .unwrap_or_default();
     let h_inliers: Vec<usize> = best_h
         .as_ref()
@@ -388,6 +545,15 @@ mod tests {
         )
     }
 
+    /// The angle between the estimated and the true direction of translation.
+    fn direction_error_deg(pose: &TwoViewPose, truth: &Isometry3<f64>) -> f64 {
+        pose.camera2_from_camera1
+            .translation
+            .vector
+            .angle(&truth.translation.vector.normalize())
+            .to_degrees()
+    }
+
     fn check(points: Vec<Point3<f64>>, expected: Model) {
         let truth = motion();
         let (q1, q2) = views(&points, &truth, 0.5 / 500.0);
@@ -407,12 +573,7 @@ mod tests {
             .rotation
             .angle_to(&truth.rotation)
             .to_degrees();
-        let direction = pose
-            .camera2_from_camera1
-            .translation
-            .vector
-            .angle(&truth.translation.vector.normalize())
-            .to_degrees();
+        let direction = direction_error_deg(&pose, &truth);
         assert!(
             angle < 0.5 && direction < 5.0,
             "rotation {angle}°, translation direction {direction}°"
@@ -462,6 +623,91 @@ mod tests {
                 .any(|(rr, tt)| (rr - r).norm() < 1e-6
                     && tt.normalize().angle(&t.normalize()) < 1e-6),
             "{found:?}"
+        );
+    }
+
+    /// A hand-held turn like fr1_rpy's: 6° of rotation and 10 cm of translation at 1.5–4 m.
+    fn turn() -> Isometry3<f64> {
+        Isometry3::new(
+            Vector3::new(0.09, -0.04, 0.02),
+            Vector3::new(0.03, 0.09, -0.02),
+        )
+    }
+
+    fn scene(seed: u64, n: usize) -> Vec<Point3<f64>> {
+        let mut rng = Pcg32::new(seed, 1);
+        (0..n)
+            .map(|_| {
+                Point3::new(
+                    rng.range(-1.0, 1.0),
+                    rng.range(-0.8, 0.8),
+                    rng.range(1.5, 4.0),
+                )
+            })
+            .collect()
+    }
+
+    fn sampson_cost(e: &Matrix3<f64>, q1: &[Vector2<f64>], q2: &[Vector2<f64>]) -> f64 {
+        q1.iter().zip(q2).map(|(a, b)| sampson(e, a, b)).sum()
+    }
+
+    #[test]
+    fn refining_a_sample_essential_matrix_fits_all_its_inliers_better() {
+        let truth = turn();
+        let (q1, q2) = views(&scene(7, 150), &truth, 1.0 / 500.0);
+        let threshold = 2.0 / 500.0;
+        let sample: [usize; 5] = [0, 1, 2, 3, 4];
+        let (a, b) = (sample.map(|i| q1[i]), sample.map(|i| q2[i]));
+        let all: Vec<usize> = (0..q1.len()).collect();
+        let Some(e) = five_point::essential_matrices(&a, &b)
+            .into_iter()
+            .min_by(|x, y| sampson_cost(x, &q1, &q2).total_cmp(&sampson_cost(y, &q1, &q2)))
+        else {
+            panic!("no essential matrix from the sample")
+        };
+        let refined = refine_essential(&e, &q1, &q2, &all, threshold);
+        let (before, after) = (sampson_cost(&e, &q1, &q2), sampson_cost(&refined, &q1, &q2));
+        // The least-squares fit to noisy matches is at least as close to them as the true
+        // matrix; a sample's, fitted to five of them, is not.
+        let e_true = remar_core::lie::hat(&truth.translation.vector.normalize())
+            * truth.rotation.to_rotation_matrix().matrix();
+        let at_truth = sampson_cost(&e_true, &q1, &q2);
+        assert!(before > at_truth, "sample {before}, truth {at_truth}");
+        assert!(after <= at_truth, "refined {after}, truth {at_truth}");
+    }
+
+    #[test]
+    fn a_turn_with_outliers_gives_one_motion_whatever_the_seed() {
+        let truth = turn();
+        let (mut q1, q2) = views(&scene(9, 60), &truth, 0.5 / 500.0);
+        // A third of the matches wrong.
+        let mut rng = Pcg32::new(11, 4);
+        for q in q1.iter_mut().step_by(3) {
+            *q += Vector2::new(rng.range(-0.05, 0.05), rng.range(-0.05, 0.05));
+        }
+        let poses: Vec<TwoViewPose> = (1..=8)
+            .map(|seed| {
+                let options = TwoViewOptions {
+                    threshold: 2.0 / 500.0,
+                    iterations: 300,
+                    seed,
+                };
+                estimate(&q1, &q2, &options).expect("a pose")
+            })
+            .collect();
+        for pose in &poses[1..] {
+            let (a, b) = (&poses[0].camera2_from_camera1, &pose.camera2_from_camera1);
+            assert!(a.rotation.angle_to(&b.rotation) < 1e-6, "{a} vs {b}");
+            assert!(
+                a.translation.vector.angle(&b.translation.vector) < 1e-4,
+                "{a} vs {b}"
+            );
+        }
+        // 8.7° measured: 40 matches at 1.5–4 m fix 10 cm of translation only roughly.
+        let direction = direction_error_deg(&poses[0], &truth);
+        assert!(
+            direction < 15.0,
+            "translation direction off by {direction}°"
         );
     }
 }
