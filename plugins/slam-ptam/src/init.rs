@@ -185,9 +185,12 @@ impl Initialiser {
                 seed: options.seed,
             },
         );
+        let weak = estimate
+            .as_ref()
+            .and_then(|pose| weak_fit(pose, q1.len(), options.init_min_inlier_share));
         match estimate {
-            Some(pose) if weak_fit(&pose, q1.len(), options.init_min_inlier_share).is_some() => {
-                self.last_attempt = weak_fit(&pose, q1.len(), options.init_min_inlier_share);
+            Some(_) if weak.is_some() => {
+                self.last_attempt = weak;
                 Step::Waiting
             }
             Some(mut pose) if pose.median_parallax_deg >= options.init_min_parallax_deg => {
