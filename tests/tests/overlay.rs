@@ -400,8 +400,9 @@ fn overlay_frames_make_an_mp4() {
 /// as one point's figure hangs on the mesh just there: over them the 95th percentile must
 /// stay within 30 px, under half the carton's width in that keyframe (about 85 px), and
 /// the median within 15 px. Measured over 191 frames (4 of the 5 with a true track):
-/// median 11.5 px, p95 25.6 px, max 34.9 px; with the sparser keyframes of the coverage
-/// rule at half the peak, 13.5 / 34.0 / 47.0 px.
+/// median 10.4 px, p95 23.0 px, max 29.4 px. The mesh's point noise matters here: with
+/// graphcut's `sigma_spacing` at 1 (once the default), the carton's side has holes that
+/// the anchors' rays pass through, and the track gives 14.5 / 30.25 / 37.4 px.
 #[test]
 fn on_fr1_rpy_an_element_placed_on_an_object_in_a_keyframe_stays_on_it() {
     let tum = support::shared_dataset("tum_fr1_rpy_330_529");

@@ -41,8 +41,9 @@ pub struct Options {
     /// SLAM points scatter in depth by more than their spacing: on the noisy bunny (tests/
     /// graphcut.rs) 2 gives an accuracy p90 of 0.253 % of the diagonal against 0.270 % with
     /// 1 (completeness 96.3 % with both); the synthetic default's mesh keeps its accuracy
-    /// (p90 0.4 mm) and completeness (87.0 % against 86.2 %). Build time is the same (7.3 s
-    /// at 100,000 points).
+    /// (p90 0.4 mm) and completeness (87.0 % against 86.2 %). On fr1_rpy, 1 leaves holes in
+    /// PTAM's mesh of the milk carton's side that 1.5 to 3 close (tests/overlay.rs). Build
+    /// time is the same (7.3 s at 100,000 points).
     pub sigma_spacing: f64,
     /// Drop surface facets with an edge longer than this many times the median surface edge
     /// (0: keep all). Dropping opens the surface there.
