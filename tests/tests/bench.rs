@@ -148,6 +148,8 @@ fn same_seed_same_images_and_same_report_numbers() {
             "dataset.synthetic.width=320",
             "--set",
             "dataset.synthetic.height=240",
+            "--set",
+            "pipeline.slam=oracle",
         ]);
         assert!(output.status.success(), "{}", text(&output));
         let mut report: serde_json::Value =
@@ -197,6 +199,8 @@ fn a_run_writes_its_map_as_a_colmap_model_and_a_run_starts_from_one() {
         "dataset.synthetic.width=320",
         "--set",
         "dataset.synthetic.height=240",
+        "--set",
+        "pipeline.slam=oracle",
     ]);
     assert!(output.status.success(), "{}", text(&output));
     let map = first.path().join("map");

@@ -78,8 +78,46 @@ fn dataset_check_on_the_euroc_start() {
     assert_eq!(dataset["camera"]["k1"], -0.28340811);
 }
 
+/// The stages after SLAM, as the default runs them: mesh, renderings, model, overlay.
+fn assert_meshes_renders_and_bakes(out: &std::path::Path, json: &serde_json::Value) {
+    assert_eq!(json["pipeline"]["reconstruction"], "graphcut");
+    let mesh = &json["mesh"];
+    let written = remar_core::formats::ply_read::read_mesh(&out.join("mesh.ply")).unwrap();
+    assert!(!written.triangles.is_empty(), "{mesh}");
+    assert_eq!(
+        written.triangles.len() as u64,
+        mesh["triangles"].as_u64().unwrap()
+    );
+    assert_eq!(json["pipeline"]["ibr"], "filtered-blend");
+    let ibr = &json["ibr"];
+    assert_eq!(ibr["frames"], 20, "{ibr}");
+    let views = std::fs::read_dir(out.join("views")).unwrap().count();
+    assert_eq!(views, 20);
+    let model = std::fs::metadata(out.join("model.glb")).unwrap().len();
+    assert_eq!(json["bytes"]["model"], model, "{}", json["bytes"]);
+    assert!(ibr["bake_ms"].as_f64().is_some(), "{ibr}");
+    // The report says which executor rendered; where the GPU is required, it is the GPU.
+    let executor = ibr["executor"].as_str().unwrap_or_default();
+    let gpu_required = std::env::var("REMAR_REQUIRE_GPU").is_ok_and(|v| v == "1");
+    let expected = if gpu_required { "gpu (" } else { "" };
+    assert!(
+        (executor.starts_with("gpu (") || executor.starts_with("cpu"))
+            && executor.starts_with(expected),
+        "{ibr}"
+    );
+    assert_eq!(json["pipeline"]["display"], "overlay");
+    assert!(
+        json["overlay"]["elements"].as_u64().unwrap_or(0) > 0,
+        "{}",
+        json["overlay"]
+    );
+}
+
+/// Issue 4: once PTAM met its synthetic figures it became the default's SLAM. Its targets
+/// are asserted here on the default as the README's first command runs it (initialised
+/// within 30 frames, every later frame tracked, ATE ≤ 5 mm, ≥ 2,000 points).
 #[test]
-fn the_built_in_default_is_the_synthetic_scene_through_the_oracle_and_graphcut() {
+fn the_built_in_default_is_the_synthetic_scene_through_ptam_and_graphcut() {
     let out = tempfile::tempdir().unwrap();
     let output = remar(&["run", "--quiet", "--out", out.path().to_str().unwrap()]);
     assert!(output.status.success(), "{}", text(&output));
@@ -93,6 +131,40 @@ fn the_built_in_default_is_the_synthetic_scene_through_the_oracle_and_graphcut()
         ),
         (Some(300), Some(640), Some(480))
     );
+    assert_eq!(json["pipeline"]["slam"], "ptam");
+    let slam = &json["slam"];
+    let initialised = slam["initialised_at_frame"].as_u64().unwrap();
+    assert!(initialised <= 30, "{slam}");
+    assert_eq!(
+        slam["frames_tracked"].as_u64(),
+        Some(300 - initialised),
+        "{slam}"
+    );
+    assert!(slam["points"].as_u64().unwrap() >= 2000, "{slam}");
+    assert!(
+        json["trajectory"]["ate_rmse_m"].as_f64().unwrap() <= 0.005,
+        "{}",
+        json["trajectory"]
+    );
+    let points = remar_core::formats::ply::read_points(&out.path().join("points.ply")).unwrap();
+    assert_eq!(points.len() as u64, slam["points"].as_u64().unwrap());
+    assert_meshes_renders_and_bakes(out.path(), &json);
+}
+
+/// The default with the oracle's exact map: the figures issues 6 and 7 set for it.
+#[test]
+fn the_default_through_the_oracle_meets_the_mesh_and_rendering_targets() {
+    let out = tempfile::tempdir().unwrap();
+    let output = remar(&[
+        "run",
+        "--quiet",
+        "--out",
+        out.path().to_str().unwrap(),
+        "--set",
+        "pipeline.slam=oracle",
+    ]);
+    assert!(output.status.success(), "{}", text(&output));
+    let json = report(out.path());
     assert_eq!(json["pipeline"]["slam"], "oracle");
     assert!(
         json["trajectory"]["ate_rmse_m"].as_f64().unwrap() < 1e-6,
@@ -105,45 +177,17 @@ fn the_built_in_default_is_the_synthetic_scene_through_the_oracle_and_graphcut()
         json["slam"]
     );
     assert_eq!(json["slam"]["frames_tracked"], 300);
-    let points = remar_core::formats::ply::read_points(&out.path().join("points.ply")).unwrap();
-    assert_eq!(
-        points.len() as u64,
-        json["slam"]["points"].as_u64().unwrap()
-    );
     // Issue 6: the surface within 1 cm (p90) and covering 80 % of the panel and table the
     // keyframes saw, at τ = 1 cm.
-    assert_eq!(json["pipeline"]["reconstruction"], "graphcut");
     let mesh = &json["mesh"];
     assert!(mesh["accuracy_p90_m"].as_f64().unwrap() <= 0.01, "{mesh}");
     assert!(mesh["completeness"].as_f64().unwrap() >= 0.8, "{mesh}");
-    let written = remar_core::formats::ply_read::read_mesh(&out.path().join("mesh.ply")).unwrap();
-    assert_eq!(
-        written.triangles.len() as u64,
-        mesh["triangles"].as_u64().unwrap()
-    );
     // Issue 7: the model rendered at 20 frames that are not keyframes matches them (the
     // plugin's own tests hold the comparison of modes).
-    assert_eq!(json["pipeline"]["ibr"], "filtered-blend");
     let ibr = &json["ibr"];
-    assert_eq!(ibr["frames"], 20, "{ibr}");
     assert!(ibr["psnr_db"].as_f64().unwrap() >= 30.0, "{ibr}");
     assert!(ibr["coverage"].as_f64().unwrap() >= 0.7, "{ibr}");
-    let views = std::fs::read_dir(out.path().join("views")).unwrap().count();
-    assert_eq!(views, 20);
-    let model = std::fs::metadata(out.path().join("model.glb"))
-        .unwrap()
-        .len();
-    assert_eq!(json["bytes"]["model"], model, "{}", json["bytes"]);
-    assert!(ibr["bake_ms"].as_f64().is_some(), "{ibr}");
-    // The report says which executor rendered; where the GPU is required, it is the GPU.
-    let executor = ibr["executor"].as_str().unwrap_or_default();
-    let gpu_required = std::env::var("REMAR_REQUIRE_GPU").is_ok_and(|v| v == "1");
-    let expected = if gpu_required { "gpu (" } else { "" };
-    assert!(
-        (executor.starts_with("gpu (") || executor.starts_with("cpu"))
-            && executor.starts_with(expected),
-        "{ibr}"
-    );
+    assert_meshes_renders_and_bakes(out.path(), &json);
 }
 
 #[test]
@@ -158,6 +202,8 @@ fn measure_update_times_the_reconstruction_update_against_the_build() {
         "dataset.synthetic.frames=60",
         "--set",
         "pipeline.measure_update=true",
+        "--set",
+        "pipeline.slam=oracle",
     ]);
     assert!(output.status.success(), "{}", text(&output));
     let json = report(out.path());
@@ -292,6 +338,8 @@ fn a_missing_gpu_falls_back_to_the_cpu_unless_required() {
                 out.path().to_str().unwrap(),
                 "--set",
                 "dataset.synthetic.frames=40",
+                "--set",
+                "pipeline.slam=oracle",
             ],
             &[("WGPU_BACKEND", "dx12"), ("REMAR_REQUIRE_GPU", required)],
         );

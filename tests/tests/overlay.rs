@@ -40,13 +40,16 @@ fn short_run_args(out: &Path) -> Vec<String> {
         "dataset.synthetic.width=320",
         "--set",
         "dataset.synthetic.height=240",
+        "--set",
+        "pipeline.slam=oracle",
     ]
     .iter()
     .map(|s| s.to_string())
     .collect()
 }
 
-/// The default pipeline (oracle, graphcut, filtered-blend, overlay) on a short sequence.
+/// The default pipeline through the oracle (graphcut, filtered-blend, overlay) on a short
+/// sequence.
 fn short_run() -> &'static Path {
     static RUN: OnceLock<tempfile::TempDir> = OnceLock::new();
     RUN.get_or_init(|| {
