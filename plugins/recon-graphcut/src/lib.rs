@@ -42,7 +42,9 @@ pub struct Options {
     /// graphcut.rs) 2 gives an accuracy p90 of 0.253 % of the diagonal against 0.270 % with
     /// 1 (completeness 96.3 % with both); the synthetic default's mesh keeps its accuracy
     /// (p90 0.4 mm) and completeness (87.0 % against 86.2 %). On fr1_rpy, 1 leaves holes in
-    /// PTAM's mesh of the milk carton's side that 1.5 to 3 close (tests/overlay.rs). Build
+    /// PTAM's mesh of the milk carton's side that 1.5 to 3 close (tests/overlay.rs). But on
+    /// the synthetic default through PTAM, 2 keeps more long facets: accuracy p90 4.5 cm
+    /// against 2.9 cm with 1 (median 4.8 and 4.7 mm, completeness 65 % with both). Build
     /// time is the same (7.3 s at 100,000 points).
     pub sigma_spacing: f64,
     /// Drop surface facets with an edge longer than this many times the median surface edge
