@@ -702,6 +702,15 @@ impl<'a> Caster<'a> {
         };
         let sigma = self.sigma;
         let near = FULL_VOTE_SIGMAS * sigma;
+        // The walk leaves a facet at the distance it enters the next tetrahedron: one
+        // exponential serves both votes.
+        let mut last = (f64::NAN, 0u64);
+        let mut vote_at = move |at: f64| {
+            if at != last.0 {
+                last = (at, fixed(free_weight(at, sigma)));
+            }
+            last.1
+        };
         walk_line(
             tets,
             points,
@@ -718,13 +727,13 @@ impl<'a> Caster<'a> {
                     if self.counts(t) {
                         path.push(t);
                         let votes = &mut votes.tets[t as usize];
-                        votes.crossed = votes.crossed.saturating_add(fixed(free_weight(at, sigma)));
+                        votes.crossed = votes.crossed.saturating_add(vote_at(at));
                     }
                 }
                 Met::Facet(t, face, at) => {
                     if self.counts(t) {
                         let votes = &mut votes.tets[t as usize].exits[face];
-                        *votes = votes.saturating_add(fixed(free_weight(at, sigma)));
+                        *votes = votes.saturating_add(vote_at(at));
                     }
                 }
                 // Like the tetrahedra, recorded only where counted: one outside the changed
