@@ -111,9 +111,39 @@ pub fn parse_sim3(text: &str) -> anyhow::Result<remar_core::nalgebra::Similarity
     ))
 }
 
+/// Writes truth_from_estimate as "scale tx ty tz qx qy qz qw", the text `parse_sim3` reads.
+pub fn format_sim3(sim3: &remar_core::nalgebra::Similarity3<f64>) -> String {
+    let t = sim3.isometry.translation.vector;
+    let q = sim3.isometry.rotation.quaternion().coords;
+    format!(
+        "{} {} {} {} {} {} {} {}",
+        sim3.scaling(),
+        t.x,
+        t.y,
+        t.z,
+        q.x,
+        q.y,
+        q.z,
+        q.w
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_written_sim3_reads_back_as_itself() {
+        use remar_core::nalgebra::{Point3, Similarity3, Vector3};
+        let sim3 = Similarity3::new(
+            Vector3::new(0.1, -2.0, 3.5),
+            Vector3::new(0.3, -0.2, 1.1),
+            0.53,
+        );
+        let back = parse_sim3(&format_sim3(&sim3)).unwrap();
+        let p = Point3::new(0.7, 0.2, -1.3);
+        assert!((sim3 * p - back * p).norm() < 1e-12);
+    }
 
     #[test]
     fn sim3_text_parses_and_bad_text_is_refused() {

@@ -558,8 +558,10 @@ pub fn run(
         reconstruction_update,
         mesh: mesh.as_ref().map(|m| {
             let keyframes = snapshot.as_ref().map_or(&[][..], |s| &s.keyframes[..]);
+            let given = filtered.as_ref().or(snapshot.as_ref());
             mesh_section(
                 m,
+                given.map_or(&[][..], |g| &g.points[..]),
                 info.truth.as_deref(),
                 keyframes,
                 &map_alignment,
@@ -1109,6 +1111,7 @@ fn seen_by_keyframes(
 /// that the keyframes saw, inside the dataset's focus box where it has one.
 fn mesh_section(
     mesh: &Mesh,
+    given: &[remar_core::MapPoint],
     truth: Option<&SceneTruth>,
     keyframes: &[remar_core::Keyframe],
     alignment: &Fit,
@@ -1121,8 +1124,16 @@ fn mesh_section(
         accuracy_p90_m: None,
         completeness: None,
         tau_m: None,
+        input_points: None,
+        truth_from_map: None,
     };
     let Some(truth) = truth else { return section };
+    if let Ok(truth_from_estimate) = alignment {
+        let positions: Vec<[f64; 3]> = given.iter().map(|p| p.position).collect();
+        section.input_points =
+            metrics::mesh::point_errors(&positions, &truth.mesh, truth_from_estimate, 0.01).ok();
+        section.truth_from_map = Some(crate::eval::format_sim3(truth_from_estimate));
+    }
     let evaluated = match alignment {
         Ok(truth_from_estimate) => {
             let seen = seen_by_keyframes(&truth.mesh, keyframes, truth_from_estimate);

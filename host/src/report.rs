@@ -2,7 +2,7 @@
 //! a person.
 use remar_core::{
     filters::FilterStep,
-    metrics::{trajectory::TrajectoryErrors, Summary},
+    metrics::{mesh::PointErrors, trajectory::TrajectoryErrors, Summary},
 };
 use serde::Serialize;
 
@@ -93,6 +93,12 @@ pub struct MeshSection {
     pub accuracy_p90_m: Option<f64>,
     pub completeness: Option<f64>,
     pub tau_m: Option<f64>,
+    /// The points the reconstruction was given, against the same true surface: where the
+    /// mesh's error comes from the map rather than from the meshing.
+    pub input_points: Option<PointErrors>,
+    /// The Sim(3) both were measured after, truth_from_map as "scale tx ty tz qx qy qz qw":
+    /// what `remar eval mesh --sim3` takes.
+    pub truth_from_map: Option<String>,
 }
 
 /// Held-out frames rendered at their tracked pose against what the camera saw.
@@ -241,6 +247,15 @@ impl Report {
                 m.tau_m,
             ) {
                 md += &format!("\naccuracy median {median:.4} m, p90 {p90:.4} m; completeness {:.1} % at τ = {tau} m\n", 100.0 * completeness);
+            }
+            if let (Some(points), Some(tau)) = (&m.input_points, m.tau_m) {
+                md += &format!(
+                    "\nthe {} points it was built from, against the true surface: median {:.4} m, p90 {:.4} m; {:.1} % within τ = {tau} m\n",
+                    points.points,
+                    points.median_m,
+                    points.p90_m,
+                    100.0 * points.within_tau
+                );
             }
         }
         if let Some(u) = &self.reconstruction_update {

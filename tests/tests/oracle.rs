@@ -155,6 +155,15 @@ fn a_mesh_on_the_true_surface_scores_zero_accuracy_and_full_completeness() {
     let mesh = outcome.report.mesh.unwrap();
     assert!(mesh.accuracy_p90_m.unwrap() < 1e-6, "{mesh:?}");
     assert!(mesh.completeness.unwrap() > 0.999, "{mesh:?}");
+    // The oracle's points come from the rendered depth, so they lie on the true surface, and
+    // its map's frame is the truth's.
+    let points = mesh.input_points.as_ref().unwrap();
+    assert!(points.points > 100, "{points:?}");
+    assert!(points.p90_m < 1e-3, "{points:?}");
+    assert!(points.within_tau > 0.99, "{points:?}");
+    let truth_from_map = remar::eval::parse_sim3(mesh.truth_from_map.as_ref().unwrap()).unwrap();
+    let p = remar_core::nalgebra::Point3::new(0.3, -0.2, 0.1);
+    assert!((truth_from_map * p - p).norm() < 1e-6, "{truth_from_map}");
     assert!(outcome.report.bytes.model.unwrap() > 0);
     // The default point filters ran before the reconstruction and said what they removed.
     let steps: Vec<&str> = outcome.report.filters.iter().map(|s| s.kind).collect();

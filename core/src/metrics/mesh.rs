@@ -289,6 +289,46 @@ pub fn evaluate_where(
     })
 }
 
+/// How far points (moved by `truth_from_estimate`) lie from the true surface: the median and
+/// 90th percentile of their distances, and the share within `tau_m`. Measured on the points a
+/// reconstruction is given, it tells the map's error apart from the meshing's.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct PointErrors {
+    pub median_m: f64,
+    pub p90_m: f64,
+    pub within_tau: f64,
+    pub points: usize,
+}
+
+pub fn point_errors(
+    points: &[[f64; 3]],
+    truth: &Mesh,
+    truth_from_estimate: &Similarity3<f64>,
+    tau_m: f64,
+) -> Result<PointErrors, MetricError> {
+    if points.is_empty() {
+        return Err(MetricError::TooFew {
+            what: "points",
+            needed: 1,
+            got: 0,
+        });
+    }
+    let to_truth = SurfaceDistance::new(triangles(truth, &Similarity3::identity()))?;
+    let mut distances: Vec<f64> = points
+        .iter()
+        .map(|p| to_truth.distance(&(truth_from_estimate * Point3::from(*p))))
+        .collect();
+    distances.sort_by(f64::total_cmp);
+    let at = |q: f64| distances[((distances.len() - 1) as f64 * q).round() as usize];
+    Ok(PointErrors {
+        median_m: at(0.5),
+        p90_m: at(0.9),
+        within_tau: distances.iter().filter(|d| **d <= tau_m).count() as f64
+            / distances.len() as f64,
+        points: distances.len(),
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -313,6 +353,23 @@ mod tests {
         .unwrap();
         assert!(errors.accuracy_p90_m < 1e-12);
         assert_eq!(errors.completeness, 1.0);
+    }
+
+    #[test]
+    fn points_off_the_surface_are_measured_by_their_distance_to_it() {
+        let points = [[0.5, 0.5, 0.002], [0.25, 0.75, -0.004], [0.5, 0.5, 0.03]];
+        let errors = point_errors(&points, &square(0.0), &Similarity3::identity(), 0.01).unwrap();
+        assert!((errors.median_m - 0.004).abs() < 1e-12);
+        assert!((errors.p90_m - 0.03).abs() < 1e-12);
+        assert!((errors.within_tau - 2.0 / 3.0).abs() < 1e-12);
+        let moved = Similarity3::from_parts(
+            nalgebra::Translation3::new(0.0, 0.0, -0.002),
+            nalgebra::UnitQuaternion::identity(),
+            1.0,
+        );
+        let errors = point_errors(&points[..1], &square(0.0), &moved, 0.01).unwrap();
+        assert!(errors.median_m < 1e-12);
+        assert!(point_errors(&[], &square(0.0), &moved, 0.01).is_err());
     }
 
     #[test]
