@@ -1,11 +1,12 @@
 //! Point filters between SLAM and reconstruction, as a chain configured in TOML. Each step
-//! reports how many points it removed. Distances are in map units, times in seconds.
+//! reports how many points it removed (or, densifying, added). Distances are in map units, times in seconds.
 use std::collections::BTreeMap;
 
 use nalgebra::{DMatrix, DVector, Matrix3, Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::{
+    densify::{self, DensifyOptions},
     map::{MapPoint, Observation, SceneMap},
     spatial::PointGrid,
 };
@@ -25,6 +26,39 @@ pub enum FilterSpec {
     Mls { radius: f64, order: u32 },
     /// One point per `cell`-sized voxel: mean position and colour, observations merged.
     Voxel { cell: f64 },
+    /// Adds points matched between the keyframes with the map's poses (see
+    /// [`crate::densify`]): FAST corners at `fast_threshold` (grey levels), at most one per
+    /// `cell_px`-pixel cell that holds no point yet, each matched along the epipolar line in
+    /// up to `partners` keyframes. Put it before `ratio`, which then judges the new points by
+    /// how often the other keyframes found them.
+    Densify {
+        #[serde(default = "densify_cell_px")]
+        cell_px: u32,
+        #[serde(default = "densify_fast_threshold")]
+        fast_threshold: u8,
+        #[serde(default = "densify_partners")]
+        partners: usize,
+        /// Smallest angle between a new point's two rays (degrees): far points, whose
+        /// depth is least certain, need a wider baseline.
+        #[serde(default = "densify_min_parallax_deg")]
+        min_parallax_deg: f64,
+    },
+}
+
+fn densify_cell_px() -> u32 {
+    DensifyOptions::default().cell_px
+}
+
+fn densify_fast_threshold() -> u8 {
+    DensifyOptions::default().fast_threshold
+}
+
+fn densify_partners() -> usize {
+    DensifyOptions::default().partners
+}
+
+fn densify_min_parallax_deg() -> f64 {
+    DensifyOptions::default().min_parallax_deg
 }
 
 impl FilterSpec {
@@ -35,6 +69,7 @@ impl FilterSpec {
             FilterSpec::Statistical { .. } => "statistical",
             FilterSpec::Mls { .. } => "mls",
             FilterSpec::Voxel { .. } => "voxel",
+            FilterSpec::Densify { .. } => "densify",
         }
     }
 
@@ -77,6 +112,20 @@ impl FilterSpec {
             FilterSpec::Voxel { cell } if !positive(cell) => {
                 fail("cell", format!("{cell} must be a positive distance"))
             }
+            FilterSpec::Densify { cell_px: 0, .. } => {
+                fail("cell_px", "must be at least 1 pixel".into())
+            }
+            FilterSpec::Densify { partners: 0, .. } => {
+                fail("partners", "must be at least 1 keyframe".into())
+            }
+            FilterSpec::Densify {
+                min_parallax_deg, ..
+            } if !(min_parallax_deg.is_finite() && (0.0..90.0).contains(&min_parallax_deg)) => {
+                fail(
+                    "min_parallax_deg",
+                    format!("{min_parallax_deg} must lie in 0..90 degrees"),
+                )
+            }
             _ => Ok(()),
         }
     }
@@ -98,6 +147,7 @@ pub enum FilterError {
 pub struct FilterStep {
     pub kind: &'static str,
     pub removed: usize,
+    pub added: usize,
     pub remaining: usize,
 }
 
@@ -137,10 +187,32 @@ pub fn apply(
             FilterSpec::Statistical { k, std } => statistical(points, k, std),
             FilterSpec::Mls { radius, order } => mls(points, radius, order),
             FilterSpec::Voxel { cell } => voxel(points, cell),
+            FilterSpec::Densify {
+                cell_px,
+                fast_threshold,
+                partners,
+                min_parallax_deg,
+            } => {
+                let current = SceneMap {
+                    points: points.into(),
+                    ..map.clone()
+                };
+                let options = DensifyOptions {
+                    cell_px,
+                    fast_threshold,
+                    partners,
+                    min_parallax_deg,
+                    ..Default::default()
+                };
+                let mut points = current.points.to_vec();
+                points.extend(densify::new_points(&current, &options));
+                points
+            }
         };
         steps.push(FilterStep {
             kind: spec.kind(),
-            removed: before - points.len(),
+            removed: before.saturating_sub(points.len()),
+            added: points.len().saturating_sub(before),
             remaining: points.len(),
         });
     }
@@ -405,11 +477,13 @@ mod tests {
                 FilterStep {
                     kind: "ratio",
                     removed: 1,
+                    added: 0,
                     remaining: 2
                 },
                 FilterStep {
                     kind: "age",
                     removed: 1,
+                    added: 0,
                     remaining: 1
                 }
             ]
@@ -525,5 +599,49 @@ mod tests {
             ]
         );
         assert!(toml::from_str::<Table>("chain = [{ kind = \"ratio\", mn = 0.6 }]").is_err());
+        // A densify step may leave every parameter to its default.
+        let table: Table = toml::from_str("chain = [{ kind = \"densify\", cell_px = 4 }]").unwrap();
+        let defaults = DensifyOptions::default();
+        assert_eq!(
+            table.chain,
+            vec![FilterSpec::Densify {
+                cell_px: 4,
+                fast_threshold: defaults.fast_threshold,
+                partners: defaults.partners,
+                min_parallax_deg: defaults.min_parallax_deg,
+            }]
+        );
+        assert!(toml::from_str::<Table>("chain = [{ kind = \"densify\", cells = 4 }]").is_err());
+    }
+
+    #[test]
+    fn a_densify_step_names_its_bad_field_and_adds_nothing_without_keyframes() {
+        let step = |cell_px, partners, min_parallax_deg| FilterSpec::Densify {
+            cell_px,
+            fast_threshold: 8,
+            partners,
+            min_parallax_deg,
+        };
+        for (spec, field) in [
+            (step(0, 2, 1.0), "cell_px"),
+            (step(8, 0, 1.0), "partners"),
+            (step(8, 2, f64::NAN), "min_parallax_deg"),
+            (step(8, 2, 90.0), "min_parallax_deg"),
+        ] {
+            let error = apply(&map(vec![]), &[spec]).unwrap_err().to_string();
+            assert!(
+                error.starts_with("filters.chain[0] (densify): ") && error.contains(field),
+                "{error}"
+            );
+        }
+        let points: Vec<MapPoint> = (0..5)
+            .map(|i| point(i, [0.0, 0.0, i as f64], 3, 0, 0.0))
+            .collect();
+        let (densified, steps) = apply(&map(points), &[step(8, 2, 1.0)]).unwrap();
+        assert_eq!(densified.points.len(), 5);
+        assert_eq!(
+            (steps[0].removed, steps[0].added, steps[0].remaining),
+            (0, 0, 5)
+        );
     }
 }

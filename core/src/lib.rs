@@ -5,6 +5,7 @@ pub mod bundle;
 pub mod camera;
 pub mod dataset;
 pub mod delaunay;
+pub mod densify;
 pub mod element_texture;
 pub mod error;
 pub mod features;

@@ -227,11 +227,11 @@ impl Report {
             );
         }
         if !self.filters.is_empty() {
-            md += "\n## Point filters\n\n| step | removed | remaining |\n| --- | --- | --- |\n";
+            md += "\n## Point filters\n\n| step | removed | added | remaining |\n| --- | --- | --- | --- |\n";
             for step in &self.filters {
                 md += &format!(
-                    "| {} | {} | {} |\n",
-                    step.kind, step.removed, step.remaining
+                    "| {} | {} | {} | {} |\n",
+                    step.kind, step.removed, step.added, step.remaining
                 );
             }
         }

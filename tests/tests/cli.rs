@@ -190,6 +190,35 @@ fn the_default_through_the_oracle_meets_the_mesh_and_rendering_targets() {
     assert_meshes_renders_and_bakes(out.path(), &json);
 }
 
+/// Issue 6 through PTAM: `examples/dense-mesh.toml` (the synthetic default, the `densify`
+/// step and shorter facets) meets the figures the oracle is held to above: accuracy p90
+/// ≤ 1 cm and completeness ≥ 80 % at τ = 1 cm (measured 8.3 mm and 82.4 %).
+#[test]
+fn the_dense_mesh_example_through_ptam_meets_the_mesh_targets() {
+    let out = tempfile::tempdir().unwrap();
+    let output = remar(&[
+        "run",
+        "--quiet",
+        "--config",
+        "examples/dense-mesh.toml",
+        "--out",
+        out.path().to_str().unwrap(),
+        "--set",
+        "pipeline.ibr=none",
+        "--set",
+        "pipeline.display=none",
+    ]);
+    assert!(output.status.success(), "{}", text(&output));
+    let json = report(out.path());
+    assert_eq!(json["pipeline"]["slam"], "ptam");
+    let densify = &json["filters"][0];
+    assert_eq!(densify["kind"], "densify");
+    assert!(densify["added"].as_u64().unwrap() > 1000, "{densify}");
+    let mesh = &json["mesh"];
+    assert!(mesh["accuracy_p90_m"].as_f64().unwrap() <= 0.01, "{mesh}");
+    assert!(mesh["completeness"].as_f64().unwrap() >= 0.8, "{mesh}");
+}
+
 #[test]
 fn measure_update_times_the_reconstruction_update_against_the_build() {
     let out = tempfile::tempdir().unwrap();

@@ -173,3 +173,57 @@ fn a_mesh_on_the_true_surface_scores_zero_accuracy_and_full_completeness() {
             .unwrap();
     assert_eq!(filtered.len(), outcome.report.filters[1].remaining);
 }
+
+/// The densify filter step on a map thinned to a twentieth of its points: what it adds lies
+/// on the true surface (the oracle's poses are exact, so the error is the matching's), each
+/// point seen from at least two keyframes, numbered after the map's own, the same every run.
+#[test]
+fn densify_adds_points_on_the_true_surface() {
+    use remar_core::{
+        dataset::{self, DatasetSpec},
+        densify::{new_points, DensifyOptions},
+        metrics::mesh::point_errors,
+        nalgebra::Similarity3,
+        roles::{SlamBackend, SlamCommand},
+    };
+    let text = "kind = \"synthetic\"\nsynthetic = { frames = 90 }";
+    let spec: DatasetSpec = toml::from_str(text).unwrap();
+    let mut data = dataset::open(&spec, std::path::Path::new(".")).unwrap();
+    let truth = data.info.truth.clone().unwrap();
+    let mut oracle = Oracle::new(Default::default()).unwrap();
+    oracle.start(&data.info.camera).unwrap();
+    while let Some(frame) = data.next_frame() {
+        oracle.track(&frame.unwrap()).unwrap();
+    }
+    oracle.command(SlamCommand::Finish).unwrap();
+    let mut map = oracle.snapshot().unwrap();
+    assert!(
+        map.keyframes.len() >= 3,
+        "{} keyframes",
+        map.keyframes.len()
+    );
+    map.points = map
+        .points
+        .iter()
+        .step_by(20)
+        .cloned()
+        .collect::<Vec<_>>()
+        .into();
+    let made = new_points(&map, &DensifyOptions::default());
+    assert!(
+        made.len() > 300,
+        "{} points added to {}",
+        made.len(),
+        map.points.len()
+    );
+    let positions: Vec<[f64; 3]> = made.iter().map(|p| p.position).collect();
+    let errors = point_errors(&positions, &truth.mesh, &Similarity3::identity(), 0.01).unwrap();
+    assert!(errors.median_m < 0.002 && errors.p90_m < 0.01, "{errors:?}");
+    let first = map.points.iter().map(|p| p.id).max().unwrap() + 1;
+    for (k, p) in made.iter().enumerate() {
+        assert_eq!(p.id, first + k as u64);
+        assert!(p.observations.len() >= 2, "{p:?}");
+        assert_eq!(p.inliers as usize, p.observations.len());
+    }
+    assert_eq!(made, new_points(&map, &DensifyOptions::default()));
+}
