@@ -60,6 +60,8 @@ struct View {
     timestamp: f64,
     camera: Camera,
     camera_from_world: Isometry3<f64>,
+    /// Its inverse, taken once: the rays and centres of every search start from it.
+    world_from_camera: Isometry3<f64>,
     gray: GrayImage,
     /// Pixels where it sees the map's points, by point index.
     seen: Vec<(usize, Point2<f64>)>,
@@ -77,7 +79,7 @@ impl View {
     }
 
     fn centre(&self) -> Point3<f64> {
-        Point3::from(self.camera_from_world.inverse().translation.vector)
+        Point3::from(self.world_from_camera.translation.vector)
     }
 
     fn median_depth(&self, points: &[MapPoint]) -> Option<f64> {
@@ -105,13 +107,17 @@ fn views(map: &SceneMap) -> Vec<View> {
     let mut views: Vec<View> = map
         .keyframes
         .iter()
-        .map(|kf| View {
-            id: kf.id,
-            timestamp: kf.timestamp,
-            camera: kf.camera,
-            camera_from_world: kf.world_from_camera.to_isometry().inverse(),
-            gray: kf.image.to_gray(),
-            seen: Vec::new(),
+        .map(|kf| {
+            let camera_from_world = kf.world_from_camera.to_isometry().inverse();
+            View {
+                id: kf.id,
+                timestamp: kf.timestamp,
+                camera: kf.camera,
+                camera_from_world,
+                world_from_camera: camera_from_world.inverse(),
+                gray: kf.image.to_gray(),
+                seen: Vec::new(),
+            }
         })
         .collect();
     for (i, point) in map.points.iter().enumerate() {
@@ -155,8 +161,7 @@ fn closest_to_rays(views: &[View], found_in: &[(usize, Point2<f64>)]) -> Option<
     let mut right = nalgebra::Vector3::<f64>::zeros();
     for (j, at) in found_in {
         let view = &views[*j];
-        let world_from_view = view.camera_from_world.inverse();
-        let direction = (world_from_view.rotation * view.camera.unproject(at)?).normalize();
+        let direction = (view.world_from_camera.rotation * view.camera.unproject(at)?).normalize();
         let across = nalgebra::Matrix3::identity() - direction * direction.transpose();
         normal += across;
         right += across * view.centre().coords;
@@ -208,7 +213,7 @@ pub fn new_points(map: &SceneMap, options: &DensifyOptions) -> Vec<MapPoint> {
             uniqueness: 1.4,
             warp_by_rotation: false,
         };
-        let world_from_view = view.camera_from_world.inverse();
+        let world_from_view = &view.world_from_camera;
         for corner in corners {
             let pixel = Point2::new(f64::from(corner.x), f64::from(corner.y));
             let Some(ray) = view.camera.unproject(&pixel) else {
@@ -225,12 +230,12 @@ pub fn new_points(map: &SceneMap, options: &DensifyOptions) -> Vec<MapPoint> {
                     &(partner.camera_from_world * world_from_view),
                     &search,
                 )?;
-                let world_from_partner = partner.camera_from_world.inverse();
                 let t = triangulate::midpoint(
                     &view.centre(),
                     &(world_from_view.rotation * ray),
                     &partner.centre(),
-                    &(world_from_partner.rotation * partner.camera.unproject(&found.pixel)?),
+                    &(partner.world_from_camera.rotation
+                        * partner.camera.unproject(&found.pixel)?),
                 )?;
                 let reprojects = |v: &View, measured: &Point2<f64>| {
                     v.project(&t.point)

@@ -193,10 +193,6 @@ pub fn apply(
                 partners,
                 min_parallax_deg,
             } => {
-                let current = SceneMap {
-                    points: points.into(),
-                    ..map.clone()
-                };
                 let options = DensifyOptions {
                     cell_px,
                     fast_threshold,
@@ -204,8 +200,13 @@ pub fn apply(
                     min_parallax_deg,
                     ..Default::default()
                 };
-                let mut points = current.points.to_vec();
-                points.extend(densify::new_points(&current, &options));
+                let current = SceneMap {
+                    points: points.into(),
+                    ..map.clone()
+                };
+                let added = densify::new_points(&current, &options);
+                let mut points = current.points.into_vec();
+                points.extend(added);
                 points
             }
         };
