@@ -1,41 +1,85 @@
 //! `remar eval`: the metrics on files, printed for a person or as JSON with the key names of
 //! the matching `report.json` section.
-use std::path::Path;
+use std::{io::Write, path::Path};
 
 use anyhow::{bail, Context};
 use remar_core::{
-    formats::tum::{associate, read_tum},
-    metrics::trajectory::{evaluate, Alignment, TrajectoryErrors},
+    formats::{
+        tum::{associate, read_tum},
+        write_atomically,
+    },
+    metrics::trajectory::{evaluate, per_frame_errors, Alignment, TrajectoryErrors},
+    nalgebra::Isometry3,
 };
 
-/// Associates the estimate to the ground truth by timestamp (nearest within 20 ms, each
-/// ground-truth pose used once, as the TUM tools do) and evaluates it.
-pub fn trajectory(gt: &Path, est: &Path, alignment: Alignment) -> anyhow::Result<TrajectoryErrors> {
+/// An estimate associated to its ground truth by timestamp (nearest within 20 ms, each
+/// ground-truth pose used once, as the TUM tools do): the estimate's timestamps and the pose
+/// pairs.
+struct Associated {
+    timestamps: Vec<f64>,
+    estimated: Vec<Isometry3<f64>>,
+    reference: Vec<Isometry3<f64>>,
+}
+
+fn associated(gt: &Path, est: &Path) -> anyhow::Result<Associated> {
     let mut truth = read_tum(gt)?;
     let estimate = read_tum(est)?;
     truth.sort_by(|a, b| a.timestamp.total_cmp(&b.timestamp));
     let times: Vec<f64> = estimate.iter().map(|p| p.timestamp).collect();
     let matches = associate(&times, &truth, remar_core::dataset::MAX_ASSOCIATION_S);
     let mut used = std::collections::HashSet::new();
-    let (mut estimated, mut reference) = (Vec::new(), Vec::new());
+    let mut pairs = Associated {
+        timestamps: Vec::new(),
+        estimated: Vec::new(),
+        reference: Vec::new(),
+    };
     for (pose, matched) in estimate.iter().zip(matches) {
         if let Some(i) = matched {
             if used.insert(i) {
-                estimated.push(pose.world_from_camera);
-                reference.push(truth[i].world_from_camera);
+                pairs.timestamps.push(pose.timestamp);
+                pairs.estimated.push(pose.world_from_camera);
+                pairs.reference.push(truth[i].world_from_camera);
             }
         }
     }
-    if estimated.len() < 3 {
+    if pairs.estimated.len() < 3 {
         bail!(
             "only {} poses of {} lie within 20 ms of a pose in {}; need at least 3",
-            estimated.len(),
+            pairs.estimated.len(),
             est.display(),
             gt.display()
         );
     }
-    evaluate(&estimated, &reference, alignment)
+    Ok(pairs)
+}
+
+/// Associates the estimate to the ground truth by timestamp and evaluates it.
+pub fn trajectory(gt: &Path, est: &Path, alignment: Alignment) -> anyhow::Result<TrajectoryErrors> {
+    let pairs = associated(gt, est)?;
+    evaluate(&pairs.estimated, &pairs.reference, alignment)
         .with_context(|| format!("evaluating {} against {}", est.display(), gt.display()))
+}
+
+/// Writes each associated frame's errors to `out` as CSV (`timestamp,position_error_m,
+/// rotation_error_deg`, after the alignments of [`trajectory`]): where along the sequence an
+/// estimate goes wrong.
+pub fn write_per_frame(
+    gt: &Path,
+    est: &Path,
+    alignment: Alignment,
+    out: &Path,
+) -> anyhow::Result<()> {
+    let pairs = associated(gt, est)?;
+    let (_, frames) = per_frame_errors(&pairs.estimated, &pairs.reference, alignment)
+        .with_context(|| format!("evaluating {} against {}", est.display(), gt.display()))?;
+    write_atomically(out, |w| {
+        writeln!(w, "timestamp,position_error_m,rotation_error_deg")?;
+        for (t, f) in pairs.timestamps.iter().zip(&frames) {
+            writeln!(w, "{t:.6},{:.9},{:.6}", f.position_m, f.rotation_deg)?;
+        }
+        Ok(())
+    })
+    .with_context(|| format!("writing {}", out.display()))
 }
 
 pub fn print_trajectory(errors: &TrajectoryErrors, json: bool) -> String {

@@ -183,6 +183,10 @@ enum Eval {
         align: String,
         #[arg(long)]
         json: bool,
+        /// Also write each frame's errors to this CSV file (timestamp, position error in
+        /// metres, rotation error in degrees, after the same alignments).
+        #[arg(long, value_name = "FILE")]
+        per_frame: Option<PathBuf>,
     },
     /// Accuracy (median, 90th percentile) and completeness of a mesh against the true one.
     Mesh {
@@ -239,10 +243,14 @@ fn execute(cli: Cli) -> anyhow::Result<ExitCode> {
             est,
             align,
             json,
+            per_frame,
         }) => {
             let alignment = remar_core::metrics::trajectory::Alignment::parse(&align)
                 .ok_or_else(|| anyhow::anyhow!("--align {align}: expected sim3 or se3"))?;
             let errors = remar::eval::trajectory(&gt, &est, alignment)?;
+            if let Some(out) = &per_frame {
+                remar::eval::write_per_frame(&gt, &est, alignment, out)?;
+            }
             println!("{}", remar::eval::print_trajectory(&errors, json));
             Ok(ExitCode::SUCCESS)
         }

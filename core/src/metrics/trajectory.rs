@@ -145,20 +145,13 @@ pub fn evaluate(
             b: truth.len().to_string(),
         });
     }
-    let positions_e: Vec<Vector3<f64>> = estimated.iter().map(|p| p.translation.vector).collect();
+    let (truth_from_estimate, frames) = per_frame_errors(estimated, truth, alignment)?;
     let positions_t: Vec<Vector3<f64>> = truth.iter().map(|p| p.translation.vector).collect();
-    let truth_from_estimate = umeyama(&positions_e, &positions_t, alignment == Alignment::Sim3)?;
     let n = estimated.len() as f64;
-    let ate = (positions_e
-        .iter()
-        .zip(&positions_t)
-        .map(|(e, t)| {
-            (truth_from_estimate * nalgebra::Point3::from(*e) - nalgebra::Point3::from(*t))
-                .norm_squared()
-        })
-        .sum::<f64>()
-        / n)
-        .sqrt();
+    let rms = |value: fn(&FrameErrors) -> f64| {
+        (frames.iter().map(|f| value(f).powi(2)).sum::<f64>() / n).sqrt()
+    };
+    let ate = rms(|f| f.position_m);
     let mean_t = positions_t.iter().sum::<Vector3<f64>>() / n;
     let ate_static = (positions_t
         .iter()
@@ -167,17 +160,7 @@ pub fn evaluate(
         / n)
         .sqrt();
 
-    let rotations_e: Vec<UnitQuaternion<f64>> = estimated.iter().map(|p| p.rotation).collect();
-    let rotations_t: Vec<UnitQuaternion<f64>> = truth.iter().map(|p| p.rotation).collect();
-    let world = best_world_rotation(&rotations_e, &rotations_t);
-    let rot = (rotations_e
-        .iter()
-        .zip(&rotations_t)
-        .map(|(e, t)| (world * e).angle_to(t).powi(2))
-        .sum::<f64>()
-        / n)
-        .sqrt()
-        .to_degrees();
+    let rot = rms(|f| f.rotation_deg);
 
     let scale = truth_from_estimate.scaling();
     let (mut rpe_t, mut rpe_r) = (0.0, 0.0);
@@ -200,6 +183,40 @@ pub fn evaluate(
         rpe_rot_deg: (rpe_r / pairs).sqrt().to_degrees(),
         evaluated_frames: estimated.len(),
     })
+}
+
+/// One frame's errors, after the alignments [`evaluate`] makes: their root mean squares over
+/// the frames are its `ate_rmse_m` and `rot_rmse_deg`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct FrameErrors {
+    /// Distance of the camera centre from the true one after `truth_from_estimate` (truth
+    /// units).
+    pub position_m: f64,
+    /// Angle between the orientation and the true one after the best single world rotation
+    /// (fitted to the orientations, so a trajectory that is nearly a line still fixes it).
+    pub rotation_deg: f64,
+}
+
+/// The position alignment `truth_from_estimate` and each frame's errors, the pairs already
+/// associated: where along the sequence a trajectory goes wrong.
+pub fn per_frame_errors(
+    estimated: &[Isometry3<f64>],
+    truth: &[Isometry3<f64>],
+    alignment: Alignment,
+) -> Result<(Similarity3<f64>, Vec<FrameErrors>), MetricError> {
+    let (truth_from_estimate, positions) = aligned_position_errors(estimated, truth, alignment)?;
+    let rotations_e: Vec<UnitQuaternion<f64>> = estimated.iter().map(|p| p.rotation).collect();
+    let rotations_t: Vec<UnitQuaternion<f64>> = truth.iter().map(|p| p.rotation).collect();
+    let world = best_world_rotation(&rotations_e, &rotations_t);
+    let frames = positions
+        .into_iter()
+        .zip(rotations_e.iter().zip(&rotations_t))
+        .map(|(position_m, (e, t))| FrameErrors {
+            position_m,
+            rotation_deg: (world * e).angle_to(t).to_degrees(),
+        })
+        .collect();
+    Ok((truth_from_estimate, frames))
 }
 
 /// The alignment `truth_from_estimate` and each frame's position error after it (for plots).
@@ -327,6 +344,33 @@ mod tests {
             Vector3::new(0.4, -0.2, 1.1),
             0.37,
         )
+    }
+
+    #[test]
+    fn a_frame_turned_on_its_own_shows_in_its_own_errors() {
+        let truth = circle(40);
+        let mut estimate = transform_trajectory(&similarity(), &truth);
+        // Frame 17 looks 3° away; its centre stays where it was.
+        let turn = UnitQuaternion::from_euler_angles(0.0, 3f64.to_radians(), 0.0);
+        estimate[17].rotation *= turn;
+        let (truth_from_estimate, frames) =
+            per_frame_errors(&estimate, &truth, Alignment::Sim3).unwrap();
+        assert!((truth_from_estimate.scaling() - 1.0 / 0.37).abs() < 1e-9);
+        assert_eq!(frames.len(), 40);
+        assert!(frames.iter().all(|f| f.position_m < 1e-9));
+        // The world rotation is fitted to all 40 orientations, so it leans a fortieth of
+        // the way towards the turned frame.
+        for (k, f) in frames.iter().enumerate() {
+            if k == 17 {
+                assert!((2.8..=3.0).contains(&f.rotation_deg), "{}", f.rotation_deg);
+            } else {
+                assert!(f.rotation_deg < 0.1, "frame {k}: {}", f.rotation_deg);
+            }
+        }
+        let errors = evaluate(&estimate, &truth, Alignment::Sim3).unwrap();
+        let rms = (frames.iter().map(|f| f.rotation_deg.powi(2)).sum::<f64>() / 40.0).sqrt();
+        assert!((errors.rot_rmse_deg - rms).abs() < 1e-12);
+        assert!(errors.rot_rmse_deg > 0.4, "{}", errors.rot_rmse_deg);
     }
 
     #[test]
