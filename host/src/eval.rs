@@ -8,7 +8,7 @@ use remar_core::{
         tum::{associate, read_tum},
         write_atomically,
     },
-    metrics::trajectory::{evaluate, per_frame_errors, Alignment, TrajectoryErrors},
+    metrics::trajectory::{evaluate, per_frame_errors, Alignment, FrameErrors, TrajectoryErrors},
     nalgebra::Isometry3,
 };
 
@@ -72,14 +72,24 @@ pub fn write_per_frame(
     let pairs = associated(gt, est)?;
     let (_, frames) = per_frame_errors(&pairs.estimated, &pairs.reference, alignment)
         .with_context(|| format!("evaluating {} against {}", est.display(), gt.display()))?;
+    write_frame_errors(out, &pairs.timestamps, &frames)
+}
+
+/// Writes `frames` (with their `timestamps`) to `out` as CSV: `timestamp,position_error_m,
+/// rotation_error_deg`, replacing the file only once it is whole.
+pub fn write_frame_errors(
+    out: &Path,
+    timestamps: &[f64],
+    frames: &[FrameErrors],
+) -> anyhow::Result<()> {
     write_atomically(out, |w| {
         writeln!(w, "timestamp,position_error_m,rotation_error_deg")?;
-        for (t, f) in pairs.timestamps.iter().zip(&frames) {
+        for (t, f) in timestamps.iter().zip(frames) {
             writeln!(w, "{t:.6},{:.9},{:.6}", f.position_m, f.rotation_deg)?;
         }
         Ok(())
     })
-    .with_context(|| format!("writing {}", out.display()))
+    .with_context(|| format!("cannot write {}", out.display()))
 }
 
 pub fn print_trajectory(errors: &TrajectoryErrors, json: bool) -> String {

@@ -402,18 +402,17 @@ pub fn run(
 
     // The trajectory's Sim(3), computed once for the plots, the overlay and the mesh figures.
     let (estimated, truth): (Vec<_>, Vec<_>) = evaluated_pairs.iter().copied().unzip();
-    let alignment =
-        metrics::trajectory::aligned_position_errors(&estimated, &truth, Alignment::Sim3);
+    let alignment = metrics::trajectory::per_frame_errors(&estimated, &truth, Alignment::Sim3);
     let trajectory_section = if had_slam && !evaluated_pairs.is_empty() {
         match metrics::trajectory::evaluate(&estimated, &truth, Alignment::Sim3) {
             Ok(errors) => {
-                if let Ok((truth_from_estimate, position_errors)) = &alignment {
+                if let Ok((truth_from_estimate, frame_errors)) = &alignment {
                     write_trajectory_plots(
                         out,
                         &evaluated_pairs,
                         &evaluated_times,
                         truth_from_estimate,
-                        position_errors,
+                        frame_errors,
                     )?;
                 }
                 Some(errors)
@@ -728,18 +727,20 @@ fn run_display(
     Ok(placed.map(|p| (p, done)))
 }
 
-/// The trajectory's `truth_from_estimate` and the position error of each frame after it.
-type Alignment3 = Result<(Similarity3<f64>, Vec<f64>), metrics::MetricError>;
+/// The trajectory's `truth_from_estimate` and each frame's errors.
+type Alignment3 =
+    Result<(Similarity3<f64>, Vec<metrics::trajectory::FrameErrors>), metrics::MetricError>;
 /// A Sim(3) `truth_from_estimate`, or why it could not be fitted.
 type Fit = Result<Similarity3<f64>, metrics::MetricError>;
 
-/// `trajectory.svg` (top-down, estimate aligned onto the truth) and `trajectory-error.svg`.
+/// `trajectory.svg` (top-down, estimate aligned onto the truth), `trajectory-error.svg` and
+/// `trajectory-errors.csv` (each frame's errors, as `remar eval traj --per-frame` writes).
 fn write_trajectory_plots(
     out: &Path,
     pairs: &[(Isometry3<f64>, Isometry3<f64>)],
     times: &[f64],
     truth_from_estimate: &Similarity3<f64>,
-    errors: &[f64],
+    errors: &[metrics::trajectory::FrameErrors],
 ) -> anyhow::Result<()> {
     let (estimated, truth): (Vec<_>, Vec<_>) = pairs.iter().copied().unzip();
     let truth_positions: Vec<[f64; 3]> =
@@ -761,11 +762,15 @@ fn write_trajectory_plots(
     );
     formats::write_text(&out.join("trajectory.svg"), &top)
         .map_err(write_error(&out.join("trajectory.svg")))?;
-    let samples: Vec<(f64, f64)> = times.iter().copied().zip(errors.iter().copied()).collect();
+    let samples: Vec<(f64, f64)> = times
+        .iter()
+        .zip(errors)
+        .map(|(t, e)| (*t, e.position_m))
+        .collect();
     let error = crate::plots::over_time("Position error after Sim(3) alignment", "m", &samples);
     formats::write_text(&out.join("trajectory-error.svg"), &error)
         .map_err(write_error(&out.join("trajectory-error.svg")))?;
-    Ok(())
+    crate::eval::write_frame_errors(&out.join("trajectory-errors.csv"), times, errors)
 }
 
 /// Median depth of the reference elements in the true cameras (1 m without them): the depth

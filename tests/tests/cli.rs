@@ -148,7 +148,46 @@ fn the_built_in_default_is_the_synthetic_scene_through_ptam_and_graphcut() {
     );
     let points = remar_core::formats::ply::read_points(&out.path().join("points.ply")).unwrap();
     assert_eq!(points.len() as u64, slam["points"].as_u64().unwrap());
+    assert_frame_errors_agree_with_the_report(out.path(), &json["trajectory"]);
     assert_meshes_renders_and_bakes(out.path(), &json);
+}
+
+/// `trajectory-errors.csv` has a row per evaluated frame, whose root mean squares are the
+/// report's ATE and rotation RMSE.
+fn assert_frame_errors_agree_with_the_report(
+    out: &std::path::Path,
+    trajectory: &serde_json::Value,
+) {
+    let csv = std::fs::read_to_string(out.join("trajectory-errors.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(
+        lines.next(),
+        Some("timestamp,position_error_m,rotation_error_deg")
+    );
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(
+        rows.len() as u64,
+        trajectory["evaluated_frames"].as_u64().unwrap()
+    );
+    assert!(
+        rows.windows(2).all(|w| w[0][0] < w[1][0]),
+        "not in time order"
+    );
+    let rms = |column: usize| {
+        (rows.iter().map(|r| r[column] * r[column]).sum::<f64>() / rows.len() as f64).sqrt()
+    };
+    let (ate, rotation) = (
+        trajectory["ate_rmse_m"].as_f64().unwrap(),
+        trajectory["rot_rmse_deg"].as_f64().unwrap(),
+    );
+    assert!((rms(1) - ate).abs() < 1e-8, "{} against {ate}", rms(1));
+    assert!(
+        (rms(2) - rotation).abs() < 1e-5,
+        "{} against {rotation}",
+        rms(2)
+    );
 }
 
 /// The default with the oracle's exact map: the figures issues 6 and 7 set for it.
