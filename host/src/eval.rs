@@ -8,7 +8,7 @@ use remar_core::{
         tum::{associate, read_tum},
         write_atomically,
     },
-    metrics::trajectory::{evaluate, per_frame_errors, Alignment, FrameErrors, TrajectoryErrors},
+    metrics::trajectory::{evaluate_per_frame, Alignment, FrameErrors, TrajectoryErrors},
     nalgebra::Isometry3,
 };
 
@@ -53,26 +53,23 @@ fn associated(gt: &Path, est: &Path) -> anyhow::Result<Associated> {
     Ok(pairs)
 }
 
-/// Associates the estimate to the ground truth by timestamp and evaluates it.
-pub fn trajectory(gt: &Path, est: &Path, alignment: Alignment) -> anyhow::Result<TrajectoryErrors> {
-    let pairs = associated(gt, est)?;
-    evaluate(&pairs.estimated, &pairs.reference, alignment)
-        .with_context(|| format!("evaluating {} against {}", est.display(), gt.display()))
-}
-
-/// Writes each associated frame's errors to `out` as CSV (`timestamp,position_error_m,
-/// rotation_error_deg`, after the alignments of [`trajectory`]): where along the sequence an
-/// estimate goes wrong.
-pub fn write_per_frame(
+/// Associates the estimate to the ground truth by timestamp and evaluates it; with
+/// `per_frame`, also writes each associated frame's errors there as CSV (see
+/// [`write_frame_errors`]).
+pub fn trajectory(
     gt: &Path,
     est: &Path,
     alignment: Alignment,
-    out: &Path,
-) -> anyhow::Result<()> {
+    per_frame: Option<&Path>,
+) -> anyhow::Result<TrajectoryErrors> {
     let pairs = associated(gt, est)?;
-    let (_, frames) = per_frame_errors(&pairs.estimated, &pairs.reference, alignment)
-        .with_context(|| format!("evaluating {} against {}", est.display(), gt.display()))?;
-    write_frame_errors(out, &pairs.timestamps, &frames)
+    let (errors, (_, frames)) =
+        evaluate_per_frame(&pairs.estimated, &pairs.reference, alignment)
+            .with_context(|| format!("evaluating {} against {}", est.display(), gt.display()))?;
+    if let Some(out) = per_frame {
+        write_frame_errors(out, &pairs.timestamps, &frames)?;
+    }
+    Ok(errors)
 }
 
 /// Writes `frames` (with their `timestamps`) to `out` as CSV: `timestamp,position_error_m,

@@ -247,10 +247,7 @@ fn execute(cli: Cli) -> anyhow::Result<ExitCode> {
         }) => {
             let alignment = remar_core::metrics::trajectory::Alignment::parse(&align)
                 .ok_or_else(|| anyhow::anyhow!("--align {align}: expected sim3 or se3"))?;
-            let errors = remar::eval::trajectory(&gt, &est, alignment)?;
-            if let Some(out) = &per_frame {
-                remar::eval::write_per_frame(&gt, &est, alignment, out)?;
-            }
+            let errors = remar::eval::trajectory(&gt, &est, alignment, per_frame.as_deref())?;
             println!("{}", remar::eval::print_trajectory(&errors, json));
             Ok(ExitCode::SUCCESS)
         }

@@ -402,9 +402,13 @@ pub fn run(
 
     // The trajectory's Sim(3), computed once for the plots, the overlay and the mesh figures.
     let (estimated, truth): (Vec<_>, Vec<_>) = evaluated_pairs.iter().copied().unzip();
-    let alignment = metrics::trajectory::per_frame_errors(&estimated, &truth, Alignment::Sim3);
+    let (evaluation, alignment): (_, Alignment3) =
+        match metrics::trajectory::evaluate_per_frame(&estimated, &truth, Alignment::Sim3) {
+            Ok((errors, per_frame)) => (Ok(errors), Ok(per_frame)),
+            Err(e) => (Err(e.clone()), Err(e)),
+        };
     let trajectory_section = if had_slam && !evaluated_pairs.is_empty() {
-        match metrics::trajectory::evaluate(&estimated, &truth, Alignment::Sim3) {
+        match evaluation {
             Ok(errors) => {
                 if let Ok((truth_from_estimate, frame_errors)) = &alignment {
                     write_trajectory_plots(
@@ -728,8 +732,7 @@ fn run_display(
 }
 
 /// The trajectory's `truth_from_estimate` and each frame's errors.
-type Alignment3 =
-    Result<(Similarity3<f64>, Vec<metrics::trajectory::FrameErrors>), metrics::MetricError>;
+type Alignment3 = Result<metrics::trajectory::PerFrame, metrics::MetricError>;
 /// A Sim(3) `truth_from_estimate`, or why it could not be fitted.
 type Fit = Result<Similarity3<f64>, metrics::MetricError>;
 

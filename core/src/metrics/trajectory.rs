@@ -138,6 +138,16 @@ pub fn evaluate(
     truth: &[Isometry3<f64>],
     alignment: Alignment,
 ) -> Result<TrajectoryErrors, MetricError> {
+    evaluate_per_frame(estimated, truth, alignment).map(|(errors, _)| errors)
+}
+
+/// [`evaluate`], with the position alignment `truth_from_estimate` and each frame's errors
+/// it was computed from (see [`per_frame_errors`]).
+pub fn evaluate_per_frame(
+    estimated: &[Isometry3<f64>],
+    truth: &[Isometry3<f64>],
+    alignment: Alignment,
+) -> Result<(TrajectoryErrors, PerFrame), MetricError> {
     if estimated.len() != truth.len() {
         return Err(MetricError::SizeMismatch {
             what: "trajectory",
@@ -161,6 +171,7 @@ pub fn evaluate(
         .sqrt();
 
     let rot = rms(|f| f.rotation_deg);
+    let per_frame = (truth_from_estimate, frames);
 
     let scale = truth_from_estimate.scaling();
     let (mut rpe_t, mut rpe_r) = (0.0, 0.0);
@@ -173,7 +184,7 @@ pub fn evaluate(
         rpe_r += error.rotation.angle().powi(2);
     }
     let pairs = (estimated.len() - 1) as f64;
-    Ok(TrajectoryErrors {
+    let errors = TrajectoryErrors {
         alignment,
         scale,
         ate_rmse_m: ate,
@@ -182,7 +193,8 @@ pub fn evaluate(
         rpe_trans: (rpe_t / pairs).sqrt(),
         rpe_rot_deg: (rpe_r / pairs).sqrt().to_degrees(),
         evaluated_frames: estimated.len(),
-    })
+    };
+    Ok((errors, per_frame))
 }
 
 /// One frame's errors, after the alignments [`evaluate`] makes: their root mean squares over
@@ -197,13 +209,16 @@ pub struct FrameErrors {
     pub rotation_deg: f64,
 }
 
+/// The position alignment `truth_from_estimate` and each frame's errors after it.
+pub type PerFrame = (Similarity3<f64>, Vec<FrameErrors>);
+
 /// The position alignment `truth_from_estimate` and each frame's errors, the pairs already
 /// associated: where along the sequence a trajectory goes wrong.
 pub fn per_frame_errors(
     estimated: &[Isometry3<f64>],
     truth: &[Isometry3<f64>],
     alignment: Alignment,
-) -> Result<(Similarity3<f64>, Vec<FrameErrors>), MetricError> {
+) -> Result<PerFrame, MetricError> {
     let (truth_from_estimate, positions) = aligned_position_errors(estimated, truth, alignment)?;
     let rotations_e: Vec<UnitQuaternion<f64>> = estimated.iter().map(|p| p.rotation).collect();
     let rotations_t: Vec<UnitQuaternion<f64>> = truth.iter().map(|p| p.rotation).collect();
