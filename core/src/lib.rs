@@ -22,6 +22,7 @@ pub mod metrics;
 pub mod motion;
 pub mod rng;
 pub mod roles;
+pub mod rolling_shutter;
 pub mod shapes;
 pub mod simd;
 pub mod spatial;

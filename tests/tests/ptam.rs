@@ -375,6 +375,38 @@ fn keyframes_where_the_map_runs_out_keep_a_turning_camera_tracked() {
     assert!(coverage.keyframes > distance_only.keyframes + 3);
 }
 
+/// fr1_rpy's Kinect exposes its rows one after another (a rolling shutter) while the
+/// camera turns at up to 90°/s, so each frame is slightly sheared. Rectifying each frame to
+/// a global shutter's, at the turn rate the rotation estimator measures and a 30 ms
+/// readout, brings the rotation error from 1.56° to 0.95° (ATE 2.80 to 1.83 cm), every
+/// frame after the first map still tracked. The run is chaotic (a change of rounding moves
+/// it by tenths of a degree), so the gain was measured over 30 start frames (0 to 29) as
+/// well: the rotation error fell on 24 of them, on average from 2.28° to 1.98°.
+#[test]
+fn rectifying_the_rolling_shutter_steadies_a_turning_camera() {
+    let rectified = run(&fr1_rpy("rolling_shutter_readout_s = 0.03"));
+    let global = fr1_rpy_with_defaults();
+    let (with, without) = (
+        rectified.slam.as_ref().unwrap(),
+        global.slam.as_ref().unwrap(),
+    );
+    let start = with.initialised_at_frame.expect("fr1_rpy initialises");
+    assert_eq!(
+        with.frames_tracked as u64,
+        200 - start,
+        "initialised at {start}"
+    );
+    assert!(with.frames_tracked >= without.frames_tracked);
+    let (with, without) = (
+        rectified.trajectory.as_ref().unwrap().rot_rmse_deg,
+        global.trajectory.as_ref().unwrap().rot_rmse_deg,
+    );
+    assert!(
+        with <= 1.5 && with + 0.3 < without,
+        "rotation error {with:.3}° rectified against {without:.3}°"
+    );
+}
+
 /// The fr1_rpy window with PTAM's defaults, run once for the tests that compare with it.
 fn fr1_rpy_with_defaults() -> &'static remar::report::Report {
     static REPORT: std::sync::OnceLock<remar::report::Report> = std::sync::OnceLock::new();

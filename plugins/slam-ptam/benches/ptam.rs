@@ -4,7 +4,8 @@
 //! memory. `-- threaded` runs mapping on its own thread with frames fed at 30 fps as a live
 //! camera gives them: a frame that arrives while the tracker is busy is dropped (the
 //! tracker takes the newest), and keyframes deferred while mapping was behind are counted. The
-//! targets are in issue 4; figures go in the notes. Pin to one core with `taskset -c 0`
+//! targets are in issue 4; figures go in the notes. Last, the cost per frame of rolling-shutter
+//! rectification. Pin to one core with `taskset -c 0`
 //! for the tracking figures.
 use std::time::{Duration, Instant};
 
@@ -14,10 +15,12 @@ use remar_core::{
         trajectory::{evaluate, Alignment},
         Summary,
     },
+    nalgebra::Vector3,
     roles::{Plugin, SlamBackend, SlamCommand},
+    rolling_shutter::Rectifier,
     synthetic::{SyntheticOptions, SyntheticSequence},
 };
-use remar_plugin_slam_ptam::{Ptam, PtamOptions};
+use remar_plugin_slam_ptam::{frame::small_blurry_image, Ptam, PtamOptions};
 
 fn print(name: &str, values: &[f64]) {
     match Summary::of(values) {
@@ -140,6 +143,32 @@ fn main() -> Result<(), String> {
             errors.ate_rmse_m, errors.ate_static_m, errors.rot_rmse_deg
         );
     }
+    // What `rolling_shutter_readout_s` adds (the synthetic frames are a global shutter's,
+    // so the runs above leave it off), at fr1_rpy's typical 90°/s: per frame, the raw
+    // frame's small blurry image for the turn rate, the source map and the grey frame
+    // resampled; per keyframe, its colour image.
+    let rectifier = Rectifier::new(&sequence.camera, 0.03);
+    let (frame, _) = &rendered[frames / 2];
+    let turn_rate = Vector3::new(0.5, 1.2, 0.7);
+    let grey = frame.image.to_gray();
+    let (mut sbi_ms, mut grey_ms, mut colour_ms) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..50 {
+        let clock = Instant::now();
+        std::hint::black_box(small_blurry_image(&frame.image));
+        sbi_ms.push(clock.elapsed().as_secs_f64() * 1e3);
+        let clock = Instant::now();
+        let map = rectifier
+            .source_map(grey.width(), grey.height(), &turn_rate)
+            .ok_or("no rectification")?;
+        std::hint::black_box(map.gray(&grey));
+        grey_ms.push(clock.elapsed().as_secs_f64() * 1e3);
+        let clock = Instant::now();
+        std::hint::black_box(map.rgb(&frame.image));
+        colour_ms.push(clock.elapsed().as_secs_f64() * 1e3);
+    }
+    print("rolling shutter: raw SBI", &sbi_ms);
+    print("  grey frame rectified", &grey_ms);
+    print("  keyframe colour", &colour_ms);
     if let Some(bytes) = remar_core::metrics::peak_rss_bytes() {
         println!("peak memory {:.0} MiB", bytes as f64 / (1024.0 * 1024.0));
     }

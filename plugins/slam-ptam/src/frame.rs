@@ -59,9 +59,19 @@ pub struct TrackingFrame {
     pub sbi_size: (u32, u32),
 }
 
+/// The small blurred image of a frame, as [`TrackingFrame::new`] makes it, without the
+/// pyramid and corners.
+pub fn small_blurry_image(image: &RgbImage) -> (Vec<f32>, (u32, u32)) {
+    sbi::small_blurry_image(&image.to_gray())
+}
+
 impl TrackingFrame {
     pub fn new(image: &RgbImage, fast_thresholds: &[u8; 4]) -> TrackingFrame {
-        let pyramid = Pyramid::new(image.to_gray(), 4);
+        Self::from_gray(image.to_gray(), fast_thresholds)
+    }
+
+    pub fn from_gray(image: GrayImage, fast_thresholds: &[u8; 4]) -> TrackingFrame {
+        let pyramid = Pyramid::new(image, 4);
         let levels: Vec<Level> = pyramid
             .into_levels()
             .into_iter()

@@ -23,9 +23,11 @@ use remar_core::{
     abi::Describe,
     abi_stable::std_types::{RArc, ROption},
     features::sbi,
+    image::RgbImage,
     map::{Frame, SceneMap},
     nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion},
     roles::{Plugin, SlamBackend, SlamCommand, TrackOutput, TrackingState},
+    rolling_shutter::{Rectifier, SourceMap},
     Camera, PluginError, Se3,
 };
 
@@ -57,6 +59,8 @@ const MAX_QUEUED_KEYFRAMES: usize = 3;
 pub struct Ptam {
     options: Options,
     camera: Option<Camera>,
+    /// Made by `start` where the options give a rolling-shutter readout.
+    rectifier: Option<Rectifier>,
     map: SharedMap,
     /// Made by `start`, with the camera.
     mapping: Option<Mapping>,
@@ -94,6 +98,7 @@ impl Plugin for Ptam {
         Ok(Ptam {
             options,
             camera: None,
+            rectifier: None,
             map: SharedMap::default(),
             mapping: None,
             initialiser: Initialiser::default(),
@@ -113,6 +118,38 @@ impl Plugin for Ptam {
 }
 
 impl Ptam {
+    /// Where a global shutter's pixels lie in `frame`, where the options give a readout and
+    /// the camera is tracked. The turn rate is the rotation estimator's measurement of this
+    /// very turn, from the last frame's small blurry image to this raw one's; without the
+    /// estimator, the motion model's (which lags the turn: on fr1_rpy, over ten start
+    /// frames, its rotation error was 1.72° on average against 1.44°).
+    fn rectification(&self, camera: &Camera, frame: &Frame) -> Option<SourceMap> {
+        let rectifier = self.rectifier.as_ref()?;
+        if self.state == TrackingState::Lost
+            || self.camera_from_world.is_none()
+            || lock(&self.map).is_empty()
+        {
+            return None;
+        }
+        let measured = self
+            .last_sbi
+            .as_ref()
+            .filter(|_| self.options.rotation_estimator)
+            .and_then(|(last, size)| {
+                let (sbi, sbi_size) = crate::frame::small_blurry_image(&frame.image);
+                (sbi_size == *size && sbi.len() == last.len())
+                    .then(|| sbi::rotation(camera, last, &sbi, *size))
+            });
+        let turn_rate = match (measured, self.motion.frame_interval()) {
+            (Some(turn), Some(interval)) => {
+                let steps = self.motion.steps(self.tracked_at, frame.timestamp);
+                turn.scaled_axis() / (steps * interval)
+            }
+            _ => self.motion.angular_velocity()?,
+        };
+        rectifier.source_map(frame.image.width(), frame.image.height(), &turn_rate)
+    }
+
     fn camera(&self) -> Result<Camera, PluginError> {
         self.camera
             .ok_or_else(|| PluginError::input("track was called before start"))
@@ -336,6 +373,7 @@ impl Ptam {
     fn add_keyframe(
         &mut self,
         frame: &Frame,
+        image: RgbImage,
         tracking: TrackingFrame,
         camera_from_world: Isometry3<f64>,
         found: &[(usize, Measurement)],
@@ -345,7 +383,7 @@ impl Ptam {
             timestamp: frame.timestamp,
             camera_from_world,
             frame: std::sync::Arc::new(tracking),
-            image: RArc::new(frame.image.clone()),
+            image: RArc::new(image),
             revision: 0,
             measurements: found.iter().copied().collect(),
         })?;
@@ -375,6 +413,8 @@ impl SlamBackend for Ptam {
             )));
         }
         self.camera = Some(*camera);
+        let readout = self.options.rolling_shutter_readout_s;
+        self.rectifier = (readout > 0.0).then(|| Rectifier::new(camera, readout));
         let map = std::mem::take(&mut *lock(&self.map));
         self.replace_map(map)
     }
@@ -393,7 +433,15 @@ impl SlamBackend for Ptam {
         }
         self.motion.frame_at(frame.timestamp);
         let clock = std::time::Instant::now();
-        let tracking = TrackingFrame::new(&frame.image, &self.options.fast_thresholds);
+        // Under a rolling shutter the frame is first made a global shutter's (the colour
+        // only where it becomes a keyframe).
+        let rectification = self.rectification(&camera, frame);
+        let gray = frame.image.to_gray();
+        let gray = match &rectification {
+            Some(map) => map.gray(&gray).unwrap_or(gray),
+            None => gray,
+        };
+        let tracking = TrackingFrame::from_gray(gray, &self.options.fast_thresholds);
         let pyramid_ms = clock.elapsed().as_secs_f64() * 1e3;
         let last_sbi = self
             .last_sbi
@@ -529,7 +577,16 @@ impl SlamBackend for Ptam {
             self.timings.keyframes_deferred += 1;
         }
         if keyframe_added {
-            self.add_keyframe(frame, tracking, tracked.camera_from_world, &tracked.found)?;
+            let image = rectification
+                .and_then(|map| map.rgb(&frame.image))
+                .unwrap_or_else(|| frame.image.clone());
+            self.add_keyframe(
+                frame,
+                image,
+                tracking,
+                tracked.camera_from_world,
+                &tracked.found,
+            )?;
         }
         if lost {
             self.relocalisations += 1;

@@ -2,7 +2,7 @@
 //! gap in the stream is predicted as a longer step at the same speed.
 use std::collections::VecDeque;
 
-use remar_core::nalgebra::{Isometry3, UnitQuaternion, Vector6};
+use remar_core::nalgebra::{Isometry3, UnitQuaternion, Vector3, Vector6};
 
 use crate::lie;
 
@@ -51,7 +51,7 @@ impl MotionModel {
 
     /// The stream's frame interval, s: the mean of the recent intervals near their median,
     /// so that a gap does not change it and timestamp jitter averages out.
-    fn frame_interval(&self) -> Option<f64> {
+    pub fn frame_interval(&self) -> Option<f64> {
         let mut intervals: Vec<f64> = self.recent_intervals.iter().copied().collect();
         intervals.sort_by(f64::total_cmp);
         let median = *intervals.get(intervals.len() / 2)?;
@@ -60,6 +60,13 @@ impl MotionModel {
             .filter(|i| (0.5 * median..=1.5 * median).contains(i))
             .collect();
         Some(typical.iter().sum::<f64>() / typical.len() as f64)
+    }
+
+    /// The camera's turn rate (rad/s, in the camera frame, camera_from_world
+    /// left-multiplied); `None` until the stream's frame interval is known.
+    pub fn angular_velocity(&self) -> Option<Vector3<f64>> {
+        let interval = self.frame_interval()?;
+        Some(self.velocity.fixed_rows::<3>(3).into_owned() / interval)
     }
 
     /// Frame intervals from sequence time `from` to `to`: 1 for the next frame of a steady

@@ -108,6 +108,12 @@ pub struct Options {
     pub deterministic: bool,
     /// RANSAC seed of the initialisation.
     pub seed: u64,
+    /// Rolling shutter: the time (s) from the exposure of the first image row to the
+    /// last, the frame's timestamp being the middle row's. Above 0, each tracked frame is
+    /// first resampled to what a global shutter would have seen, turning at the rate the
+    /// rotation estimator measures (`remar_core::rolling_shutter`). PTAM assumes a global
+    /// shutter: 0. TUM freiburg1's Kinect: about 0.03 (20–40 ms all did about as well).
+    pub rolling_shutter_readout_s: f64,
 }
 
 impl Default for Options {
@@ -147,6 +153,7 @@ impl Default for Options {
             relocalise_max_sbi_difference: None,
             deterministic: true,
             seed: 1,
+            rolling_shutter_readout_s: 0.0,
         }
     }
 }
@@ -167,6 +174,7 @@ impl Options {
             ),
             ("keyframe_distance_ratio", self.keyframe_distance_ratio),
         ])?;
+        checks::non_negative(&[("rolling_shutter_readout_s", self.rolling_shutter_readout_s)])?;
         if let Some(limit) = self.relocalise_max_sbi_difference {
             checks::positive(&[("relocalise_max_sbi_difference", limit)])?;
         }
@@ -193,5 +201,27 @@ impl Options {
             ));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_negative_or_nan_readout_is_refused_by_name() {
+        assert!(Options::default().validate().is_ok());
+        for readout in [-0.01, f64::NAN, f64::INFINITY] {
+            let options = Options {
+                rolling_shutter_readout_s: readout,
+                ..Options::default()
+            };
+            let error = options.validate().unwrap_err();
+            assert!(
+                error.message().starts_with("rolling_shutter_readout_s = "),
+                "{}",
+                error.message()
+            );
+        }
     }
 }
