@@ -3,7 +3,8 @@
 //! the comparison. `--shard i/n` runs every n-th combination, so a batch scheduler can
 //! spread the matrix; `remar compare merge` joins the shards' reports. `matrix.seeds` runs
 //! each seeded SLAM once per seed and adds the mean and range over them, since one run of a
-//! randomised system on real video says little.
+//! randomised system on real video says little; `matrix.starts` does the same over start
+//! frames, for systems whose runs are chaotic rather than random.
 use std::{
     collections::BTreeMap,
     path::{Path, PathBuf},
@@ -51,6 +52,12 @@ pub struct Matrix {
     /// key set; one without (the oracle) runs once. Empty: once, with the config's seed.
     #[serde(default)]
     pub seeds: Vec<u64>,
+    /// Each combination also runs once per start frame: the dataset from that frame on,
+    /// counted within its `range` where it has one. A SLAM run on a short real window is
+    /// chaotic, so the mean over start frames says more than one run. Empty: once, from
+    /// the dataset's own start.
+    #[serde(default)]
+    pub starts: Vec<usize>,
 }
 
 /// One cell of the matrix: a dataset and a plugin per role.
@@ -65,10 +72,13 @@ pub struct Combination {
     /// The SLAM plugin's `seed` for this run, where `matrix.seeds` set it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub seed: Option<u64>,
+    /// The first frame of this run within the dataset, where `matrix.starts` set it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start: Option<usize>,
 }
 
 impl Combination {
-    /// Everything but the seed and index: the rows a seed summary joins.
+    /// Everything but the seed, start and index: the rows a summary joins.
     fn setting(
         &self,
     ) -> (
@@ -191,6 +201,15 @@ fn plan(text: &str, origin: &str, has_seed: &dyn Fn(&str) -> bool) -> anyhow::Re
         bail!("{origin}: no [[datasets]]; list at least one");
     }
     check_seeds(&raw, origin)?;
+    let starts = &raw.matrix.starts;
+    if let Some(i) = (1..starts.len()).find(|&i| starts[..i].contains(&starts[i])) {
+        bail!("{origin}: matrix.starts lists {} twice", starts[i]);
+    }
+    let starts: Vec<Option<usize>> = if starts.is_empty() {
+        vec![None]
+    } else {
+        starts.iter().copied().map(Some).collect()
+    };
     let lists: Vec<(Role, Vec<Option<String>>)> = [
         (Role::Slam, &raw.matrix.slam),
         (Role::Reconstruction, &raw.matrix.reconstruction),
@@ -259,21 +278,27 @@ fn plan(text: &str, origin: &str, has_seed: &dyn Fn(&str) -> bool) -> anyhow::Re
                     doc.insert(key.into(), toml::Value::Table(table.clone()));
                 }
             }
-            for seed in seeds {
-                let mut doc = doc.clone();
-                if let (Some(seed), Some(id)) = (seed, &slam) {
-                    set_seed(&mut doc, id, seed);
+            for seed in &seeds {
+                for start in &starts {
+                    let mut doc = doc.clone();
+                    if let (Some(seed), Some(id)) = (seed, &slam) {
+                        set_seed(&mut doc, id, *seed);
+                    }
+                    if let Some(start) = start {
+                        start_at(&mut doc, *start, origin)?;
+                    }
+                    let combination = Combination {
+                        index: combinations.len(),
+                        dataset: dataset_label(dataset),
+                        slam: slam.clone(),
+                        reconstruction: choice.get(&Role::Reconstruction).cloned().flatten(),
+                        ibr: choice.get(&Role::Ibr).cloned().flatten(),
+                        display: choice.get(&Role::Display).cloned().flatten(),
+                        seed: *seed,
+                        start: *start,
+                    };
+                    combinations.push((combination, toml::to_string(&doc)?));
                 }
-                let combination = Combination {
-                    index: combinations.len(),
-                    dataset: dataset_label(dataset),
-                    slam: slam.clone(),
-                    reconstruction: choice.get(&Role::Reconstruction).cloned().flatten(),
-                    ibr: choice.get(&Role::Ibr).cloned().flatten(),
-                    display: choice.get(&Role::Display).cloned().flatten(),
-                    seed,
-                };
-                combinations.push((combination, toml::to_string(&doc)?));
             }
         }
     }
@@ -306,6 +331,41 @@ fn check_seeds(raw: &RawCompare, origin: &str) -> anyhow::Result<()> {
             bail!("{origin}: slam.{id}.seed and matrix.seeds are both set; keep one");
         }
     }
+    Ok(())
+}
+
+/// Starts a run config's dataset `start` frames later: `dataset.range` from there, to the
+/// end of its own range or of the sequence.
+fn start_at(doc: &mut toml::Table, start: usize, origin: &str) -> anyhow::Result<()> {
+    let Some(dataset) = doc.get_mut("dataset").and_then(|d| d.as_table_mut()) else {
+        return Ok(());
+    };
+    let (first, end) = match dataset.get("range") {
+        None => (0, i64::MAX),
+        Some(range) => {
+            let bounds: Option<Vec<i64>> = range
+                .as_array()
+                .map(|a| {
+                    a.iter()
+                        .map(|v| v.as_integer())
+                        .collect::<Option<Vec<i64>>>()
+                })
+                .and_then(|b| b.filter(|b| b.len() == 2 && b[0] >= 0));
+            match bounds {
+                Some(b) => (b[0], b[1]),
+                None => bail!(
+                    "{origin}: matrix.starts: the dataset's range is {range}, expected [start, end] (frames)"
+                ),
+            }
+        }
+    };
+    let Some(from) = i64::try_from(start).ok().and_then(|s| s.checked_add(first)) else {
+        bail!("{origin}: matrix.starts: {start} is beyond a TOML integer");
+    };
+    dataset.insert(
+        "range".into(),
+        toml::Value::Array(vec![toml::Value::Integer(from), toml::Value::Integer(end)]),
+    );
     Ok(())
 }
 
@@ -448,7 +508,9 @@ pub fn run(
                 combination
                     .seed
                     .map(|s| format!(" (seed {s})"))
-                    .unwrap_or_default(),
+                    .into_iter()
+                    .chain(combination.start.map(|s| format!(" (from frame {s})")))
+                    .collect::<String>(),
                 combination.reconstruction.as_deref().unwrap_or("-")
             );
         }
@@ -549,7 +611,7 @@ fn write(report: &CompareReport, out: &Path) -> anyhow::Result<()> {
     formats::write_text(&out.join("compare.json"), &json)
         .with_context(|| format!("cannot write {}", out.join("compare.json").display()))?;
 
-    let header = "index,dataset,slam,reconstruction,ibr,display,seed,status,frames,tracked_fraction,keyframes,points,ate_rmse_m,ate_static_m,rot_rmse_deg,keyframe_ate_rmse_m,keyframe_rot_rmse_deg,reprojection_median_px,track_ms_median,mesh_triangles,mesh_accuracy_p90_m,mesh_completeness,ibr_psnr_db,ibr_ssim,ibr_coverage,overlay_reprojection_median_px,overlay_reprojection_p95_px,overlay_part_median_px,overlay_jitter_p95_px,overlay_true_track_median_px,overlay_true_track_p95_px,wall_ms,errors";
+    let header = "index,dataset,slam,reconstruction,ibr,display,seed,start,status,frames,tracked_fraction,keyframes,points,ate_rmse_m,ate_static_m,rot_rmse_deg,keyframe_ate_rmse_m,keyframe_rot_rmse_deg,reprojection_median_px,track_ms_median,mesh_triangles,mesh_accuracy_p90_m,mesh_completeness,ibr_psnr_db,ibr_ssim,ibr_coverage,overlay_reprojection_median_px,overlay_reprojection_p95_px,overlay_part_median_px,overlay_jitter_p95_px,overlay_true_track_median_px,overlay_true_track_p95_px,wall_ms,errors";
     let mut csv = String::from(header) + "\n";
     for r in &report.rows {
         let c = &r.combination;
@@ -563,6 +625,7 @@ fn write(report: &CompareReport, out: &Path) -> anyhow::Result<()> {
             opt(&c.ibr),
             opt(&c.display),
             cell(c.seed),
+            cell(c.start),
             r.status.clone(),
             cell(r.frames),
             cell(r.tracked_fraction),
@@ -601,13 +664,13 @@ fn write(report: &CompareReport, out: &Path) -> anyhow::Result<()> {
         report.combinations,
         report.shards.join(", ")
     );
-    md += "| # | dataset | slam | recon | ibr | display | seed | status | tracked | points | ATE m | ATE if motionless m | rot ° | keyframes: ATE m / rot ° | reproj px | track ms | mesh p90 m | complete | IBR PSNR dB | IBR SSIM | overlay px (median / p95) | on the part px | on the true track px (median / p95) | wall s |\n";
-    md += "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n";
+    md += "| # | dataset | slam | recon | ibr | display | seed | start | status | tracked | points | ATE m | ATE if motionless m | rot ° | keyframes: ATE m / rot ° | reproj px | track ms | mesh p90 m | complete | IBR PSNR dB | IBR SSIM | overlay px (median / p95) | on the part px | on the true track px (median / p95) | wall s |\n";
+    md += "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n";
     for r in &report.rows {
         let c = &r.combination;
         let name = |v: &Option<String>| v.clone().unwrap_or_else(|| "—".into());
         md += &format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} / {} | {} | {} | {} | {} | {} | {} | {} / {} | {} | {} / {} | {:.1} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} / {} | {} | {} | {} | {} | {} | {} | {} / {} | {} | {} / {} | {:.1} |\n",
             c.index,
             c.dataset,
             name(&c.slam),
@@ -615,6 +678,7 @@ fn write(report: &CompareReport, out: &Path) -> anyhow::Result<()> {
             name(&c.ibr),
             name(&c.display),
             cell(c.seed),
+            cell(c.start),
             r.status,
             r.tracked_fraction
                 .map(|f| format!("{:.1} %", 100.0 * f))
@@ -709,12 +773,15 @@ impl Spread {
     }
 }
 
-/// The rows of one setting (dataset and plugins) run with several seeds.
+/// The rows of one setting (dataset and plugins) run with several seeds or start frames.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SeedSummary {
     pub combination: Combination,
+    /// The seeds and start frames its runs had, each once, in the order of the rows.
     pub seeds: Vec<u64>,
-    /// Runs without errors, of `seeds.len()`.
+    pub starts: Vec<usize>,
+    pub runs: usize,
+    /// Runs without errors, of `runs`.
     pub ok: usize,
     /// Each figure in [`SEED_FIGURES`] order.
     pub figures: Vec<Option<Spread>>,
@@ -724,6 +791,11 @@ impl SeedSummary {
     fn seed_list(&self, separator: &str) -> String {
         let seeds: Vec<String> = self.seeds.iter().map(u64::to_string).collect();
         seeds.join(separator)
+    }
+
+    fn start_list(&self, separator: &str) -> String {
+        let starts: Vec<String> = self.starts.iter().map(usize::to_string).collect();
+        starts.join(separator)
     }
 }
 
@@ -744,11 +816,12 @@ const SEED_FIGURES: [Figure; 7] = [
     ("track_ms_median", "track ms", 2, |r| r.track_ms_median),
 ];
 
-/// One summary per setting that ran with two or more seeds, in the order of its first row.
-/// Failed runs count in `ok`, not in the figures.
+/// One summary per setting that ran two or more times with seeds or start frames, in the
+/// order of its first row. Failed runs count in `ok`, not in the figures.
 pub fn seed_summaries(rows: &[Row]) -> Vec<SeedSummary> {
     let mut summaries: Vec<(SeedSummary, Vec<&Row>)> = Vec::new();
-    for row in rows.iter().filter(|r| r.combination.seed.is_some()) {
+    let varied = |r: &&Row| r.combination.seed.is_some() || r.combination.start.is_some();
+    for row in rows.iter().filter(varied) {
         let setting = row.combination.setting();
         match summaries
             .iter_mut()
@@ -759,6 +832,8 @@ pub fn seed_summaries(rows: &[Row]) -> Vec<SeedSummary> {
                 SeedSummary {
                     combination: row.combination.clone(),
                     seeds: Vec::new(),
+                    starts: Vec::new(),
+                    runs: 0,
                     ok: 0,
                     figures: Vec::new(),
                 },
@@ -770,7 +845,19 @@ pub fn seed_summaries(rows: &[Row]) -> Vec<SeedSummary> {
         .into_iter()
         .filter(|(_, members)| members.len() >= 2)
         .map(|(mut summary, members)| {
-            summary.seeds = members.iter().filter_map(|r| r.combination.seed).collect();
+            for row in &members {
+                if let Some(seed) = row.combination.seed.filter(|s| !summary.seeds.contains(s)) {
+                    summary.seeds.push(seed);
+                }
+                if let Some(start) = row
+                    .combination
+                    .start
+                    .filter(|s| !summary.starts.contains(s))
+                {
+                    summary.starts.push(start);
+                }
+            }
+            summary.runs = members.len();
             let ok: Vec<&Row> = members
                 .iter()
                 .copied()
@@ -787,28 +874,35 @@ pub fn seed_summaries(rows: &[Row]) -> Vec<SeedSummary> {
 }
 
 fn seed_summary_markdown(summaries: &[SeedSummary]) -> String {
-    let mut md = String::from(
-        "\n## Over seeds\n\nMean (least–most) over the runs without errors.\n\n| dataset | slam | recon | ibr | display | seeds | ok |",
+    let over = if summaries.iter().any(|s| !s.starts.is_empty()) {
+        "seeds and start frames"
+    } else {
+        "seeds"
+    };
+    let mut md = format!(
+        "\n## Over {over}\n\nMean (least–most) over the runs without errors.\n\n| dataset | slam | recon | ibr | display | seeds | starts | ok |",
     );
     for (_, header, _, _) in SEED_FIGURES {
         md += &format!(" {header} |");
     }
     md += "\n|";
-    md += &" --- |".repeat(7 + SEED_FIGURES.len());
+    md += &" --- |".repeat(8 + SEED_FIGURES.len());
     md += "\n";
     for s in summaries {
         let c = &s.combination;
         let name = |v: &Option<String>| v.clone().unwrap_or_else(|| "—".into());
+        let list = |l: String| if l.is_empty() { "—".to_string() } else { l };
         md += &format!(
-            "| {} | {} | {} | {} | {} | {} | {} / {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} / {} |",
             c.dataset,
             name(&c.slam),
             name(&c.reconstruction),
             name(&c.ibr),
             name(&c.display),
-            s.seed_list(", "),
+            list(s.seed_list(", ")),
+            list(s.start_list(", ")),
             s.ok,
-            s.seeds.len()
+            s.runs
         );
         for ((_, _, digits, _), spread) in SEED_FIGURES.iter().zip(&s.figures) {
             md += &match spread {
@@ -828,7 +922,7 @@ fn seed_summary_markdown(summaries: &[SeedSummary]) -> String {
 }
 
 fn seed_summary_csv(summaries: &[SeedSummary]) -> String {
-    let mut csv = String::from("dataset,slam,reconstruction,ibr,display,seeds,ok");
+    let mut csv = String::from("dataset,slam,reconstruction,ibr,display,seeds,starts,ok");
     for (name, _, _, _) in SEED_FIGURES {
         csv += &format!(",{name}_mean,{name}_min,{name}_max");
     }
@@ -843,6 +937,7 @@ fn seed_summary_csv(summaries: &[SeedSummary]) -> String {
             opt(&c.ibr),
             opt(&c.display),
             s.seed_list(" "),
+            s.start_list(" "),
             s.ok.to_string(),
         ];
         for spread in &s.figures {
@@ -918,6 +1013,90 @@ mod tests {
     }
 
     #[test]
+    fn each_start_frame_is_a_run_from_there_within_the_datasets_range() {
+        let text = "[[datasets]]\nkind = \"synthetic\"\n\n[[datasets]]\nkind = \"synthetic\"\nrange = [10, 50]\n\n\
+             [matrix]\nslam = [\"ptam\"]\nseeds = [1, 2]\nstarts = [0, 5]\n";
+        let plan = plan(text, "c.toml", &only_ptam_is_seeded).unwrap();
+        let runs: Vec<(Option<u64>, Option<usize>, Vec<i64>)> = plan
+            .combinations
+            .iter()
+            .map(|(c, run)| {
+                let run: toml::Table = run.parse().unwrap();
+                let range = run["dataset"]["range"].as_array().unwrap();
+                (
+                    c.seed,
+                    c.start,
+                    range.iter().map(|v| v.as_integer().unwrap()).collect(),
+                )
+            })
+            .collect();
+        let whole = |s: i64| vec![s, i64::MAX];
+        assert_eq!(
+            runs,
+            [
+                (Some(1), Some(0), whole(0)),
+                (Some(1), Some(5), whole(5)),
+                (Some(2), Some(0), whole(0)),
+                (Some(2), Some(5), whole(5)),
+                (Some(1), Some(0), vec![10, 50]),
+                (Some(1), Some(5), vec![15, 50]),
+                (Some(2), Some(0), vec![10, 50]),
+                (Some(2), Some(5), vec![15, 50]),
+            ]
+        );
+        let twice = text.replace("[0, 5]", "[0, 5, 0]");
+        let error = plan_error(&twice);
+        assert!(
+            error.contains("c.toml") && error.contains("0 twice"),
+            "{error}"
+        );
+        let malformed = text.replace("range = [10, 50]", "range = \"all\"");
+        let error = plan_error(&malformed);
+        assert!(error.contains("expected [start, end]"), "{error}");
+    }
+
+    fn plan_error(text: &str) -> String {
+        plan(text, "c.toml", &only_ptam_is_seeded)
+            .err()
+            .unwrap()
+            .to_string()
+    }
+
+    #[test]
+    fn start_frames_are_summarised_with_the_seeds() {
+        let at = |seed: u64, start: usize, rot: f64| {
+            let mut row = row("ptam", Some(seed), Some(rot), &[]);
+            row.combination.start = Some(start);
+            row
+        };
+        let rows = [at(1, 0, 1.0), at(1, 5, 2.0), at(2, 0, 3.0), at(2, 5, 6.0)];
+        let summaries = seed_summaries(&rows);
+        assert_eq!(summaries.len(), 1, "{summaries:?}");
+        let summary = &summaries[0];
+        assert_eq!(
+            (summary.seeds.as_slice(), summary.starts.as_slice()),
+            (&[1, 2][..], &[0, 5][..])
+        );
+        assert_eq!((summary.runs, summary.ok), (4, 4));
+        let rot = SEED_FIGURES
+            .iter()
+            .position(|f| f.0 == "rot_rmse_deg")
+            .unwrap();
+        assert_eq!(
+            summary.figures[rot],
+            Some(Spread {
+                mean: 3.0,
+                min: 1.0,
+                max: 6.0
+            })
+        );
+        let md = seed_summary_markdown(&summaries);
+        assert!(md.contains("## Over seeds and start frames"), "{md}");
+        assert!(md.contains("| 1, 2 | 0, 5 | 4 / 4 |"), "{md}");
+        assert!(seed_summary_csv(&summaries).contains(",1 2,0 5,4,"));
+    }
+
+    #[test]
     fn every_example_compare_config_plans() {
         let folder = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/compare");
         let mut seen = 0;
@@ -929,6 +1108,9 @@ mod tests {
             assert!(!plan.combinations.is_empty(), "{origin}");
             if path.ends_with("fr1-rpy-seeds.toml") {
                 assert_eq!(plan.combinations.len(), 32, "{origin}");
+            }
+            if path.ends_with("fr1-rpy-starts.toml") {
+                assert_eq!(plan.combinations.len(), 30, "{origin}");
             }
             seen += 1;
         }
@@ -944,6 +1126,7 @@ mod tests {
             ibr: None,
             display: None,
             seed,
+            start: None,
         };
         let mut row = failed_row(combination, String::new(), 1.0, Path::new("r"));
         row.errors = errors.iter().map(|e| e.to_string()).collect();
@@ -984,7 +1167,7 @@ mod tests {
             .unwrap();
         assert_eq!(ptam.figures[ate], None);
         let md = seed_summary_markdown(&summaries);
-        assert!(md.contains("| 1, 2, 3 | 2 / 3 |"), "{md}");
+        assert!(md.contains("| 1, 2, 3 | — | 2 / 3 |"), "{md}");
         assert!(md.contains("1.750 (1.000–2.500)"), "{md}");
         let csv = seed_summary_csv(&summaries);
         assert_eq!(csv.lines().count(), 2);

@@ -216,11 +216,14 @@ fn seeds_run_a_seeded_slam_once_each_and_are_summarised() {
     }
     let md = std::fs::read_to_string(out.join("compare.md")).unwrap();
     assert!(md.contains("## Over seeds"), "{md}");
-    assert!(md.contains("| ptam | — | — | — | 5, 2 | 2 / 2 |"), "{md}");
+    assert!(
+        md.contains("| ptam | — | — | — | 5, 2 | — | 2 / 2 |"),
+        "{md}"
+    );
     let csv = std::fs::read_to_string(out.join("compare-seeds.csv")).unwrap();
     assert_eq!(csv.lines().count(), 2, "{csv}");
     assert!(
-        csv.lines().nth(1).unwrap().contains(",ptam,,,,5 2,2,"),
+        csv.lines().nth(1).unwrap().contains(",ptam,,,,5 2,,2,"),
         "{csv}"
     );
 
@@ -234,4 +237,29 @@ fn seeds_run_a_seeded_slam_once_each_and_are_summarised() {
     let output = remar(&["compare", "--config", file.to_str().unwrap()]);
     assert_eq!(output.status.code(), Some(2), "{}", text(&output));
     assert!(text(&output).contains("1 twice"), "{}", text(&output));
+}
+
+#[test]
+fn start_frames_run_the_sequence_from_each_and_are_summarised() {
+    let (_work, out) = compare_in_new_folder(
+        "[[datasets]]\nkind = \"synthetic\"\nsynthetic = { frames = 12, width = 160, height = 120 }\n\n\
+         [matrix]\nslam = [\"oracle\"]\nstarts = [0, 4]\n",
+    );
+    let rows = rows(&out);
+    let runs: Vec<(Option<u64>, Option<u64>)> = rows
+        .iter()
+        .map(|r| (r["start"].as_u64(), r["frames"].as_u64()))
+        .collect();
+    assert_eq!(runs, [(Some(0), Some(12)), (Some(4), Some(8))]);
+    let md = std::fs::read_to_string(out.join("compare.md")).unwrap();
+    assert!(md.contains("## Over seeds and start frames"), "{md}");
+    assert!(
+        md.contains("| oracle | — | — | — | — | 0, 4 | 2 / 2 |"),
+        "{md}"
+    );
+    let csv = std::fs::read_to_string(out.join("compare.csv")).unwrap();
+    assert!(
+        csv.lines().next().unwrap().contains(",seed,start,status,"),
+        "{csv}"
+    );
 }
