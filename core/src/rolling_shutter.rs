@@ -51,10 +51,6 @@ impl Rectifier {
         }
     }
 
-    pub fn readout_s(&self) -> f64 {
-        self.readout_s
-    }
-
     /// Seconds after the timestamp at which row `y` (fractional) was exposed.
     fn row_time(&self, y: f64) -> f64 {
         let last = f64::from(self.camera.height.saturating_sub(1).max(1));
@@ -96,7 +92,6 @@ impl Rectifier {
             || height != self.camera.height
             || width < 2
             || height < 2
-            || turn_per_readout.is_nan()
             || turn_per_readout <= NEGLIGIBLE_TURN_RAD
             || !turn_per_readout.is_finite()
         {

@@ -10,6 +10,7 @@
 use std::time::{Duration, Instant};
 
 use remar_core::{
+    features::sbi,
     map::Frame,
     metrics::{
         trajectory::{evaluate, Alignment},
@@ -20,7 +21,7 @@ use remar_core::{
     rolling_shutter::Rectifier,
     synthetic::{SyntheticOptions, SyntheticSequence},
 };
-use remar_plugin_slam_ptam::{frame::small_blurry_image, Ptam, PtamOptions};
+use remar_plugin_slam_ptam::{Ptam, PtamOptions};
 
 fn print(name: &str, values: &[f64]) {
     match Summary::of(values) {
@@ -154,7 +155,7 @@ fn main() -> Result<(), String> {
     let (mut sbi_ms, mut grey_ms, mut colour_ms) = (Vec::new(), Vec::new(), Vec::new());
     for _ in 0..50 {
         let clock = Instant::now();
-        std::hint::black_box(small_blurry_image(&frame.image));
+        std::hint::black_box(sbi::small_blurry_image(&grey));
         sbi_ms.push(clock.elapsed().as_secs_f64() * 1e3);
         let clock = Instant::now();
         let map = rectifier

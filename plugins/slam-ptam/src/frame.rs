@@ -59,12 +59,6 @@ pub struct TrackingFrame {
     pub sbi_size: (u32, u32),
 }
 
-/// The small blurred image of a frame, as [`TrackingFrame::new`] makes it, without the
-/// pyramid and corners.
-pub fn small_blurry_image(image: &RgbImage) -> (Vec<f32>, (u32, u32)) {
-    sbi::small_blurry_image(&image.to_gray())
-}
-
 impl TrackingFrame {
     pub fn new(image: &RgbImage, fast_thresholds: &[u8; 4]) -> TrackingFrame {
         Self::from_gray(image.to_gray(), fast_thresholds)

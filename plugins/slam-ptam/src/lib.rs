@@ -23,7 +23,7 @@ use remar_core::{
     abi::Describe,
     abi_stable::std_types::{RArc, ROption},
     features::sbi,
-    image::RgbImage,
+    image::{GrayImage, RgbImage},
     map::{Frame, SceneMap},
     nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion},
     roles::{Plugin, SlamBackend, SlamCommand, TrackOutput, TrackingState},
@@ -118,12 +118,13 @@ impl Plugin for Ptam {
 }
 
 impl Ptam {
-    /// Where a global shutter's pixels lie in `frame`, where the options give a readout and
-    /// the camera is tracked. The turn rate is the rotation estimator's measurement of this
-    /// very turn, from the last frame's small blurry image to this raw one's; without the
+    /// Where a global shutter's pixels lie in `frame` (whose grey image is `gray`), where the
+    /// options give a readout and the camera is tracked. The turn rate is the rotation
+    /// estimator's measurement of this very turn, from the last frame's small blurry image to
+    /// this raw one's; without the
     /// estimator, the motion model's (which lags the turn: on fr1_rpy, over ten start
     /// frames, its rotation error was 1.72° on average against 1.44°).
-    fn rectification(&self, camera: &Camera, frame: &Frame) -> Option<SourceMap> {
+    fn rectification(&self, camera: &Camera, frame: &Frame, gray: &GrayImage) -> Option<SourceMap> {
         let rectifier = self.rectifier.as_ref()?;
         if self.state == TrackingState::Lost
             || self.camera_from_world.is_none()
@@ -136,7 +137,7 @@ impl Ptam {
             .as_ref()
             .filter(|_| self.options.rotation_estimator)
             .and_then(|(last, size)| {
-                let (sbi, sbi_size) = crate::frame::small_blurry_image(&frame.image);
+                let (sbi, sbi_size) = sbi::small_blurry_image(gray);
                 (sbi_size == *size && sbi.len() == last.len())
                     .then(|| sbi::rotation(camera, last, &sbi, *size))
             });
@@ -435,8 +436,8 @@ impl SlamBackend for Ptam {
         let clock = std::time::Instant::now();
         // Under a rolling shutter the frame is first made a global shutter's (the colour
         // only where it becomes a keyframe).
-        let rectification = self.rectification(&camera, frame);
         let gray = frame.image.to_gray();
+        let rectification = self.rectification(&camera, frame, &gray);
         let gray = match &rectification {
             Some(map) => map.gray(&gray).unwrap_or(gray),
             None => gray,
