@@ -114,6 +114,9 @@ pub struct Row {
     /// The map's keyframes as it ends (after its last adjustment).
     pub keyframe_ate_rmse_m: Option<f64>,
     pub keyframe_rot_rmse_deg: Option<f64>,
+    /// Every tracked frame moved with its keyframes to where the map ends.
+    pub final_ate_rmse_m: Option<f64>,
+    pub final_rot_rmse_deg: Option<f64>,
     pub reprojection_median_px: Option<f64>,
     pub track_ms_median: Option<f64>,
     pub mesh_triangles: Option<usize>,
@@ -421,6 +424,8 @@ fn row_from_report(combination: Combination, report: &Report, wall_ms: f64, run_
         rot_rmse_deg: trajectory.map(|t| t.rot_rmse_deg),
         keyframe_ate_rmse_m: report.keyframe_trajectory.as_ref().map(|t| t.ate_rmse_m),
         keyframe_rot_rmse_deg: report.keyframe_trajectory.as_ref().map(|t| t.rot_rmse_deg),
+        final_ate_rmse_m: report.final_trajectory.as_ref().map(|t| t.ate_rmse_m),
+        final_rot_rmse_deg: report.final_trajectory.as_ref().map(|t| t.rot_rmse_deg),
         reprojection_median_px: slam.and_then(|s| s.reprojection_px).map(|r| r.median),
         track_ms_median: slam.map(|s| s.track_ms.median),
         mesh_triangles: report.mesh.as_ref().map(|m| m.triangles),
@@ -454,6 +459,8 @@ fn failed_row(combination: Combination, error: String, wall_ms: f64, run_dir: &P
         rot_rmse_deg: None,
         keyframe_ate_rmse_m: None,
         keyframe_rot_rmse_deg: None,
+        final_ate_rmse_m: None,
+        final_rot_rmse_deg: None,
         reprojection_median_px: None,
         track_ms_median: None,
         mesh_triangles: None,
@@ -611,7 +618,7 @@ fn write(report: &CompareReport, out: &Path) -> anyhow::Result<()> {
     formats::write_text(&out.join("compare.json"), &json)
         .with_context(|| format!("cannot write {}", out.join("compare.json").display()))?;
 
-    let header = "index,dataset,slam,reconstruction,ibr,display,seed,start,status,frames,tracked_fraction,keyframes,points,ate_rmse_m,ate_static_m,rot_rmse_deg,keyframe_ate_rmse_m,keyframe_rot_rmse_deg,reprojection_median_px,track_ms_median,mesh_triangles,mesh_accuracy_p90_m,mesh_completeness,ibr_psnr_db,ibr_ssim,ibr_coverage,overlay_reprojection_median_px,overlay_reprojection_p95_px,overlay_part_median_px,overlay_jitter_p95_px,overlay_true_track_median_px,overlay_true_track_p95_px,wall_ms,errors";
+    let header = "index,dataset,slam,reconstruction,ibr,display,seed,start,status,frames,tracked_fraction,keyframes,points,ate_rmse_m,ate_static_m,rot_rmse_deg,keyframe_ate_rmse_m,keyframe_rot_rmse_deg,final_ate_rmse_m,final_rot_rmse_deg,reprojection_median_px,track_ms_median,mesh_triangles,mesh_accuracy_p90_m,mesh_completeness,ibr_psnr_db,ibr_ssim,ibr_coverage,overlay_reprojection_median_px,overlay_reprojection_p95_px,overlay_part_median_px,overlay_jitter_p95_px,overlay_true_track_median_px,overlay_true_track_p95_px,wall_ms,errors";
     let mut csv = String::from(header) + "\n";
     for r in &report.rows {
         let c = &r.combination;
@@ -636,6 +643,8 @@ fn write(report: &CompareReport, out: &Path) -> anyhow::Result<()> {
             cell(r.rot_rmse_deg),
             cell(r.keyframe_ate_rmse_m),
             cell(r.keyframe_rot_rmse_deg),
+            cell(r.final_ate_rmse_m),
+            cell(r.final_rot_rmse_deg),
             cell(r.reprojection_median_px),
             cell(r.track_ms_median),
             cell(r.mesh_triangles),
@@ -664,13 +673,13 @@ fn write(report: &CompareReport, out: &Path) -> anyhow::Result<()> {
         report.combinations,
         report.shards.join(", ")
     );
-    md += "| # | dataset | slam | recon | ibr | display | seed | start | status | tracked | points | ATE m | ATE if motionless m | rot ° | keyframes: ATE m / rot ° | reproj px | track ms | mesh p90 m | complete | IBR PSNR dB | IBR SSIM | overlay px (median / p95) | on the part px | on the true track px (median / p95) | wall s |\n";
-    md += "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n";
+    md += "| # | dataset | slam | recon | ibr | display | seed | start | status | tracked | points | ATE m | ATE if motionless m | rot ° | keyframes: ATE m / rot ° | final: ATE m / rot ° | reproj px | track ms | mesh p90 m | complete | IBR PSNR dB | IBR SSIM | overlay px (median / p95) | on the part px | on the true track px (median / p95) | wall s |\n";
+    md += "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n";
     for r in &report.rows {
         let c = &r.combination;
         let name = |v: &Option<String>| v.clone().unwrap_or_else(|| "—".into());
         md += &format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} / {} | {} | {} | {} | {} | {} | {} | {} / {} | {} | {} / {} | {:.1} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} / {} | {} / {} | {} | {} | {} | {} | {} | {} | {} / {} | {} | {} / {} | {:.1} |\n",
             c.index,
             c.dataset,
             name(&c.slam),
@@ -689,6 +698,8 @@ fn write(report: &CompareReport, out: &Path) -> anyhow::Result<()> {
             fmt(r.rot_rmse_deg, 3),
             fmt(r.keyframe_ate_rmse_m, 4),
             fmt(r.keyframe_rot_rmse_deg, 3),
+            fmt(r.final_ate_rmse_m, 4),
+            fmt(r.final_rot_rmse_deg, 3),
             fmt(r.reprojection_median_px, 2),
             fmt(r.track_ms_median, 2),
             fmt(r.mesh_accuracy_p90_m, 4),
@@ -802,7 +813,7 @@ impl SeedSummary {
 /// The figures summarised over seeds: CSV name, markdown header, digits, and the value.
 type Figure = (&'static str, &'static str, usize, fn(&Row) -> Option<f64>);
 
-const SEED_FIGURES: [Figure; 7] = [
+const SEED_FIGURES: [Figure; 9] = [
     ("tracked_fraction", "tracked", 3, |r| r.tracked_fraction),
     ("ate_rmse_m", "ATE m", 4, |r| r.ate_rmse_m),
     ("rot_rmse_deg", "rot °", 3, |r| r.rot_rmse_deg),
@@ -811,6 +822,12 @@ const SEED_FIGURES: [Figure; 7] = [
     }),
     ("keyframe_rot_rmse_deg", "keyframes: rot °", 3, |r| {
         r.keyframe_rot_rmse_deg
+    }),
+    ("final_ate_rmse_m", "final: ATE m", 4, |r| {
+        r.final_ate_rmse_m
+    }),
+    ("final_rot_rmse_deg", "final: rot °", 3, |r| {
+        r.final_rot_rmse_deg
     }),
     ("points", "points", 0, |r| r.points.map(|p| p as f64)),
     ("track_ms_median", "track ms", 2, |r| r.track_ms_median),

@@ -5,6 +5,7 @@ pub mod compare;
 pub mod config;
 pub mod display;
 pub mod eval;
+pub mod final_trajectory;
 pub mod held_out;
 pub mod instruct;
 pub mod loader;

@@ -23,6 +23,7 @@ use remar_core::{
 
 use crate::{
     config::Config,
+    final_trajectory,
     held_out::{self, HeldOut},
     loader::Registry,
     report::{
@@ -199,6 +200,10 @@ pub fn run(
     let loop_start = Instant::now();
     let mut frames_read = 0usize;
     let mut trajectory = Vec::new();
+    // Each trajectory entry's truth, and the tracked poses of the frames made keyframes, for
+    // the final trajectory.
+    let mut trajectory_truth = Vec::new();
+    let mut keyframes_made = Vec::new();
     let mut evaluated_pairs: Vec<(Isometry3<f64>, Isometry3<f64>)> = Vec::new();
     let mut evaluated_times = Vec::new();
     let mut track_ms = Vec::new();
@@ -286,10 +291,15 @@ pub fn run(
                 output.keyframe_added,
             );
         }
-        trajectory.push(StampedPose {
+        let stamped = StampedPose {
             timestamp: frame.timestamp,
             world_from_camera: world_from_camera.to_isometry(),
-        });
+        };
+        trajectory.push(stamped);
+        if output.keyframe_added {
+            keyframes_made.push(stamped);
+        }
+        trajectory_truth.push(frame.ground_truth.into_option().map(|t| t.to_isometry()));
         if let Some(truth) = frame.ground_truth.into_option() {
             evaluated_pairs.push((world_from_camera.to_isometry(), truth.to_isometry()));
             evaluated_times.push(frame.timestamp);
@@ -340,6 +350,15 @@ pub fn run(
         stages_ms.slam = Some(slam_ms);
         let path = out.join("trajectory.tum");
         formats::tum::write_tum(&path, &trajectory)?;
+    }
+    let final_trajectory = snapshot
+        .as_ref()
+        .filter(|_| had_slam)
+        .and_then(|map| final_trajectory::refine(&trajectory, &keyframes_made, &map.keyframes));
+    if let Some(refined) = &final_trajectory {
+        formats::tum::write_tum(&out.join("trajectory-final.tum"), refined)?;
+    }
+    if had_slam {
     } else {
         let message = if from_model {
             "the COLMAP model is the map"
@@ -451,6 +470,22 @@ pub fn run(
     );
     let map_alignment = map_alignment(&keyframe_pairs, depth_m, &overlay_alignment);
     let keyframe_trajectory = keyframe_trajectory(&keyframe_pairs, &mut skipped);
+    let final_trajectory = final_trajectory.and_then(|refined| {
+        let (estimated, truth): (Vec<_>, Vec<_>) = refined
+            .iter()
+            .zip(&trajectory_truth)
+            .filter_map(|(pose, truth)| Some((pose.world_from_camera, (*truth)?)))
+            .unzip();
+        (!estimated.is_empty())
+            .then(|| metrics::trajectory::evaluate(&estimated, &truth, Alignment::Sim3))?
+            .map_err(|e| {
+                skipped.push(StageNote {
+                    stage: "final trajectory".into(),
+                    message: format!("not evaluated: {e}"),
+                })
+            })
+            .ok()
+    });
     let sweep_views = sweep_views(&kept_frames, &truth);
     let placed = run_display(
         config,
@@ -558,6 +593,7 @@ pub fn run(
         slam: slam_section,
         trajectory: trajectory_section,
         keyframe_trajectory,
+        final_trajectory,
         reconstruction_update,
         mesh: mesh.as_ref().map(|m| {
             let keyframes = snapshot.as_ref().map_or(&[][..], |s| &s.keyframes[..]);

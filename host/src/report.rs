@@ -21,6 +21,11 @@ pub struct Report {
     /// adjustment (`trajectory` is each frame as it was tracked).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub keyframe_trajectory: Option<TrajectoryErrors>,
+    /// The same errors over every tracked frame moved with its keyframes to where the map
+    /// ends (`trajectory-final.tum`; see `final_trajectory`): the per-frame trajectory that
+    /// ORB-SLAM and DSO hand TUM's benchmark.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub final_trajectory: Option<TrajectoryErrors>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mesh: Option<MeshSection>,
     /// With `pipeline.measure_update`: an update against the full build.
@@ -224,6 +229,12 @@ impl Report {
             md += &format!(
                 "\n## Keyframes as the map ends\n\n| | |\n| --- | --- |\n| ATE RMSE | {:.4} m (scale {:.4}) |\n| ATE of a motionless estimate | {:.4} m |\n| rotation RMSE | {:.3}° |\n| keyframes evaluated | {} |\n",
                 t.ate_rmse_m, t.scale, t.ate_static_m, t.rot_rmse_deg, t.evaluated_frames
+            );
+        }
+        if let Some(t) = &self.final_trajectory {
+            md += &format!(
+                "\n## Every frame moved with its keyframes as the map ends\n\n| | |\n| --- | --- |\n| ATE RMSE | {:.4} m (scale {:.4}) |\n| rotation RMSE | {:.3}° |\n| RPE per frame | {:.4} m, {:.3}° |\n| frames evaluated | {} |\n",
+                t.ate_rmse_m, t.scale, t.rot_rmse_deg, t.rpe_trans, t.rpe_rot_deg, t.evaluated_frames
             );
         }
         if !self.filters.is_empty() {

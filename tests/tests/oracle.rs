@@ -36,6 +36,10 @@ fn synthetic_default_maps_from_depth_with_exact_poses() {
     let keyframes = report.keyframe_trajectory.unwrap();
     assert_eq!(keyframes.evaluated_frames, slam.keyframes);
     assert!(keyframes.ate_rmse_m < 1e-6 && keyframes.rot_rmse_deg < 1e-6);
+    // Its keyframes never move, so the final trajectory is the tracked one.
+    let moved = report.final_trajectory.unwrap();
+    assert_eq!(moved.evaluated_frames, 300);
+    assert!(moved.ate_rmse_m < 1e-6 && moved.rot_rmse_deg < 1e-6);
     // Points come from the rendered depth: they reproject exactly where they were seen.
     assert!(slam.reprojection_px.unwrap().p95 < 0.01);
 }

@@ -57,6 +57,15 @@ fn synthetic_default_initialises_early_tracks_every_later_frame_and_meets_the_at
         keyframes.ate_rmse_m,
         trajectory.ate_rmse_m
     );
+    // Moved with the keyframes, the frames follow the adjustment part of the way (2.06 mm
+    // against 2.60 mm as tracked, measured): what is left is each frame's own tracking.
+    let moved = report.final_trajectory.clone().unwrap();
+    assert!(
+        moved.ate_rmse_m < 0.9 * trajectory.ate_rmse_m,
+        "final ATE {} m, as tracked {} m",
+        moved.ate_rmse_m,
+        trajectory.ate_rmse_m
+    );
     // The scene's elements, carried into the SLAM frame by the run's Sim(3), drawn with the
     // tracked poses against the true ones.
     let overlay = report.overlay.expect("the reference elements are placed");
@@ -404,6 +413,19 @@ fn rectifying_the_rolling_shutter_steadies_a_turning_camera() {
     assert!(
         with <= 1.5 && with + 0.3 < without,
         "rotation error {with:.3}° rectified against {without:.3}°"
+    );
+    // Moved with their keyframes to where the map ends, the frames meet the targets
+    // (measured: ATE 1.11 cm, rotation 1.09°; as tracked, 1.83 cm and 0.95°).
+    let moved = rectified.final_trajectory.as_ref().unwrap();
+    assert_eq!(
+        moved.evaluated_frames,
+        rectified.trajectory.as_ref().unwrap().evaluated_frames
+    );
+    assert!(
+        moved.ate_rmse_m <= 0.015 && moved.rot_rmse_deg <= 1.5,
+        "final trajectory: ATE {:.4} m, rotation {:.3}°",
+        moved.ate_rmse_m,
+        moved.rot_rmse_deg
     );
 }
 
