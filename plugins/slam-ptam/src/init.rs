@@ -31,6 +31,10 @@ pub struct FirstView {
     /// The camera's turn since the first view, summed from the rotation estimator's
     /// frame-to-frame turns; it predicts where trails go and how their patches warp.
     pub current_from_first: UnitQuaternion<f64>,
+    /// Whether `frame` and `image` are a global shutter's (see `Ptam::initialise`).
+    pub rectified: bool,
+    /// Whether the trails have followed any frame yet.
+    pub followed: bool,
 }
 
 /// Whether a frame may complete the pair.
@@ -63,7 +67,8 @@ impl Initialiser {
         index: u64,
         timestamp: f64,
         frame: TrackingFrame,
-        image: &RgbImage,
+        image: RgbImage,
+        rectified: bool,
     ) -> bool {
         let level = frame.level(0);
         let corners: Vec<fast::Corner> = level
@@ -90,9 +95,11 @@ impl Initialiser {
             index,
             timestamp,
             frame,
-            image: image.clone(),
+            image,
             trails,
             current_from_first: UnitQuaternion::identity(),
+            rectified,
+            followed: false,
         });
         true
     }
@@ -109,6 +116,7 @@ impl Initialiser {
         let Some(first) = &mut self.first else {
             return Step::Waiting;
         };
+        first.followed = true;
         let identity = Isometry3::identity();
         let turn = frame_from_last.unwrap_or_else(UnitQuaternion::identity);
         first.current_from_first = turn * first.current_from_first;

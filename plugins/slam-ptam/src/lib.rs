@@ -119,16 +119,17 @@ impl Plugin for Ptam {
 
 impl Ptam {
     /// Where a global shutter's pixels lie in `frame` (whose grey image is `gray`), where the
-    /// options give a readout and the camera is tracked. The turn rate is the rotation
+    /// options give a readout and the camera is tracked or initialising. The turn rate is the rotation
     /// estimator's measurement of this very turn, from the last frame's small blurry image to
     /// this raw one's; without the
     /// estimator, the motion model's (which lags the turn: on fr1_rpy, over ten start
     /// frames, its rotation error was 1.72° on average against 1.44°).
     fn rectification(&self, camera: &Camera, frame: &Frame, gray: &GrayImage) -> Option<SourceMap> {
         let rectifier = self.rectifier.as_ref()?;
-        if self.state == TrackingState::Lost
-            || self.camera_from_world.is_none()
-            || lock(&self.map).is_empty()
+        // While initialising, the trails follow consecutive frames, which the last small
+        // blurry image is; once lost, nothing says how the camera turns.
+        let initialising = lock(&self.map).is_empty();
+        if self.state == TrackingState::Lost || (!initialising && self.camera_from_world.is_none())
         {
             return None;
         }
@@ -143,7 +144,11 @@ impl Ptam {
             });
         let turn_rate = match (measured, self.motion.frame_interval()) {
             (Some(turn), Some(interval)) => {
-                let steps = self.motion.steps(self.tracked_at, frame.timestamp);
+                let steps = if initialising {
+                    1.0
+                } else {
+                    self.motion.steps(self.tracked_at, frame.timestamp)
+                };
                 turn.scaled_axis() / (steps * interval)
             }
             _ => self.motion.angular_velocity()?,
@@ -215,7 +220,13 @@ impl Ptam {
         frame: &Frame,
         tracking: TrackingFrame,
         turned: Option<UnitQuaternion<f64>>,
+        rectification: Option<&SourceMap>,
     ) -> Result<TrackOutput, PluginError> {
+        let colour = || {
+            rectification
+                .and_then(|map| map.rgb(&frame.image))
+                .unwrap_or_else(|| frame.image.clone())
+        };
         let manual = self.options.initialisation == Initialisation::Manual;
         let first_requested = self.pending == Some(SlamCommand::InitialiseFirst);
         if self.initialiser.first.is_none() || first_requested {
@@ -223,9 +234,27 @@ impl Ptam {
                 return Ok(self.output(false, false));
             }
             self.pending = None;
-            self.initialiser
-                .start(frame.index, frame.timestamp, tracking, &frame.image);
+            self.initialiser.start(
+                frame.index,
+                frame.timestamp,
+                tracking,
+                colour(),
+                rectification.is_some(),
+            );
             return Ok(self.output(false, false));
+        }
+        // A sequence's first frame has no turn measured for it: it is made a global
+        // shutter's at the next frame's turn, before any trail follows it, so that both
+        // views of the pair are.
+        if let (Some(map), Some(first)) = (rectification, self.initialiser.first.as_ref()) {
+            if !first.rectified && !first.followed {
+                let (index, timestamp) = (first.index, first.timestamp);
+                let rectified = map.gray(&first.image.to_gray()).zip(map.rgb(&first.image));
+                if let Some((gray, colour)) = rectified {
+                    let view = TrackingFrame::from_gray(gray, &self.options.fast_thresholds);
+                    self.initialiser.start(index, timestamp, view, colour, true);
+                }
+            }
         }
         let attempt = if self.pending == Some(SlamCommand::InitialiseSecond) {
             self.pending = None;
@@ -275,7 +304,7 @@ impl Ptam {
             timestamp: frame.timestamp,
             camera_from_world: second_from_first,
             frame: std::sync::Arc::new(tracking),
-            image: RArc::new(frame.image.clone()),
+            image: RArc::new(colour()),
             revision,
             measurements: Default::default(),
         };
@@ -465,7 +494,7 @@ impl SlamBackend for Ptam {
         if map.is_empty() {
             drop(map);
             let turn = turned(&tracking);
-            return self.initialise(&camera, frame, tracking, turn);
+            return self.initialise(&camera, frame, tracking, turn, rectification.as_ref());
         }
         let previous = self.camera_from_world.unwrap_or_else(Isometry3::identity);
         let lost = self.state == TrackingState::Lost;

@@ -19,7 +19,10 @@ pub struct Options {
     pub initialisation: Initialisation,
     /// Auto initialisation tries a pair once the median corner trail is this long (pixels).
     pub init_min_disparity_px: f64,
-    /// …and accepts it when the median angle between the two rays of a point reaches this.
+    /// …and accepts it when the median angle between the two rays of a point reaches this
+    /// (degrees; ORB-SLAM's initialiser asks for 1°). On fr1_rpy over 30 start frames, 1°
+    /// against 1.5° gave a mean rotation error of 1.95° against 2.28° (rolling shutter not
+    /// rectified), 1.46° against 1.65° (rectified).
     pub init_min_parallax_deg: f64,
     /// …and when the chosen model explains at least this share of the trails (a weak fit,
     /// as from a nearly pure rotation, makes a map that is lost within frames).
@@ -109,10 +112,12 @@ pub struct Options {
     /// RANSAC seed of the initialisation.
     pub seed: u64,
     /// Rolling shutter: the time (s) from the exposure of the first image row to the
-    /// last, the frame's timestamp being the middle row's. Above 0, each tracked frame is
-    /// first resampled to what a global shutter would have seen, turning at the rate the
-    /// rotation estimator measures (`remar_core::rolling_shutter`). PTAM assumes a global
-    /// shutter: 0. TUM freiburg1's Kinect: about 0.03 (20–40 ms all did about as well).
+    /// last, the frame's timestamp being the middle row's. Above 0, each frame is first
+    /// resampled to what a global shutter would have seen, turning at the rate the rotation
+    /// estimator measures (`remar_core::rolling_shutter`), from the initialisation's trails
+    /// on (so the two views it triangulates from are sheared by no turn). PTAM assumes a
+    /// global shutter: 0. TUM freiburg1's Kinect: about 0.03 (20–40 ms all did about as
+    /// well).
     pub rolling_shutter_readout_s: f64,
 }
 
@@ -122,7 +127,7 @@ impl Default for Options {
             fast_thresholds: [10, 15, 15, 10],
             initialisation: Initialisation::Auto,
             init_min_disparity_px: 10.0,
-            init_min_parallax_deg: 1.5,
+            init_min_parallax_deg: 1.0,
             init_min_inlier_share: 0.5,
             init_baseline: 0.1,
             init_trail_radius_px: 20.0,
