@@ -1,10 +1,13 @@
 //! Frames held out from the map to judge the IBR stage: up to 20 tracked frames that are
-//! not keyframes, spread over the sequence, later rendered at their tracked pose and
-//! compared with what the camera saw (PSNR and SSIM on covered pixels, and coverage).
+//! not keyframes, spread over the sequence, later rendered at their pose and compared with
+//! what the camera saw (PSNR and SSIM on covered pixels, and coverage). The pose is the
+//! final trajectory's where there is one: the model is made from the map as it ends, and a
+//! frame's tracked pose is where the map stood when it was tracked.
 use std::{path::Path, time::Instant};
 
 use remar_core::{
     abi::IbrHandle,
+    formats::tum::StampedPose,
     map::Keyframe,
     metrics::{self, images},
     Camera, PluginError, RgbImage, Se3,
@@ -63,6 +66,18 @@ impl HeldOut {
             world_from_camera,
         });
         self.next_due = (position / self.step + 1) * self.step + self.step / 2;
+    }
+
+    /// Moves each frame to its pose in `final_trajectory` (same timestamp), where it has one.
+    pub fn move_to(&mut self, final_trajectory: &[StampedPose]) {
+        for frame in &mut self.frames {
+            if let Some(pose) = final_trajectory
+                .iter()
+                .find(|p| (p.timestamp - frame.timestamp).abs() < 1e-9)
+            {
+                frame.world_from_camera = Se3::from_isometry(&pose.world_from_camera);
+            }
+        }
     }
 
     /// Drops frames the final map kept as keyframes after all.
@@ -137,5 +152,32 @@ mod tests {
         assert_eq!(kept.len(), HELD_OUT_FRAMES);
         assert_eq!(&kept[..4], &[3, 7, 12, 17]);
         assert_eq!(kept[19], 97);
+    }
+
+    #[test]
+    fn frames_move_to_their_final_pose_where_it_is_known() {
+        let mut held_out = HeldOut::new(Some(20));
+        let image = RgbImage::filled(2, 2, [0, 0, 0]);
+        for position in 0..4 {
+            held_out.offer(
+                position,
+                position as u64,
+                position as f64,
+                &image,
+                Se3::default(),
+                false,
+            );
+        }
+        let moved = remar_core::nalgebra::Isometry3::translation(0.0, 0.5, 0.0);
+        held_out.move_to(&[StampedPose {
+            timestamp: 1.0,
+            world_from_camera: moved,
+        }]);
+        let poses: Vec<[f64; 3]> = held_out
+            .frames
+            .iter()
+            .map(|f| f.world_from_camera.translation)
+            .collect();
+        assert_eq!(poses, vec![[0.0; 3], [0.0, 0.5, 0.0], [0.0; 3], [0.0; 3]]);
     }
 }

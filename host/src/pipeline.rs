@@ -357,6 +357,7 @@ pub fn run(
         .and_then(|map| final_trajectory::refine(&trajectory, &keyframes_made, &map.keyframes));
     if let Some(refined) = &final_trajectory {
         formats::tum::write_tum(&out.join("trajectory-final.tum"), refined)?;
+        held_out.move_to(refined);
     }
     if had_slam {
     } else {
