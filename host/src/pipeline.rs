@@ -299,9 +299,10 @@ pub fn run(
         if output.keyframe_added {
             keyframes_made.push(stamped);
         }
-        trajectory_truth.push(frame.ground_truth.into_option().map(|t| t.to_isometry()));
-        if let Some(truth) = frame.ground_truth.into_option() {
-            evaluated_pairs.push((world_from_camera.to_isometry(), truth.to_isometry()));
+        let truth = frame.ground_truth.into_option().map(|t| t.to_isometry());
+        trajectory_truth.push(truth);
+        if let Some(truth) = truth {
+            evaluated_pairs.push((stamped.world_from_camera, truth));
             evaluated_times.push(frame.timestamp);
         }
     }
@@ -350,16 +351,6 @@ pub fn run(
         stages_ms.slam = Some(slam_ms);
         let path = out.join("trajectory.tum");
         formats::tum::write_tum(&path, &trajectory)?;
-    }
-    let final_trajectory = snapshot
-        .as_ref()
-        .filter(|_| had_slam)
-        .and_then(|map| final_trajectory::refine(&trajectory, &keyframes_made, &map.keyframes));
-    if let Some(refined) = &final_trajectory {
-        formats::tum::write_tum(&out.join("trajectory-final.tum"), refined)?;
-        held_out.move_to(refined);
-    }
-    if had_slam {
     } else {
         let message = if from_model {
             "the COLMAP model is the map"
@@ -370,6 +361,14 @@ pub fn run(
             stage: "slam".into(),
             message: message.into(),
         });
+    }
+    let final_trajectory = snapshot
+        .as_ref()
+        .filter(|_| had_slam)
+        .and_then(|map| final_trajectory::refine(&trajectory, &keyframes_made, &map.keyframes));
+    if let Some(refined) = &final_trajectory {
+        formats::tum::write_tum(&out.join("trajectory-final.tum"), refined)?;
+        held_out.move_to(refined);
     }
     if let Some(map) = &snapshot {
         ply::write_points(&out.join("points.ply"), &map.points)?;

@@ -119,11 +119,11 @@ impl Plugin for Ptam {
 
 impl Ptam {
     /// Where a global shutter's pixels lie in `frame` (whose grey image is `gray`), where the
-    /// options give a readout and the camera is tracked or initialising. The turn rate is the rotation
-    /// estimator's measurement of this very turn, from the last frame's small blurry image to
-    /// this raw one's; without the
-    /// estimator, the motion model's (which lags the turn: on fr1_rpy, over ten start
-    /// frames, its rotation error was 1.72° on average against 1.44°).
+    /// options give a readout and the camera is tracked or initialising. The turn rate is the
+    /// rotation estimator's measurement of this very turn, from the last frame's small blurry
+    /// image to this raw one's; without the estimator, the motion model's (which lags the
+    /// turn: on fr1_rpy, over ten start frames, its rotation error was 1.72° on average
+    /// against 1.44°).
     fn rectification(&self, camera: &Camera, frame: &Frame, gray: &GrayImage) -> Option<SourceMap> {
         let rectifier = self.rectifier.as_ref()?;
         // While initialising, the trails follow consecutive frames, which the last small
