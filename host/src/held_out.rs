@@ -133,21 +133,27 @@ pub fn evaluate(
 mod tests {
     use super::*;
 
-    #[test]
-    fn frames_are_spread_and_a_keyframe_passes_its_turn_on() {
-        let mut held_out = HeldOut::new(Some(100));
+    /// `frame_count` frames offered in order (index and timestamp their position, at the
+    /// origin), the one at `keyframe_at` a keyframe.
+    fn offered(frame_count: usize, keyframe_at: Option<usize>) -> HeldOut {
+        let mut held_out = HeldOut::new(Some(frame_count));
         let image = RgbImage::filled(2, 2, [0, 0, 0]);
-        for position in 0..100 {
-            let keyframe = position == 2;
+        for position in 0..frame_count {
             held_out.offer(
                 position,
                 position as u64,
                 position as f64,
                 &image,
                 Se3::default(),
-                keyframe,
+                keyframe_at == Some(position),
             );
         }
+        held_out
+    }
+
+    #[test]
+    fn frames_are_spread_and_a_keyframe_passes_its_turn_on() {
+        let held_out = offered(100, Some(2));
         let kept: Vec<u64> = held_out.frames.iter().map(|f| f.index).collect();
         assert_eq!(kept.len(), HELD_OUT_FRAMES);
         assert_eq!(&kept[..4], &[3, 7, 12, 17]);
@@ -156,18 +162,9 @@ mod tests {
 
     #[test]
     fn frames_move_to_their_final_pose_where_it_is_known() {
-        let mut held_out = HeldOut::new(Some(20));
-        let image = RgbImage::filled(2, 2, [0, 0, 0]);
-        for position in 0..4 {
-            held_out.offer(
-                position,
-                position as u64,
-                position as f64,
-                &image,
-                Se3::default(),
-                false,
-            );
-        }
+        // Fewer frames than are held out: all four are kept.
+        let mut held_out = offered(4, None);
+        assert_eq!(held_out.frames.len(), 4);
         let moved = remar_core::nalgebra::Isometry3::translation(0.0, 0.5, 0.0);
         held_out.move_to(&[StampedPose {
             timestamp: 1.0,
