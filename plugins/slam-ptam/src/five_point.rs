@@ -3,7 +3,7 @@
 //! null space of the epipolar constraints, the ten cubic constraints on it are reduced by
 //! Gauss–Jordan elimination, and the solutions are the eigenvectors of the action matrix
 //! of multiplication by `x`. Unlike the eight-point method it stays valid for planar scenes.
-use remar_core::nalgebra::{DMatrix, Matrix3, SMatrix, Vector2};
+use remar_core::nalgebra::{linalg::Schur, Complex, DMatrix, Matrix3, SMatrix, Vector2};
 
 /// Monomials of degree ≤ 3 in x, y, z: the ten cubics first (eliminated), then the basis.
 const MONOMIALS: [(u8, u8, u8); 20] = [
@@ -145,7 +145,10 @@ pub fn essential_matrices(q1: &[Vector2<f64>; 5], q2: &[Vector2<f64>; 5]) -> Vec
     action[(8, 2)] = 1.0;
     action[(9, 6)] = 1.0;
     let mut solutions = Vec::new();
-    for lambda in action.complex_eigenvalues().iter() {
+    let Some(eigenvalues) = eigenvalues(&action) else {
+        return solutions;
+    };
+    for lambda in eigenvalues.iter() {
         if lambda.im.abs() > 1e-8 * lambda.re.abs().max(1.0) {
             continue;
         }
@@ -174,6 +177,22 @@ pub fn essential_matrices(q1: &[Vector2<f64>; 5], q2: &[Vector2<f64>; 5]) -> Vec
         }
     }
     solutions
+}
+
+/// The action matrix's eigenvalues, or `None` where the QR iteration does not settle.
+///
+/// nalgebra's `complex_eigenvalues` iterates without a bound, and some action matrices of
+/// real fr1_rpy samples keep it cycling for ever at machine precision; the transpose has the
+/// same eigenvalues and a different iteration path. A sample neither settles for is skipped,
+/// as RANSAC skips any degenerate sample.
+fn eigenvalues(action: &DMatrix<f64>) -> Option<Vec<Complex<f64>>> {
+    const MAX_ITERATIONS: usize = 10_000;
+    [action.clone(), action.transpose()]
+        .into_iter()
+        .find_map(|m| {
+            Schur::try_new(m, f64::EPSILON, MAX_ITERATIONS)
+                .map(|schur| schur.complex_eigenvalues().iter().copied().collect())
+        })
 }
 
 /// Reduces the first 10 columns of a 10×20 system to the identity; false when singular.
@@ -240,6 +259,43 @@ mod tests {
             "closest of {} solutions is {best} away",
             found.len()
         );
+    }
+
+    #[test]
+    fn a_sample_whose_eigenvalues_never_settle_returns_instead_of_spinning() {
+        // Five trails of a fr1_rpy start (frame 1, rolling shutter rectified) on which
+        // nalgebra's unbounded QR iteration cycled for ever.
+        let q1 = [
+            (-0.37000460460613643, -0.20776265429390914),
+            (0.5402473029566656, 0.03488022295795163),
+            (-0.39277656344153605, 0.32005759173850845),
+            (-0.3091947103619331, 0.28553444009329976),
+            (0.5422524117837813, 0.06132009427549658),
+        ]
+        .map(|(x, y)| Vector2::new(x, y));
+        let q2 = [
+            (-0.3880643715872216, -0.30032247829152614),
+            (0.4903394673192589, -0.10293787509898109),
+            (-0.39351775730272237, 0.22318202310578697),
+            (-0.3069265787117141, 0.23909015945591067),
+            (0.538900141738887, -0.020678299322692387),
+        ]
+        .map(|(x, y)| Vector2::new(x, y));
+        let found = essential_matrices(&q1, &q2);
+        // The transpose's iteration settles: the sample keeps its solutions.
+        assert!(!found.is_empty());
+        for essential in found {
+            let mut singular = essential.singular_values().as_slice().to_vec();
+            singular.sort_by(f64::total_cmp);
+            assert!(
+                singular[0] < 1e-6 && (singular[2] - singular[1]).abs() < 1e-6,
+                "{singular:?}"
+            );
+            for (a, b) in q1.iter().zip(&q2) {
+                let residual = b.push(1.0).dot(&(essential * a.push(1.0)));
+                assert!(residual.abs() < 1e-6, "epipolar residual {residual}");
+            }
+        }
     }
 
     #[test]
