@@ -3,7 +3,7 @@
 //! null space of the epipolar constraints, the ten cubic constraints on it are reduced by
 //! Gauss–Jordan elimination, and the solutions are the eigenvectors of the action matrix
 //! of multiplication by `x`. Unlike the eight-point method it stays valid for planar scenes.
-use remar_core::nalgebra::{linalg::Schur, Complex, DMatrix, Matrix3, SMatrix, Vector2};
+use remar_core::nalgebra::{linalg::Schur, Complex, DMatrix, DVector, Matrix3, SMatrix, Vector2};
 
 /// Monomials of degree ≤ 3 in x, y, z: the ten cubics first (eliminated), then the basis.
 const MONOMIALS: [(u8, u8, u8); 20] = [
@@ -185,14 +185,12 @@ pub fn essential_matrices(q1: &[Vector2<f64>; 5], q2: &[Vector2<f64>; 5]) -> Vec
 /// real fr1_rpy samples keep it cycling for ever at machine precision; the transpose has the
 /// same eigenvalues and a different iteration path. A sample neither settles for is skipped,
 /// as RANSAC skips any degenerate sample.
-fn eigenvalues(action: &DMatrix<f64>) -> Option<Vec<Complex<f64>>> {
+fn eigenvalues(action: &DMatrix<f64>) -> Option<DVector<Complex<f64>>> {
     const MAX_ITERATIONS: usize = 10_000;
-    [action.clone(), action.transpose()]
-        .into_iter()
-        .find_map(|m| {
-            Schur::try_new(m, f64::EPSILON, MAX_ITERATIONS)
-                .map(|schur| schur.complex_eigenvalues().iter().copied().collect())
-        })
+    let settle = |m: DMatrix<f64>| Schur::try_new(m, f64::EPSILON, MAX_ITERATIONS);
+    settle(action.clone())
+        .or_else(|| settle(action.transpose()))
+        .map(|schur| schur.complex_eigenvalues())
 }
 
 /// Reduces the first 10 columns of a 10×20 system to the identity; false when singular.
