@@ -317,15 +317,16 @@ fn mls(points: Vec<MapPoint>, radius: f64, order: u32) -> Vec<MapPoint> {
                     }
                     b[row] = n * sw;
                 }
-                match a.svd(true, true).solve(&b, 1e-12) {
-                    Ok(c) => {
+                match crate::geometry::bounded_svd(a, true, true).map(|svd| svd.solve(&b, 1e-12)) {
+                    Some(Ok(c)) => {
                         c[0] + c[1] * pu
                             + c[2] * pv
                             + c[3] * pu * pu
                             + c[4] * pu * pv
                             + c[5] * pv * pv
                     }
-                    Err(_) => 0.0,
+                    // A neighbourhood the fit cannot use keeps the point on its plane.
+                    Some(Err(_)) | None => 0.0,
                 }
             } else {
                 0.0

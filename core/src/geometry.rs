@@ -91,6 +91,44 @@ pub fn transform_pose(
     Isometry3::from_parts(Translation3::from(centre.coords), rotation)
 }
 
+/// Iterations after which [`bounded_svd`] gives up. A finite matrix of the sizes we
+/// decompose (up to a few hundred rows, nine columns) settles in a few per singular value.
+const SVD_MAX_ITERATIONS: usize = 10_000;
+
+/// nalgebra's SVD, with its tolerance and descending singular values, that always ends:
+/// `None` for a matrix holding a non-finite entry, or one whose iteration does not settle.
+/// `Matrix::svd` iterates without a bound, and on a matrix holding a NaN beyond 3×3 it
+/// never returns. Where it does settle, the result is bit for bit that of `Matrix::svd`.
+pub fn bounded_svd<R, C>(
+    m: nalgebra::OMatrix<f64, R, C>,
+    compute_u: bool,
+    compute_v: bool,
+) -> Option<nalgebra::SVD<f64, R, C>>
+where
+    R: nalgebra::DimMin<C>,
+    C: nalgebra::Dim,
+    nalgebra::DimMinimum<R, C>: nalgebra::DimSub<nalgebra::U1>,
+    nalgebra::DefaultAllocator: nalgebra::allocator::Allocator<R, C>
+        + nalgebra::allocator::Allocator<C>
+        + nalgebra::allocator::Allocator<R>
+        + nalgebra::allocator::Allocator<nalgebra::DimDiff<nalgebra::DimMinimum<R, C>, nalgebra::U1>>
+        + nalgebra::allocator::Allocator<nalgebra::DimMinimum<R, C>, C>
+        + nalgebra::allocator::Allocator<R, nalgebra::DimMinimum<R, C>>
+        + nalgebra::allocator::Allocator<nalgebra::DimMinimum<R, C>>,
+{
+    if !m.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    // `SVD::new`'s own tolerance, so that the two agree wherever `new` ends.
+    nalgebra::SVD::try_new(
+        m,
+        compute_u,
+        compute_v,
+        f64::EPSILON * 5.0,
+        SVD_MAX_ITERATIONS,
+    )
+}
+
 /// The rotation closest to `m` in the Frobenius norm (by SVD, the determinant forced to
 /// +1). Unlike nalgebra's iterative `from_matrix`, it always ends, whatever `m` is.
 pub fn nearest_rotation(m: &nalgebra::Matrix3<f64>) -> UnitQuaternion<f64> {
@@ -140,6 +178,27 @@ mod tests {
         assert!((reflected.to_rotation_matrix().matrix().determinant() - 1.0).abs() < 1e-9);
         let rank_one = nalgebra::Matrix3::from_element(1.0);
         assert!(nearest_rotation(&rank_one).quaternion().norm() > 0.99);
+    }
+
+    #[test]
+    fn bounded_svd_matches_nalgebras_and_ends_on_a_nan() {
+        let m = nalgebra::DMatrix::from_fn(7, 5, |r, c| ((r * 5 + c) as f64 * 0.37).sin());
+        let ours = bounded_svd(m.clone(), true, true).unwrap();
+        let theirs = m.clone().svd(true, true);
+        assert_eq!(ours.singular_values, theirs.singular_values);
+        assert_eq!(ours.u, theirs.u);
+        assert_eq!(ours.v_t, theirs.v_t);
+        // `svd` on this one never returns (checked under `timeout`).
+        let mut poisoned = m;
+        poisoned[(2, 3)] = f64::NAN;
+        assert!(bounded_svd(poisoned.clone(), false, true).is_none());
+        poisoned[(2, 3)] = f64::INFINITY;
+        assert!(bounded_svd(poisoned, false, true).is_none());
+        let fixed = nalgebra::SMatrix::<f64, 9, 9>::from_fn(|r, c| (r as f64 - c as f64).cos());
+        assert_eq!(
+            bounded_svd(fixed, false, true).unwrap().singular_values,
+            fixed.svd(false, true).singular_values
+        );
     }
 
     #[test]

@@ -76,7 +76,9 @@ pub fn essential_matrices(q1: &[Vector2<f64>; 5], q2: &[Vector2<f64>; 5]) -> Vec
             }
         }
     }
-    let svd = constraints.svd(false, true);
+    let Some(svd) = remar_core::geometry::bounded_svd(constraints, false, true) else {
+        return Vec::new();
+    };
     let Some(v_t) = svd.v_t else {
         return Vec::new();
     };
@@ -153,7 +155,9 @@ pub fn essential_matrices(q1: &[Vector2<f64>; 5], q2: &[Vector2<f64>; 5]) -> Vec
             continue;
         }
         let shifted = &action - DMatrix::<f64>::identity(10, 10) * lambda.re;
-        let svd = shifted.svd(false, true);
+        let Some(svd) = remar_core::geometry::bounded_svd(shifted, false, true) else {
+            continue;
+        };
         let Some(v_t) = svd.v_t else { continue };
         let smallest = (0..10)
             .min_by(|&a, &b| svd.singular_values[a].total_cmp(&svd.singular_values[b]))

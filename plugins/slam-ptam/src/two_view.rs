@@ -84,7 +84,7 @@ pub fn homography(q1: &[Vector2<f64>], q2: &[Vector2<f64>]) -> Option<Matrix3<f6
             }
         }
     }
-    let svd = a.svd(false, true);
+    let svd = remar_core::geometry::bounded_svd(a, false, true)?;
     let v_t = svd.v_t?;
     let smallest = (0..svd.singular_values.len())
         .min_by(|&i, &j| svd.singular_values[i].total_cmp(&svd.singular_values[j]))?;
