@@ -527,6 +527,7 @@ impl SlamBackend for Ptam {
                 &tracking,
                 prior,
                 radius_scale,
+                (!lost).then_some(steps),
                 &self.options,
             );
             if let Some(attempt) = attempt {

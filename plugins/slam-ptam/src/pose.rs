@@ -16,6 +16,22 @@ pub struct Match {
     pub sigma: f64,
 }
 
+/// A Gaussian prior on the pose: where the motion model expects the camera, and how far it
+/// may be from there, per axis of the twist (translation m, rotation rad; 0: unconstrained).
+#[derive(Clone, Copy, Debug)]
+pub struct Prior {
+    pub camera_from_world: Isometry3<f64>,
+    pub sigmas: Vector6<f64>,
+}
+
+impl Prior {
+    /// The information (inverse variance) per axis; 0 where the axis has no prior.
+    fn information(&self) -> Vector6<f64> {
+        self.sigmas
+            .map(|s| if s > 0.0 { 1.0 / (s * s) } else { 0.0 })
+    }
+}
+
 /// Tukey's constant for 95 % efficiency under Gaussian noise.
 const TUKEY: f64 = 4.6851;
 /// PTAM's floor on the robust scale, in pixels.
@@ -31,14 +47,23 @@ fn tukey_weight(error: f64, c: f64) -> f64 {
 }
 
 /// Refines `camera_from_world`; returns the pose and which matches ended as inliers.
+/// With a prior, the pose also pays its squared distance from it (measurements in pixels
+/// of unit noise at their level), which holds the directions the matches hardly see.
 pub fn refine(
     camera: &Camera,
     camera_from_world: Isometry3<f64>,
     matches: &[Match],
     iterations: usize,
+    prior: Option<&Prior>,
 ) -> (Isometry3<f64>, Vec<bool>) {
     let mut pose = camera_from_world;
     let mut c = f64::INFINITY;
+    let prior = prior.map(|p| {
+        (
+            p.camera_from_world.inverse(),
+            Matrix6::from_diagonal(&p.information()),
+        )
+    });
     for _ in 0..iterations {
         let projections: Vec<_> = matches
             .iter()
@@ -67,6 +92,12 @@ pub fn refine(
             let j = p.d_pixel_d_pose / m.sigma;
             h += j.transpose() * j * w;
             b += j.transpose() * residual * w;
+        }
+        if let Some((world_from_prior, information)) = &prior {
+            // exp(step)·pose lies `step + log(pose · prior⁻¹)` from the prior, to first order.
+            let offset = remar_core::lie::log(&(pose * world_from_prior));
+            h += information;
+            b -= information * offset;
         }
         let Some(step) = h.cholesky().map(|ch| ch.solve(&b)) else {
             break;
@@ -121,12 +152,67 @@ mod tests {
                 }
             })
             .collect();
-        let (pose, inliers) = refine(&camera, Isometry3::identity(), &matches, 20);
+        let (pose, inliers) = refine(&camera, Isometry3::identity(), &matches, 20, None);
         assert!((pose.translation.vector - truth.translation.vector).norm() < 2e-3);
         assert!(pose.rotation.angle_to(&truth.rotation) < 1e-3);
         assert!(inliers
             .iter()
             .enumerate()
             .all(|(k, &inlier)| inlier == (k % 5 != 0)));
+    }
+
+    /// A narrow view of a shallow scene: a turn and a sideways move look alike to the
+    /// matches, so pixel noise moves the pose along that valley. A prior at the truth holds
+    /// it there, and costs nothing in the directions the matches see well.
+    #[test]
+    fn a_motion_prior_holds_the_direction_a_narrow_view_hardly_sees() {
+        let camera = Camera::pinhole(640, 480, Pinhole::ideal(500.0, 500.0, 319.5, 239.5));
+        let truth = Isometry3::new(Vector3::new(0.01, 0.0, 0.0), Vector3::new(0.0, 0.01, 0.0));
+        let mut rng = Pcg32::new(5, 2);
+        let matches: Vec<Match> = (0..150)
+            .map(|_| {
+                let point = Vector3::new(
+                    rng.range(-0.15, 0.15),
+                    rng.range(-0.1, 0.1),
+                    rng.range(1.9, 2.1),
+                );
+                let mut pixel = camera
+                    .project(&(truth * remar_core::nalgebra::Point3::from(point)).coords)
+                    .unwrap();
+                pixel.x += rng.gaussian();
+                pixel.y += rng.gaussian();
+                Match {
+                    point,
+                    pixel,
+                    sigma: 1.0,
+                }
+            })
+            .collect();
+        let error = |pose: &Isometry3<f64>| {
+            let offset = remar_core::lie::log(&(pose * truth.inverse()));
+            (
+                offset.fixed_rows::<3>(0).norm(),
+                offset.fixed_rows::<3>(3).norm(),
+            )
+        };
+        let (free, _) = refine(&camera, Isometry3::identity(), &matches, 20, None);
+        let prior = Prior {
+            camera_from_world: truth,
+            sigmas: Vector6::new(1e-3, 1e-3, 1e-3, 0.0, 0.0, 0.0),
+        };
+        let (held, _) = refine(&camera, Isometry3::identity(), &matches, 20, Some(&prior));
+        let ((free_t, free_r), (held_t, held_r)) = (error(&free), error(&held));
+        assert!(
+            free_t > 3e-3,
+            "without the prior {free_t} m off: no valley to hold"
+        );
+        assert!(
+            held_t < free_t / 3.0,
+            "{held_t} m off with the prior, {free_t} m without"
+        );
+        assert!(
+            held_r < free_r,
+            "{held_r} rad off with the prior, {free_r} rad without"
+        );
     }
 }

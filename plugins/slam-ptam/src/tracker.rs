@@ -197,7 +197,9 @@ fn matches(map: &Map, found: &[(usize, Measurement)]) -> Vec<Match> {
 }
 
 /// Tracks `frame` against the map from the prior pose; `radius_scale` widens the searches
-/// (relocalisation).
+/// (relocalisation). With `motion_prior_steps` (the frame intervals the prior pose was
+/// predicted over), the refinement also holds the pose near the prior by the options'
+/// motion prior.
 pub fn track(
     map: &Map,
     templates: &mut Templates,
@@ -205,8 +207,17 @@ pub fn track(
     frame: &TrackingFrame,
     prior: Isometry3<f64>,
     radius_scale: f64,
+    motion_prior_steps: Option<f64>,
     options: &Options,
 ) -> Option<Tracked> {
+    // The prediction's uncertainty grows with the frame intervals it spans.
+    let sigmas = options.motion_prior_sigmas();
+    let gaussian = motion_prior_steps
+        .filter(|_| sigmas.iter().any(|s| *s > 0.0))
+        .map(|steps| pose::Prior {
+            camera_from_world: prior,
+            sigmas: sigmas * steps.max(1.0),
+        });
     let mut timings = [0.0; 3];
     let clock = std::time::Instant::now();
     let mut pose_estimate = prior;
@@ -225,7 +236,13 @@ pub fn track(
         options,
     );
     if coarse_found.len() >= 10 {
-        let (refined, _) = pose::refine(camera, pose_estimate, &matches(map, &coarse_found), 10);
+        let (refined, _) = pose::refine(
+            camera,
+            pose_estimate,
+            &matches(map, &coarse_found),
+            10,
+            gaussian.as_ref(),
+        );
         pose_estimate = refined;
     }
     timings[0] = clock.elapsed().as_secs_f64() * 1e3;
@@ -249,7 +266,13 @@ pub fn track(
     if found.len() < 10 {
         return None;
     }
-    let (refined, inliers) = pose::refine(camera, pose_estimate, &matches(map, &found), 10);
+    let (refined, inliers) = pose::refine(
+        camera,
+        pose_estimate,
+        &matches(map, &found),
+        10,
+        gaussian.as_ref(),
+    );
     timings[2] = clock.elapsed().as_secs_f64() * 1e3;
     let kept: Vec<(usize, Measurement)> = found
         .iter()
