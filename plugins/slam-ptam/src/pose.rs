@@ -162,8 +162,8 @@ mod tests {
     }
 
     /// A narrow view of a shallow scene: a turn and a sideways move look alike to the
-    /// matches, so pixel noise moves the pose along that valley. A prior at the truth holds
-    /// it there, and costs nothing in the directions the matches see well.
+    /// matches, so pixel noise moves the pose along that valley. A prior on translation
+    /// alone, at the truth, holds the pose there, and the rotation coupled to it with it.
     #[test]
     fn a_motion_prior_holds_the_direction_a_narrow_view_hardly_sees() {
         let camera = Camera::pinhole(640, 480, Pinhole::ideal(500.0, 500.0, 319.5, 239.5));
