@@ -164,10 +164,10 @@ impl Model {
         let caster = Caster::new(&self.delaunay, self.sigma, None);
         let slots = self.delaunay.slots().len();
         let centres = &self.centres;
-        let cast: Vec<(visibility::Votes, Paths)> = rays
+        let cast: Vec<(visibility::Tally, Paths)> = rays
             .par_chunks(chunk_size(rays.len()))
             .map(|chunk| {
-                let mut votes = visibility::Votes::new(slots);
+                let mut tally = visibility::Tally::new(slots);
                 let mut paths = Paths::default();
                 let mut path = Vec::new();
                 for &(vertex, id) in chunk {
@@ -178,16 +178,19 @@ impl Model {
                         .binary_search_by_key(&vertex, |(v, _)| *v)
                         .map_or(&[][..], |k| stars[k].1.as_slice());
                     path.clear();
-                    caster.cast(star, vertex, centre, *cell, &mut votes, &mut path);
+                    caster.cast(star, vertex, centre, *cell, &mut tally, &mut path);
                     paths.push((vertex, id), &path);
                 }
-                (votes, paths)
+                (tally, paths)
             })
             .collect();
-        for (votes, paths) in cast {
-            self.votes.add(&votes);
+        for (tally, paths) in cast {
+            self.votes.add(&tally);
             self.paths.append(paths);
         }
+        // Every update ends with this batch (of its new rays, perhaps none), so the free
+        // votes are derived here for the rays walked again as well.
+        self.votes.derive_crossed(&self.delaunay);
     }
 
     /// Where each camera lies in the current triangulation.
@@ -229,11 +232,11 @@ impl Model {
         let size = chunk_size(paths.len());
         // Per chunk: its votes, its rays' new paths (with the index of each ray) and how many
         // were walked only away from their point.
-        type Rewalked = (visibility::Votes, Paths, Vec<usize>, usize);
+        type Rewalked = (visibility::Tally, Paths, Vec<usize>, usize);
         let chunks: Vec<Rewalked> = (0..paths.len().div_ceil(size))
             .into_par_iter()
             .map(|c| {
-                let mut votes = visibility::Votes::new(slots);
+                let mut tally = visibility::Tally::new(slots);
                 let (mut new_paths, mut rays, mut partly) = (Paths::default(), Vec::new(), 0);
                 let mut path = Vec::new();
                 for k in c * size..((c + 1) * size).min(paths.len()) {
@@ -254,16 +257,16 @@ impl Model {
                     };
                     partly += usize::from(!restarts_at_point(was, &is_destroyed));
                     path.clear();
-                    walk.splice(was, &is_destroyed, &mut votes, &mut path);
+                    walk.splice(was, &is_destroyed, &mut tally, &mut path);
                     new_paths.push((vertex, id), &path);
                     rays.push(k);
                 }
-                (votes, new_paths, rays, partly)
+                (tally, new_paths, rays, partly)
             })
             .collect();
         let (mut rewalked, mut partly) = (0, 0);
-        for (votes, new_paths, rays, p) in chunks {
-            self.votes.add(&votes);
+        for (tally, new_paths, rays, p) in chunks {
+            self.votes.add(&tally);
             rewalked += rays.len();
             self.paths.replace(&rays, new_paths);
             partly += p;
@@ -357,9 +360,10 @@ impl Model {
 }
 
 /// Rays per parallel chunk: one chunk per thread (the votes are integers, so their sum
-/// does not depend on the split).
+/// does not depend on the split), and no more than a [`visibility::Tally`] can count.
 fn chunk_size(rays: usize) -> usize {
-    rays.div_ceil(rayon::current_num_threads().max(1)).max(1)
+    rays.div_ceil(rayon::current_num_threads().max(1))
+        .clamp(1, u32::MAX as usize)
 }
 
 /// Whether a path must be walked again from its point: a tetrahedron behind the point, the
@@ -408,19 +412,19 @@ impl RayWalk<'_> {
         &self,
         was: &[u32],
         is_destroyed: &impl Fn(&u32) -> bool,
-        votes: &mut visibility::Votes,
+        tally: &mut visibility::Tally,
         out: &mut Vec<u32>,
     ) {
         let (caster, vertex, centre, cell) = (self.caster, self.vertex, self.centre, self.cell);
         let (behind, front) = split_path(was);
         if behind.iter().any(is_destroyed) {
-            caster.behind(self.star, vertex, centre, votes, out);
+            caster.behind(self.star, vertex, centre, tally, out);
         } else {
             out.extend_from_slice(behind);
         }
         let mut i = 0;
         if front_restarts(front, is_destroyed) {
-            caster.front(Start::AtPoint(self.star), vertex, centre, cell, votes, out);
+            caster.front(Start::AtPoint(self.star), vertex, centre, cell, tally, out);
             i = point_markers(front);
             while i < front.len() && is_destroyed(&front[i]) {
                 i += 1;
@@ -433,7 +437,7 @@ impl RayWalk<'_> {
                 continue;
             }
             let start = Start::In(front[i - 1] & SLOT);
-            caster.front(start, vertex, centre, cell, votes, out);
+            caster.front(start, vertex, centre, cell, tally, out);
             while i < front.len() && is_destroyed(&front[i]) {
                 i += 1;
             }
@@ -550,14 +554,14 @@ impl Model {
         for k in 0..self.paths.len() {
             let (vertex, id) = self.paths.rays[k];
             let star = self.delaunay.star(vertex);
-            let mut votes = visibility::Votes::new(self.delaunay.slots().len());
+            let mut tally = visibility::Tally::new(self.delaunay.slots().len());
             let mut fresh = Vec::new();
             caster.cast(
                 &star,
                 vertex,
                 &self.centres[&id],
                 cells[&id],
-                &mut votes,
+                &mut tally,
                 &mut fresh,
             );
             let (kept, fresh) = (normalised(self.paths.path(k)), normalised(&fresh));

@@ -13,11 +13,13 @@ fn fixed(weight: f64) -> u64 {
     (weight * VOTE_UNIT + 0.5) as u64
 }
 
-/// What the rays say about one tetrahedron, in [`VOTE_UNIT`]s; kept together so that a
-/// ray's visit touches one cache line.
+/// What the rays say about one tetrahedron, in [`VOTE_UNIT`]s.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct TetVotes {
-    /// Rays crossing the tetrahedron between a point and its camera.
+    /// Rays crossing the tetrahedron between a point and its camera: those leaving its
+    /// neighbours into it, derived from their exits by [`Votes::derive_crossed`] (a walk
+    /// enters a tetrahedron at the distance it leaves the one before, and the first one, at
+    /// the point, gets no free vote).
     pub crossed: u64,
     /// Rays whose point lies just in front of the tetrahedron (it is on their extension).
     pub behind: u64,
@@ -50,20 +52,73 @@ impl Votes {
         self.tets.resize(slots, TetVotes::default());
     }
 
-    /// Adds `other`'s votes. Saturating sums of counts that are never negative do not
-    /// depend on their order either.
-    pub fn add(&mut self, other: &Votes) {
-        for (a, b) in self.tets.iter_mut().zip(&other.tets) {
-            a.crossed = a.crossed.saturating_add(b.crossed);
-            a.behind = a.behind.saturating_add(b.behind);
+    /// Adds the exits and behind votes `tally` counted. Saturating sums of counts that are
+    /// never negative do not depend on their order either.
+    pub fn add(&mut self, tally: &Tally) {
+        let parts = self
+            .tets
+            .iter_mut()
+            .zip(&tally.whole_exits)
+            .zip(&tally.near);
+        for ((votes, whole), near) in parts {
             for k in 0..4 {
-                a.exits[k] = a.exits[k].saturating_add(b.exits[k]);
+                let sum = u64::from(whole[k]) * VOTE_UNIT as u64 + near[k];
+                votes.exits[k] = votes.exits[k].saturating_add(sum);
             }
+            votes.behind = votes.behind.saturating_add(near[BEHIND_VOTE]);
+        }
+    }
+
+    /// Sets each finite tetrahedron's `crossed` from its neighbours' exits into it.
+    pub fn derive_crossed(&mut self, delaunay: &Delaunay3) {
+        use rayon::prelude::*;
+        let tets = delaunay.slots();
+        let crossed: Vec<u64> = (0..self.tets.len())
+            .into_par_iter()
+            .map(|t| {
+                let tet = &tets[t];
+                if tet.is_infinite() || !delaunay.is_alive(t as u32) {
+                    return 0;
+                }
+                tet.neighbours.iter().fold(0u64, |sum, &n| {
+                    let n = n as usize;
+                    let back = tets[n].neighbours.iter().position(|&m| m as usize == t);
+                    sum.saturating_add(back.map_or(0, |b| self.tets[n].exits[b]))
+                })
+            })
+            .collect();
+        for (votes, crossed) in self.tets.iter_mut().zip(crossed) {
+            votes.crossed = crossed;
         }
     }
 
     pub fn clear(&mut self, slot: u32) {
         self.tets[slot as usize] = TetVotes::default();
+    }
+}
+
+/// The index of the behind vote in [`Tally::near`].
+const BEHIND_VOTE: usize = 4;
+
+/// One walker's votes while it casts. Most of a ray's facet crossings are beyond
+/// [`FULL_VOTE_SIGMAS`] of its point, where each is one whole vote: those are counted in
+/// four bytes a face, so the array every step writes to is a third of [`TetVotes`]' size and
+/// more of it stays in cache. The crossings near the point, in [`VOTE_UNIT`]s, and the behind
+/// votes go to a second array that only the ends of rays touch. Both start as zeroed pages
+/// the system maps only where written.
+pub struct Tally {
+    whole_exits: Vec<[u32; 4]>,
+    /// Per slot: fractional exits through each face, then the behind vote.
+    near: Vec<[u64; 5]>,
+}
+
+impl Tally {
+    /// A tally for at most `u32::MAX` rays (a count per face cannot exceed its rays).
+    pub fn new(slots: usize) -> Self {
+        Tally {
+            whole_exits: vec![[0; 4]; slots],
+            near: vec![[0; 5]; slots],
+        }
     }
 }
 
@@ -347,8 +402,8 @@ fn free_weight(d: f64, sigma: f64) -> f64 {
 
 /// What a straight walk meets.
 enum Met {
-    /// A tetrahedron, entered at this distance from the start.
-    Tet(u32, f64),
+    /// A tetrahedron.
+    Tet(u32),
     /// A facet, (tetrahedron, face), left through at this distance.
     Facet(u32, usize, f64),
     /// The infinite tetrahedron beyond the hull facet just left: the walk ends.
@@ -386,7 +441,7 @@ fn walk_line(
     let mut entered_at = 0.0;
     // A segment crosses each tetrahedron once; the bound only guards against a broken mesh.
     for _ in 0..tets.len() {
-        met(Met::Tet(current, entered_at));
+        met(Met::Tet(current));
         if cell == TargetCell::Inside(current) {
             return;
         }
@@ -613,16 +668,16 @@ impl<'a> Caster<'a> {
         vertex: u32,
         centre: &[f64; 3],
         centre_cell: TargetCell,
-        votes: &mut Votes,
+        tally: &mut Tally,
         path: &mut Vec<u32>,
     ) {
-        self.behind(star, vertex, centre, votes, path);
+        self.behind(star, vertex, centre, tally, path);
         self.front(
             Start::AtPoint(star),
             vertex,
             centre,
             centre_cell,
-            votes,
+            tally,
             path,
         );
     }
@@ -633,7 +688,7 @@ impl<'a> Caster<'a> {
         star: &[u32],
         vertex: u32,
         centre: &[f64; 3],
-        votes: &mut Votes,
+        tally: &mut Tally,
         path: &mut Vec<u32>,
     ) {
         let (tets, points) = (self.delaunay.slots(), self.delaunay.points());
@@ -662,11 +717,11 @@ impl<'a> Caster<'a> {
             None,
             #[inline(always)]
             |met| match met {
-                Met::Tet(t, _) => {
+                Met::Tet(t) => {
                     path.push(t | BEHIND);
                     if self.counts(t) {
-                        let votes = &mut votes.tets[t as usize];
-                        votes.behind = votes.behind.saturating_add(vote);
+                        let votes = &mut tally.near[t as usize][BEHIND_VOTE];
+                        *votes = votes.saturating_add(vote);
                     }
                 }
                 Met::Hull(t) => path.push(t | HULL | BEHIND),
@@ -685,7 +740,7 @@ impl<'a> Caster<'a> {
         vertex: u32,
         centre: &[f64; 3],
         centre_cell: TargetCell,
-        votes: &mut Votes,
+        tally: &mut Tally,
         path: &mut Vec<u32>,
     ) {
         let (tets, points) = (self.delaunay.slots(), self.delaunay.points());
@@ -702,15 +757,6 @@ impl<'a> Caster<'a> {
         };
         let sigma = self.sigma;
         let near = FULL_VOTE_SIGMAS * sigma;
-        // The walk leaves a facet at the distance it enters the next tetrahedron: one
-        // exponential serves both votes.
-        let mut last = (f64::NAN, 0u64);
-        let mut vote_at = move |at: f64| {
-            if at != last.0 {
-                last = (at, fixed(free_weight(at, sigma)));
-            }
-            last.1
-        };
         walk_line(
             tets,
             points,
@@ -723,17 +769,22 @@ impl<'a> Caster<'a> {
             self.only,
             #[inline(always)]
             |met| match met {
-                Met::Tet(t, at) => {
+                // Its free vote is the one of the facet it was entered by (see
+                // `TetVotes::crossed`).
+                Met::Tet(t) => {
                     if self.counts(t) {
                         path.push(t);
-                        let votes = &mut votes.tets[t as usize];
-                        votes.crossed = votes.crossed.saturating_add(vote_at(at));
                     }
                 }
                 Met::Facet(t, face, at) => {
                     if self.counts(t) {
-                        let votes = &mut votes.tets[t as usize].exits[face];
-                        *votes = votes.saturating_add(vote_at(at));
+                        // Beyond `near` the weight is one exactly (`free_weight`).
+                        if at >= near {
+                            tally.whole_exits[t as usize][face] += 1;
+                        } else {
+                            let votes = &mut tally.near[t as usize][face];
+                            *votes = votes.saturating_add(fixed(free_weight(at, sigma)));
+                        }
                     }
                 }
                 // Like the tetrahedra, recorded only where counted: one outside the changed
@@ -924,12 +975,15 @@ mod tests {
                 rng.range(-1.0, 2.0),
                 rng.range(-1.0, 2.0),
             ];
-            let mut votes = Votes::new(tets.len());
+            let mut tally = Tally::new(tets.len());
             let star = delaunay.star(vertex);
             let cell = TargetCell::locate(&delaunay, 0, &centre);
             let caster = Caster::new(&delaunay, 1e-12, None);
             let mut path = Vec::new();
-            caster.cast(&star, vertex, &centre, cell, &mut votes, &mut path);
+            caster.cast(&star, vertex, &centre, cell, &mut tally, &mut path);
+            let mut votes = Votes::new(tets.len());
+            votes.add(&tally);
+            votes.derive_crossed(&delaunay);
             let in_front: Vec<usize> = path
                 .iter()
                 .filter(|t| *t & (BEHIND | HULL) == 0)
@@ -965,6 +1019,30 @@ mod tests {
             assert!(in_front
                 .windows(2)
                 .all(|w| tets[w[0]].neighbours.contains(&(w[1] as u32))));
+            // With sigma this small every vote past the point is whole: one for each
+            // tetrahedron entered (derived from the exits), one exit from each one left.
+            let whole = VOTE_UNIT as u64;
+            for w in in_front.windows(2) {
+                assert_eq!(
+                    votes.tets[w[1]].crossed, whole,
+                    "ray {i}: entering {}",
+                    w[1]
+                );
+                let face = tets[w[0]]
+                    .neighbours
+                    .iter()
+                    .position(|&n| n as usize == w[1]);
+                let left = face.map(|f| votes.tets[w[0]].exits[f]);
+                assert_eq!(left, Some(whole), "ray {i}: leaving {}", w[0]);
+            }
+            let exits: u64 = votes.tets.iter().flat_map(|v| v.exits).sum();
+            // A ray leaving the hull at its point walks nothing and votes nothing.
+            let hull_exit = path.iter().any(|t| *t & (HULL | BEHIND) == HULL);
+            let left_count = match in_front.len() {
+                0 => 0,
+                walked => walked - 1 + usize::from(hull_exit),
+            };
+            assert_eq!(exits, whole * left_count as u64, "ray {i}: exits");
         }
     }
 }
