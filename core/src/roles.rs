@@ -108,6 +108,29 @@ pub enum SlamCommand {
     Finish,
 }
 
+impl SlamCommand {
+    pub const ALL: [SlamCommand; 4] = [
+        SlamCommand::Reset,
+        SlamCommand::InitialiseFirst,
+        SlamCommand::InitialiseSecond,
+        SlamCommand::Finish,
+    ];
+
+    /// The name configs use (`pipeline.commands`).
+    pub fn key(self) -> &'static str {
+        match self {
+            SlamCommand::Reset => "reset",
+            SlamCommand::InitialiseFirst => "initialise-first",
+            SlamCommand::InitialiseSecond => "initialise-second",
+            SlamCommand::Finish => "finish",
+        }
+    }
+
+    pub fn from_key(key: &str) -> Option<SlamCommand> {
+        SlamCommand::ALL.into_iter().find(|c| c.key() == key)
+    }
+}
+
 pub trait SlamBackend: Plugin {
     /// Called once before the first frame.
     fn start(&mut self, camera: &Camera) -> Result<(), PluginError>;

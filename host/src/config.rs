@@ -9,7 +9,7 @@ use std::{
 use remar_core::{
     dataset::DatasetSpec,
     filters::{validate_chain, FilterSpec},
-    roles::Role,
+    roles::{Role, SlamCommand},
 };
 use serde::Deserialize;
 use toml::Spanned;
@@ -72,6 +72,32 @@ struct RawPipeline {
     /// Load a map saved by an earlier run before the first frame; tracking relocalises into
     /// it, so elements authored on that run's model show in this one.
     load_map: Option<Spanned<PathBuf>>,
+    /// Commands for the SLAM plugin, each given just before the frame it names is tracked,
+    /// as a user's keys give them live (PTAM's space bar: `initialise-first`, then
+    /// `initialise-second`).
+    commands: Option<Vec<Spanned<RawCommand>>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawCommand {
+    /// The frame's index in the dataset (as `dataset.range` counts).
+    frame: u64,
+    command: Spanned<String>,
+}
+
+/// The commands a config may give; `finish` is the host's own, at the end of the sequence.
+const CONFIG_COMMANDS: [SlamCommand; 3] = [
+    SlamCommand::InitialiseFirst,
+    SlamCommand::InitialiseSecond,
+    SlamCommand::Reset,
+];
+
+/// A SLAM command given just before the frame with index `frame` is tracked.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FrameCommand {
+    pub frame: u64,
+    pub command: SlamCommand,
 }
 
 #[derive(Debug, Deserialize)]
@@ -123,6 +149,8 @@ pub struct Config {
     pub save_map: bool,
     /// `pipeline.load_map`: a saved map the SLAM plugin starts from (resolved path).
     pub load_map: Option<PathBuf>,
+    /// `pipeline.commands`, in the order they are given (by frame, then as listed).
+    pub commands: Vec<FrameCommand>,
 }
 
 impl Config {
@@ -350,6 +378,13 @@ pub fn resolve(
         }
     }
 
+    let commands = commands(
+        pipeline.commands.as_deref().unwrap_or_default(),
+        stages.get(&Role::Slam),
+        registry,
+    )
+    .map_err(|(span, key, message)| invalid(span, key, message))?;
+
     let element_textures =
         element_textures(raw.instructions.as_ref()).map_err(|message| ConfigError::Missing {
             origin: origin.clone(),
@@ -387,7 +422,93 @@ pub fn resolve(
         measure_update,
         save_map,
         load_map,
+        commands,
     })
+}
+
+/// `pipeline.commands` checked against the SLAM stage and put in the order they are given;
+/// an error is the offending entry's span, key and what is wrong.
+fn commands(
+    raw: &[Spanned<RawCommand>],
+    slam: Option<&StageChoice>,
+    registry: &Registry,
+) -> Result<Vec<FrameCommand>, (std::ops::Range<usize>, String, String)> {
+    let mut commands = Vec::new();
+    for (i, entry) in raw.iter().enumerate() {
+        let key = format!("pipeline.commands[{i}]");
+        let name = entry.get_ref().command.get_ref();
+        let command = SlamCommand::from_key(name)
+            .filter(|c| CONFIG_COMMANDS.contains(c))
+            .ok_or_else(|| {
+                let known: Vec<String> = CONFIG_COMMANDS
+                    .iter()
+                    .map(|c| format!("\"{}\"", c.key()))
+                    .collect();
+                (
+                    entry.get_ref().command.span(),
+                    format!("{key}.command"),
+                    format!(
+                        "unknown command {name:?}; expected one of {}",
+                        known.join(", ")
+                    ),
+                )
+            })?;
+        let Some(slam) = slam else {
+            return Err((
+                entry.span(),
+                key,
+                "needs a SLAM plugin (pipeline.slam)".into(),
+            ));
+        };
+        let manual = matches!(
+            command,
+            SlamCommand::InitialiseFirst | SlamCommand::InitialiseSecond
+        );
+        let lacks_manual_init = registry
+            .find(&slam.plugin)
+            .is_some_and(|p| !p.capabilities.iter().any(|c| c == "manual-init"));
+        if manual && lacks_manual_init {
+            return Err((
+                entry.span(),
+                key,
+                format!(
+                    "SLAM plugin `{}` cannot be initialised by hand (it lacks the `manual-init` capability)",
+                    slam.plugin
+                ),
+            ));
+        }
+        commands.push((
+            entry.span(),
+            key,
+            FrameCommand {
+                frame: entry.get_ref().frame,
+                command,
+            },
+        ));
+    }
+    commands.sort_by_key(|(_, _, c)| c.frame);
+    // A second view needs a first one at an earlier frame, with no reset between.
+    let mut first_at = None;
+    for (span, key, c) in &commands {
+        match c.command {
+            SlamCommand::InitialiseFirst => first_at = Some(c.frame),
+            SlamCommand::InitialiseSecond => {
+                if first_at.is_none_or(|first| first >= c.frame) {
+                    return Err((
+                        span.clone(),
+                        key.clone(),
+                        format!(
+                            "initialise-second at frame {} needs an initialise-first at an earlier frame",
+                            c.frame
+                        ),
+                    ));
+                }
+                first_at = None;
+            }
+            _ => first_at = None,
+        }
+    }
+    Ok(commands.into_iter().map(|(_, _, c)| c).collect())
 }
 
 /// The `[instructions]` texture keys, checked; defaults where they are left out.

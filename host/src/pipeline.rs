@@ -168,6 +168,24 @@ pub fn run(
         (None, None) => bail!("no dataset"),
     };
     let camera = info.camera;
+    // A command for a frame the dataset does not have is a mistake in the config: say so
+    // before anything is written.
+    let first_frame = config.dataset.range.map_or(0, |[start, _]| start as u64);
+    if let Some(frames) = info.frame_count {
+        let last_frame = first_frame + frames as u64 - 1;
+        if let Some(c) = config
+            .commands
+            .iter()
+            .find(|c| !(first_frame..=last_frame).contains(&c.frame))
+        {
+            bail!(
+                "pipeline.commands: {} at frame {}, but the frames read are {first_frame} to {last_frame}",
+                c.command.key(),
+                c.frame
+            );
+        }
+    }
+    let mut commands = config.commands.iter().peekable();
     let mut errors = Vec::new();
     let mut skipped = Vec::new();
     let mut stages_ms = StagesMs::default();
@@ -242,6 +260,25 @@ pub fn run(
         let Some(slam) = stages.slam.as_mut() else {
             continue;
         };
+        let mut given = Ok(());
+        while let Some(c) = commands.next_if(|c| c.frame <= frame.index) {
+            given = given.and_then(|()| {
+                if c.frame == frame.index {
+                    slam.command(c.command).map_err(|e| e.to_string())
+                } else {
+                    Err(format!("frame {} was never read", c.frame))
+                }
+                .map_err(|e| format!("frame {}: command {}: {e}", frame.index, c.command.key()))
+            });
+        }
+        if let Err(message) = given {
+            errors.push(StageNote {
+                stage: "slam".into(),
+                message,
+            });
+            stages.slam = None;
+            continue;
+        }
         let start = Instant::now();
         let tracked = slam.track(&frame);
         let ms = elapsed_ms(start);
@@ -308,6 +345,19 @@ pub fn run(
     }
     bar.finish_and_clear();
     stages_ms.dataset = Some(elapsed_ms(loop_start) - slam_ms);
+    // Commands for frames past the end (a dataset of unknown length) were never given.
+    if stages.slam.is_some() {
+        for c in commands {
+            errors.push(StageNote {
+                stage: "slam".into(),
+                message: format!(
+                    "command {} at frame {} was not given: the sequence ended first",
+                    c.command.key(),
+                    c.frame
+                ),
+            });
+        }
+    }
     if let Some(message) = dataset_error {
         errors.push(StageNote {
             stage: "dataset".into(),

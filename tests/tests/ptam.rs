@@ -158,6 +158,103 @@ fn a_camera_that_stands_still_never_initialises() {
     support::assert_a_still_camera_never_initialises(slam_module::<Ptam>(), "ptam");
 }
 
+/// The synthetic default's first 80 frames with `initialisation = "manual"` and the
+/// commands `commands` (a TOML array) given as `--set pipeline.commands=…`.
+fn run_manual(commands: &str) -> remar::report::Report {
+    let out = tempfile::tempdir().unwrap();
+    support::run_slam_in_process_into(
+        slam_module::<Ptam>(),
+        "[dataset]\nkind = \"synthetic\"\nrange = [0, 80]\n[slam.ptam]\ninitialisation = \"manual\"",
+        &[format!("pipeline.commands={commands}")],
+        out.path(),
+    )
+}
+
+/// PTAM's space bar from the config: the map is made from the two frames the commands
+/// name, and nothing is made without them, the report saying which command never came.
+#[test]
+fn manual_initialisation_takes_the_two_frames_the_commands_name() {
+    let report = run_manual(
+        r#"[{ frame = 4, command = "initialise-first" }, { frame = 24, command = "initialise-second" }]"#,
+    );
+    assert!(report.errors.is_empty(), "{:?}", report.errors);
+    let slam = report.slam.as_ref().unwrap();
+    assert_eq!(slam.initialised_at_frame, Some(24));
+    assert_eq!(slam.frames_tracked, 80 - 24, "every later frame tracked");
+    let trajectory = report.trajectory.unwrap();
+    assert!(
+        trajectory.ate_rmse_m <= 0.005,
+        "ATE {} m",
+        trajectory.ate_rmse_m
+    );
+
+    for (commands, why) in [
+        ("[]", "no initialise-first command came"),
+        // Its trails die before the end (or the report would say the second never came).
+        (
+            r#"[{ frame = 4, command = "initialise-first" }]"#,
+            "initialisation = \"manual\"",
+        ),
+    ] {
+        let report = run_manual(commands);
+        let slam = report.slam.as_ref().unwrap();
+        assert_eq!((slam.frames_tracked, slam.keyframes), (0, 0), "{commands}");
+        assert!(
+            report.errors.iter().any(|e| e.message.contains(why)),
+            "{commands}: {:?}",
+            report.errors
+        );
+    }
+}
+
+/// Commands are checked before the run: a second view needs a first one before it, and a
+/// frame the dataset does not have is refused before anything is written.
+#[test]
+fn commands_out_of_order_or_past_the_frames_are_refused() {
+    let plugin = remar::loader::LoadedPlugin::from_module(slam_module::<Ptam>(), None);
+    let mut registry = remar::loader::Registry::default();
+    registry.add(plugin);
+    let resolve = |commands: &str| {
+        let text = format!(
+            "[dataset]\nkind = \"synthetic\"\nrange = [0, 40]\n[pipeline]\nslam = \"ptam\"\ncommands = {commands}\n"
+        );
+        let source = remar::config::Source {
+            text,
+            origin: "test".into(),
+            base_dir: std::path::PathBuf::new(),
+        };
+        remar::config::resolve(&source, &[], &registry)
+    };
+    let error = resolve(
+        r#"[{ frame = 9, command = "initialise-second" }, { frame = 12, command = "initialise-first" }]"#,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        error.contains("line 6: pipeline.commands[0]: initialise-second at frame 9 needs an initialise-first at an earlier frame"),
+        "{error}"
+    );
+    let config = resolve(r#"[{ frame = 40, command = "reset" }]"#).unwrap();
+    let out = tempfile::tempdir().unwrap();
+    let run_dir = out.path().join("run");
+    let error = remar::pipeline::run(
+        &config,
+        &registry,
+        &remar::pipeline::RunOptions {
+            output_dir: run_dir.clone(),
+            quiet: true,
+        },
+    )
+    .err()
+    .unwrap()
+    .to_string();
+    assert!(
+        error.contains("pipeline.commands: reset at frame 40, but the frames read are 0 to 39"),
+        "{error}"
+    );
+    assert!(!run_dir.exists(), "nothing written");
+}
+
 #[test]
 fn bad_options_name_the_key() {
     let error = Ptam::new(PtamOptions {

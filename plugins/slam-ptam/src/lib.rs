@@ -67,6 +67,8 @@ pub struct Ptam {
     initialiser: Initialiser,
     /// Manual initialisation: what the next frame is for.
     pending: Option<SlamCommand>,
+    /// Whether the second view was asked for since the first one was taken.
+    second_asked: bool,
     state: TrackingState,
     camera_from_world: Option<Isometry3<f64>>,
     /// The sequence time of `camera_from_world`, s.
@@ -103,6 +105,7 @@ impl Plugin for Ptam {
             mapping: None,
             initialiser: Initialiser::default(),
             pending: None,
+            second_asked: false,
             state: TrackingState::Initialising,
             camera_from_world: None,
             tracked_at: 0.0,
@@ -202,6 +205,26 @@ impl Ptam {
         self.initialiser.last_attempt.as_deref()
     }
 
+    /// Why there is no map yet, for the errors that say so.
+    fn why_no_map(&self) -> String {
+        let manual = self.options.initialisation == Initialisation::Manual;
+        let first_view = self.initialiser.first.is_some();
+        match (manual, first_view, self.initialisation_status()) {
+            (true, false, None) => {
+                "initialisation = \"manual\" and no initialise-first command came".into()
+            }
+            // The trails from the first view died: the user has to start again.
+            (true, false, Some(why)) => format!(
+                "{why}, and initialisation = \"manual\" waits for another initialise-first command"
+            ),
+            (true, true, _) if !self.second_asked => {
+                "initialisation = \"manual\" and no initialise-second command came after the first view".into()
+            }
+            (_, _, Some(why)) => why.into(),
+            (_, _, None) => "the camera never moved enough for two views with parallax".into(),
+        }
+    }
+
     fn output(&self, keyframe_added: bool, relocalised: bool) -> TrackOutput {
         TrackOutput {
             state: self.state,
@@ -234,6 +257,7 @@ impl Ptam {
                 return Ok(self.output(false, false));
             }
             self.pending = None;
+            self.second_asked = false;
             self.initialiser.start(
                 frame.index,
                 frame.timestamp,
@@ -258,6 +282,7 @@ impl Ptam {
         }
         let attempt = if self.pending == Some(SlamCommand::InitialiseSecond) {
             self.pending = None;
+            self.second_asked = true;
             Attempt::Now
         } else if manual {
             Attempt::FollowOnly
@@ -659,8 +684,7 @@ impl SlamBackend for Ptam {
         if map.is_empty() {
             return Err(PluginError::input(format!(
                 "there is no map to save yet: {}",
-                self.initialisation_status()
-                    .unwrap_or("the camera never moved enough for two views with parallax")
+                self.why_no_map()
             )));
         }
         map_io::save(std::path::Path::new(dir), &camera, &map)
@@ -691,10 +715,7 @@ impl SlamBackend for Ptam {
         if map.is_empty() {
             return Err(PluginError::input(format!(
                 "ptam could not initialise a map: {}",
-                self.initialiser
-                    .last_attempt
-                    .as_deref()
-                    .unwrap_or("the camera never moved enough for two views with parallax")
+                self.why_no_map()
             )));
         }
         Ok(map.snapshot(&camera))

@@ -7,7 +7,8 @@ use serde::{Deserialize, Serialize};
 pub enum Initialisation {
     /// The second frame is chosen once the tracked corners show enough parallax.
     Auto,
-    /// The frames after the `initialise-first` and `initialise-second` commands.
+    /// The frames the `initialise-first` and `initialise-second` commands name (PTAM's
+    /// space bar; a run gives them by `pipeline.commands`). Without them no map is made.
     Manual,
 }
 
