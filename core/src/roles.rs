@@ -94,6 +94,20 @@ pub struct TrackOutput {
     pub relocalised: bool,
 }
 
+/// A map point the tracker found in the last frame it tracked, for a debug overlay (PTAM
+/// draws them coloured by pyramid level).
+#[repr(C)]
+#[derive(StableAbi, Clone, Copy, Debug, PartialEq)]
+pub struct TrackedFeature {
+    /// Where it was found, in pixels of the image tracked (after the plugin's own
+    /// rectification, where it makes one).
+    pub pixel: [f32; 2],
+    /// The pyramid level it was found at (0: full resolution).
+    pub level: u8,
+    /// The map point's id, as in the snapshot.
+    pub point_id: u64,
+}
+
 /// Commands a user or the host gives a SLAM system besides frames.
 #[repr(u8)]
 #[derive(StableAbi, Clone, Copy, Debug, PartialEq, Eq)]
@@ -145,6 +159,11 @@ pub trait SlamBackend: Plugin {
     /// Capability `map-save`: load a map saved by `save_map`, then relocalise into it.
     fn load_map(&mut self, _dir: &str) -> Result<(), PluginError> {
         Err(PluginError::unsupported("map-save"))
+    }
+    /// The map points found in the last frame tracked (none where it was not tracked), for a
+    /// debug overlay; empty where the plugin does not say.
+    fn tracked_features(&self) -> Vec<TrackedFeature> {
+        Vec::new()
     }
 }
 

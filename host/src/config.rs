@@ -118,6 +118,8 @@ struct RawInstructions {
 #[serde(deny_unknown_fields)]
 struct RawOutput {
     dir: Option<PathBuf>,
+    /// Write the tracker's features per frame: `features.csv` and `features/NNNNNN.png`.
+    features: Option<bool>,
 }
 
 /// A stage's plugin and its config table as TOML text.
@@ -151,6 +153,8 @@ pub struct Config {
     pub load_map: Option<PathBuf>,
     /// `pipeline.commands`, in the order they are given (by frame, then as listed).
     pub commands: Vec<FrameCommand>,
+    /// `output.features`: the tracker's features per frame are written.
+    pub write_features: bool,
 }
 
 impl Config {
@@ -398,6 +402,7 @@ pub fn resolve(
             source.base_dir.join(path)
         }
     });
+    let write_features = raw.output.as_ref().and_then(|o| o.features) == Some(true);
     let output_dir = raw
         .output
         .and_then(|o| o.dir)
@@ -423,6 +428,7 @@ pub fn resolve(
         save_map,
         load_map,
         commands,
+        write_features,
     })
 }
 

@@ -5,6 +5,7 @@ pub mod compare;
 pub mod config;
 pub mod display;
 pub mod eval;
+pub mod features;
 pub mod final_trajectory;
 pub mod held_out;
 pub mod instruct;

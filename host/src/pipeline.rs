@@ -186,6 +186,7 @@ pub fn run(
         }
     }
     let mut commands = config.commands.iter().peekable();
+    let mut feature_log = None;
     let mut errors = Vec::new();
     let mut skipped = Vec::new();
     let mut stages_ms = StagesMs::default();
@@ -212,6 +213,12 @@ pub fn run(
         .map_err(|e| anyhow::anyhow!("cannot create output folder {}: {e}", out.display()))?;
     let config_path = out.join("config.toml");
     formats::write_text(&config_path, &config.text).map_err(write_error(&config_path))?;
+    if config.write_features && stages.slam.is_some() {
+        feature_log = Some(
+            crate::features::FeatureLog::new(out.join("features"))
+                .map_err(|e| anyhow::anyhow!("output.features: {e}"))?,
+        );
+    }
     // The frame loop: every frame is read (a run with no SLAM checks the dataset), tracked
     // when a SLAM plugin is configured, and drawn over when a display plugin is.
     let bar = progress(options.quiet, info.frame_count, "frames");
@@ -315,6 +322,19 @@ pub fn run(
             continue;
         }
         initialised_at.get_or_insert(frame.index);
+        if let Some(log) = feature_log.as_mut() {
+            let recorded = slam
+                .tracked_features()
+                .map_err(|e| e.to_string())
+                .and_then(|features| log.record(&frame, &features));
+            if let Err(message) = recorded {
+                errors.push(StageNote {
+                    stage: "features".into(),
+                    message,
+                });
+                feature_log = None;
+            }
+        }
         if let Some(slot) = tracked_poses.last_mut() {
             *slot = Some(world_from_camera);
         }
@@ -345,6 +365,15 @@ pub fn run(
     }
     bar.finish_and_clear();
     stages_ms.dataset = Some(elapsed_ms(loop_start) - slam_ms);
+    if let Some(log) = feature_log {
+        let path = out.join("features.csv");
+        if let Err(e) = formats::write_text(&path, &log.into_csv()) {
+            errors.push(StageNote {
+                stage: "features".into(),
+                message: format!("{}: {e}", path.display()),
+            });
+        }
+    }
     // Commands for frames past the end (a dataset of unknown length) were never given.
     if stages.slam.is_some() {
         for c in commands {

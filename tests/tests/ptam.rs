@@ -6,7 +6,7 @@ mod support;
 use remar_core::{
     abi::slam_module,
     map::Frame,
-    nalgebra::Isometry3,
+    nalgebra::{Isometry3, Point2, Point3},
     roles::{Plugin, SlamBackend, SlamCommand},
     synthetic::{SyntheticOptions, SyntheticSequence},
 };
@@ -253,6 +253,96 @@ fn commands_out_of_order_or_past_the_frames_are_refused() {
         "{error}"
     );
     assert!(!run_dir.exists(), "nothing written");
+}
+
+/// The features the tracker used, through the SLAM trait: each is where its map point
+/// really is in the frame (its first observation's pixel at the true depth, seen from the
+/// frame's true pose), and `output.features` writes them all (a CSV row each) and a drawing
+/// of every tracked frame.
+#[test]
+fn the_tracked_features_are_where_their_points_are_and_are_written_per_frame() {
+    let sequence = SyntheticSequence::new(SyntheticOptions {
+        frames: 40,
+        ..Default::default()
+    })
+    .unwrap();
+    let mut ptam = Ptam::new(PtamOptions::default()).unwrap();
+    ptam.start(&sequence.camera).unwrap();
+    let mut last = None;
+    for index in 0..40 {
+        let mut frame: Frame = sequence.render(index);
+        frame.ground_truth = None.into();
+        frame.depth = None.into();
+        let output = ptam.track(&frame).unwrap();
+        let features = ptam.tracked_features();
+        if output.state.is_tracked() {
+            assert!(
+                features.len() > 100,
+                "frame {index}: {} features",
+                features.len()
+            );
+            last = Some((index, features));
+        } else {
+            assert!(features.is_empty(), "frame {index}: features but no pose");
+        }
+    }
+    let (index, features) = last.expect("tracked");
+    assert_eq!(index, 39);
+    let map = ptam.snapshot().unwrap();
+    let camera = &sequence.camera;
+    let frame_from_world = sequence.world_from_camera[index].inverse();
+    let mut depths = std::collections::BTreeMap::new();
+    let mut errors: Vec<f64> = features
+        .iter()
+        .filter_map(|f| {
+            // The mapper may have retired a point since.
+            let point = map.points.iter().find(|p| p.id == f.point_id)?;
+            let seen = point.observations.first()?;
+            let keyframe = seen.keyframe_id as usize;
+            let depth = depths
+                .entry(keyframe)
+                .or_insert_with(|| sequence.render(keyframe).depth.into_option().unwrap());
+            let pixel = Point2::new(seen.pixel[0], seen.pixel[1]);
+            let z = *depth.get(pixel.x.round() as u32, pixel.y.round() as u32)?;
+            let world = sequence.world_from_camera[keyframe]
+                * Point3::from(camera.unproject(&pixel)? * f64::from(z));
+            let truth = camera.project(&(frame_from_world * world).coords)?;
+            Some((truth.x - f64::from(f.pixel[0])).hypot(truth.y - f64::from(f.pixel[1])))
+        })
+        .collect();
+    assert!(
+        errors.len() * 10 >= features.len() * 9,
+        "{} of {}",
+        errors.len(),
+        features.len()
+    );
+    errors.sort_by(f64::total_cmp);
+    // 1.6 px measured: the matches' own error, 39 frames from the first keyframe (a wrong
+    // id, or a coarse level's pixel left unscaled, would be tens of pixels off).
+    let median = errors[errors.len() / 2];
+    assert!(median < 3.0, "median {median} px from the truth");
+    assert!(features.iter().all(|f| f.level < 4));
+
+    let out = tempfile::tempdir().unwrap();
+    let report = support::run_slam_in_process_into(
+        slam_module::<Ptam>(),
+        "[dataset]\nkind = \"synthetic\"\nrange = [0, 30]",
+        &["output.features=true".to_string()],
+        out.path(),
+    );
+    assert!(report.errors.is_empty(), "{:?}", report.errors);
+    let tracked = report.slam.unwrap().frames_tracked;
+    let csv = std::fs::read_to_string(out.path().join("features.csv")).unwrap();
+    let frames: std::collections::BTreeSet<&str> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap())
+        .collect();
+    assert_eq!(frames.len(), tracked, "rows for every tracked frame");
+    let drawings = std::fs::read_dir(out.path().join("features"))
+        .unwrap()
+        .count();
+    assert_eq!(drawings, tracked);
 }
 
 #[test]

@@ -25,7 +25,7 @@ use crate::{
     mesh::{Mesh, TexturedMesh},
     roles::{
         DisplayBackend, IbrBackend, Plugin, ReconstructionBackend, RenderedView, Role, SlamBackend,
-        SlamCommand, TrackOutput,
+        SlamCommand, TrackOutput, TrackedFeature,
     },
 };
 
@@ -105,6 +105,9 @@ impl<B: SlamBackend> FfiSlam for SlamAdapter<B> {
     }
     fn load_map(&mut self, dir: RStr<'_>) -> RResult<(), PluginError> {
         guard(|| self.0.load_map(dir.as_str()))
+    }
+    fn tracked_features(&self) -> RResult<RVec<TrackedFeature>, PluginError> {
+        guard(|| Ok(self.0.tracked_features().into()))
     }
 }
 

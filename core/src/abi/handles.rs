@@ -14,7 +14,7 @@ use crate::{
     instructions::Instructions,
     map::{Frame, Keyframe, SceneMap},
     mesh::{Mesh, TexturedMesh},
-    roles::{RenderedView, SlamCommand, TrackOutput},
+    roles::{RenderedView, SlamCommand, TrackOutput, TrackedFeature},
 };
 
 /// The header of a module (id, role, versions, capabilities).
@@ -56,6 +56,13 @@ impl SlamHandle {
     }
     pub fn load_map(&mut self, dir: &str) -> Result<(), PluginError> {
         self.inner.load_map(RStr::from(dir)).into_result()
+    }
+    /// The last frame's features; empty where the plugin does not say.
+    pub fn tracked_features(&self) -> Result<Vec<TrackedFeature>, PluginError> {
+        self.inner
+            .tracked_features()
+            .into_result()
+            .map(|features| features.into_vec())
     }
 }
 

@@ -2,7 +2,7 @@
 #![allow(clippy::too_many_arguments)]
 use abi_stable::{
     sabi_trait,
-    std_types::{RBox, ROption, RResult, RSlice, RStr, RString},
+    std_types::{RBox, ROption, RResult, RSlice, RStr, RString, RVec},
 };
 
 use crate::{
@@ -12,7 +12,7 @@ use crate::{
     image::{DepthImage, RgbImage},
     map::{Frame, Keyframe, SceneMap},
     mesh::{Mesh, TexturedMesh},
-    roles::{RenderedView, SlamCommand, TrackOutput},
+    roles::{RenderedView, SlamCommand, TrackOutput, TrackedFeature},
 };
 
 #[sabi_trait]
@@ -24,6 +24,10 @@ pub trait FfiSlam: Send {
     fn save_map(&mut self, dir: RStr<'_>) -> RResult<(), PluginError>;
     #[sabi(last_prefix_field)]
     fn load_map(&mut self, dir: RStr<'_>) -> RResult<(), PluginError>;
+    /// Appended in ABI 1.0.2: the last frame's features (`SlamBackend::tracked_features`).
+    fn tracked_features(&self) -> RResult<RVec<TrackedFeature>, PluginError> {
+        RResult::ROk(RVec::new())
+    }
 }
 
 #[sabi_trait]

@@ -37,14 +37,14 @@ use crate::{error::PluginError, roles::Role};
 /// append; a host refuses plugins of another major version. Every appended method has a
 /// default that answers for plugins built before it, so an append moves only the patch
 /// number: abi_stable would refuse libraries of an older minor version. 1.0.1 appended
-/// `executor` to the IBR and display traits.
+/// `executor` to the IBR and display traits, 1.0.2 `tracked_features` to the SLAM trait.
 pub const ABI_VERSION: &str = crate::abi_version!();
 
 /// The ABI version as a literal, for `concat!`.
 #[macro_export]
 macro_rules! abi_version {
     () => {
-        "1.0.1"
+        "1.0.2"
     };
 }
 

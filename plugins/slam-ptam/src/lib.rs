@@ -26,7 +26,7 @@ use remar_core::{
     image::{GrayImage, RgbImage},
     map::{Frame, SceneMap},
     nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion},
-    roles::{Plugin, SlamBackend, SlamCommand, TrackOutput, TrackingState},
+    roles::{Plugin, SlamBackend, SlamCommand, TrackOutput, TrackedFeature, TrackingState},
     rolling_shutter::{Rectifier, SourceMap},
     Camera, PluginError, Se3,
 };
@@ -69,6 +69,8 @@ pub struct Ptam {
     pending: Option<SlamCommand>,
     /// Whether the second view was asked for since the first one was taken.
     second_asked: bool,
+    /// The map points the last frame tracked found (`tracked_features`).
+    last_features: Vec<TrackedFeature>,
     state: TrackingState,
     camera_from_world: Option<Isometry3<f64>>,
     /// The sequence time of `camera_from_world`, s.
@@ -106,6 +108,7 @@ impl Plugin for Ptam {
             initialiser: Initialiser::default(),
             pending: None,
             second_asked: false,
+            last_features: Vec::new(),
             state: TrackingState::Initialising,
             camera_from_world: None,
             tracked_at: 0.0,
@@ -379,6 +382,8 @@ impl Ptam {
                 self.initialiser.last_attempt.as_deref().unwrap_or("")
             )
         });
+        // This frame's features are those of the second view.
+        self.last_features = features(&map, map.keyframes[1].measurements.iter());
         self.state = TrackingState::Good;
         self.camera_from_world = Some(map.keyframes[1].camera_from_world);
         self.tracked_at = frame.timestamp;
@@ -475,6 +480,7 @@ impl SlamBackend for Ptam {
     }
 
     fn track(&mut self, frame: &Frame) -> Result<TrackOutput, PluginError> {
+        self.last_features.clear();
         let camera = self.camera()?;
         if frame.image.width() != camera.width || frame.image.height() != camera.height {
             return Err(PluginError::input(format!(
@@ -602,6 +608,7 @@ impl SlamBackend for Ptam {
         for (p, _) in &tracked.found {
             map.points[*p].inliers += 1;
         }
+        self.last_features = features(&map, tracked.found.iter().map(|(p, m)| (p, m)));
         for p in &tracked.missed {
             map.points[*p].outliers += 1;
         }
@@ -709,6 +716,10 @@ impl SlamBackend for Ptam {
         Ok(())
     }
 
+    fn tracked_features(&self) -> Vec<TrackedFeature> {
+        self.last_features.clone()
+    }
+
     fn snapshot(&mut self) -> Result<SceneMap, PluginError> {
         let camera = self.camera()?;
         let map = lock(&self.map);
@@ -720,6 +731,20 @@ impl SlamBackend for Ptam {
         }
         Ok(map.snapshot(&camera))
     }
+}
+
+/// Measurements (point index, where) as the features `tracked_features` gives.
+fn features<'a>(
+    map: &Map,
+    found: impl Iterator<Item = (&'a usize, &'a Measurement)>,
+) -> Vec<TrackedFeature> {
+    found
+        .map(|(p, m)| TrackedFeature {
+            pixel: [m.pixel.x as f32, m.pixel.y as f32],
+            level: m.level as u8,
+            point_id: map.points[*p].id,
+        })
+        .collect()
 }
 
 remar_core::export_plugin!(Slam, Ptam);
