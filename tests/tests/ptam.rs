@@ -5,6 +5,7 @@ mod support;
 
 use remar_core::{
     abi::slam_module,
+    dataset::{self, DatasetKind, DatasetSpec},
     map::Frame,
     nalgebra::{Isometry3, Point2, Point3},
     roles::{Plugin, SlamBackend, SlamCommand},
@@ -146,6 +147,45 @@ fn map_of_short_run() -> String {
         })
         .collect();
     format!("{keyframes:?}\n{points:?}")
+}
+
+/// The points of the map that the retirement rule condemns: missed or rejected more than
+/// `retire_min_outliers` times, and more often than found.
+fn condemned_points(map: &remar_core::map::SceneMap) -> usize {
+    let min = PtamOptions::default().retire_min_outliers;
+    map.points
+        .iter()
+        .filter(|p| p.outliers > min && p.outliers > p.inliers)
+        .count()
+}
+
+/// `retire_each_frame` retires a point at the frame whose miss condemns it; by default the
+/// condemned wait for the next keyframe. fr1_rpy's first 80 frames, where the camera turns
+/// in place and makes no keyframe for long stretches, leave some of them waiting.
+#[test]
+fn retiring_at_each_frame_leaves_no_condemned_point_waiting_for_a_keyframe() {
+    let map_after = |retire_each_frame: bool| {
+        let mut ptam = Ptam::new(PtamOptions {
+            retire_each_frame,
+            ..PtamOptions::default()
+        })
+        .unwrap();
+        let path = support::shared_dataset("tum_fr1_rpy_330_529");
+        let mut spec = DatasetSpec::new(DatasetKind::Tum, &path);
+        spec.range = Some([0, 80]);
+        let data = dataset::open(&spec, std::path::Path::new("")).unwrap();
+        ptam.start(&data.info.camera).unwrap();
+        for frame in data {
+            let mut frame = frame.unwrap();
+            frame.ground_truth = None.into();
+            ptam.track(&frame).unwrap();
+        }
+        ptam.snapshot().unwrap()
+    };
+    let (waiting, retired) = (map_after(false), map_after(true));
+    assert!(condemned_points(&waiting) > 0, "nothing to retire");
+    assert_eq!(condemned_points(&retired), 0);
+    assert!(retired.points.len() < waiting.points.len());
 }
 
 #[test]

@@ -605,13 +605,13 @@ impl SlamBackend for Ptam {
             self.motion
                 .update(&previous, &tracked.camera_from_world, steps);
         }
-        for (p, _) in &tracked.found {
-            map.points[*p].inliers += 1;
-        }
         self.last_features = features(&map, tracked.found.iter().map(|(p, m)| (p, m)));
-        for p in &tracked.missed {
-            map.points[*p].outliers += 1;
-        }
+        map.count_searches(tracked.found.iter().map(|(p, _)| *p), &tracked.missed);
+        let retired = if self.options.retire_each_frame {
+            map.retire_condemned(&tracked.missed, self.options.retire_min_outliers)
+        } else {
+            0
+        };
         self.camera_from_world = Some(tracked.camera_from_world);
         self.tracked_at = frame.timestamp;
         self.peak_found = self.peak_found.max(tracked.found.len());
@@ -623,12 +623,12 @@ impl SlamBackend for Ptam {
         );
         verbose(|| {
             format!(
-                "ptam: frame {}: quality {:.2}, {} found, {} missed, {} points in the map{}",
+                "ptam: frame {}: quality {:.2}, {} found, {} missed ({retired} retired), {} good points in the map{}",
                 frame.index,
                 tracked.quality,
                 tracked.found.len(),
                 tracked.missed.len(),
-                map.points.len(),
+                map.good_points(),
                 if wanted { ", wants a keyframe" } else { "" }
             )
         });

@@ -53,6 +53,14 @@ pub struct PointData {
     pub bad: bool,
 }
 
+impl PointData {
+    /// The retirement rule (see `Options::retire_min_outliers`): missed or rejected more
+    /// than `min_outliers` times, and more often than found.
+    pub fn missed_too_often(&self, min_outliers: u32) -> bool {
+        self.outliers > min_outliers && self.outliers > self.inliers
+    }
+}
+
 #[derive(Default)]
 pub struct Map {
     pub keyframes: Vec<KeyframeData>,
@@ -114,6 +122,28 @@ impl Map {
             pixel: p.source_pixel,
             camera_from_world: &kf.camera_from_world,
         }
+    }
+
+    /// Counts a tracked frame's searches on its points: found, or missed or rejected.
+    pub fn count_searches(&mut self, found: impl IntoIterator<Item = usize>, missed: &[usize]) {
+        for p in found {
+            self.points[p].inliers += 1;
+        }
+        for &p in missed {
+            self.points[p].outliers += 1;
+        }
+    }
+
+    /// Retires those of `points` that the retirement rule condemns; returns how many.
+    pub fn retire_condemned(&mut self, points: &[usize], min_outliers: u32) -> usize {
+        let mut retired = 0;
+        for &p in points {
+            if !self.points[p].bad && self.points[p].missed_too_often(min_outliers) {
+                self.retire(p);
+                retired += 1;
+            }
+        }
+        retired
     }
 
     /// Marks a point bad and forgets its measurements.
@@ -180,5 +210,55 @@ impl Map {
             points,
             removed: self.removed.clone().into(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn point(id: u64, inliers: u32, outliers: u32) -> PointData {
+        PointData {
+            id,
+            position: Vector3::new(0.0, 0.0, 2.0),
+            source: 0,
+            source_level: 0,
+            source_pixel: Point2::new(10.0, 10.0),
+            colour: [0; 3],
+            inliers,
+            outliers,
+            created_at: 0.0,
+            revision: 1,
+            bad: false,
+        }
+    }
+
+    #[test]
+    fn a_point_is_condemned_by_the_miss_that_makes_its_misses_many_and_the_most() {
+        let min_outliers = 20;
+        let mut map = Map {
+            // Missed 20 times and found 3: one more miss condemns it.
+            // Missed 20 times and found 30: it has been found more often.
+            // Missed once: young.
+            points: vec![point(10, 3, 20), point(11, 30, 20), point(12, 0, 1)],
+            ..Map::default()
+        };
+        let all = [0, 1, 2];
+        assert_eq!(map.retire_condemned(&all, min_outliers), 0);
+        // Found: counted, not condemned.
+        map.count_searches([0], &[1, 2]);
+        assert_eq!((map.points[0].inliers, map.points[0].outliers), (4, 20));
+        assert_eq!((map.points[1].inliers, map.points[1].outliers), (30, 21));
+        assert_eq!(map.retire_condemned(&all, min_outliers), 0);
+        // Point 0's miss number 21, with 4 finds, condemns it.
+        map.count_searches([], &all);
+        assert_eq!(map.retire_condemned(&all, min_outliers), 1);
+        assert!(map.points[0].bad && !map.points[1].bad && !map.points[2].bad);
+        assert_eq!(map.removed.len(), 1);
+        assert_eq!(map.removed[0].id, 10);
+        // It is not retired twice.
+        map.count_searches([], &[0]);
+        assert_eq!(map.retire_condemned(&all, min_outliers), 0);
+        assert_eq!(map.removed.len(), 1);
     }
 }

@@ -538,21 +538,10 @@ impl BundleJob {
     }
 }
 
-/// PTAM's retirement rule on the tracker's counts.
+/// The retirement rule on the tracker's counts, over the whole map.
 pub fn retire_missed_points(map: &mut Map, options: &Options) -> usize {
-    let doomed: Vec<usize> = map
-        .points
-        .iter()
-        .enumerate()
-        .filter(|(_, p)| {
-            !p.bad && p.outliers > options.retire_min_outliers && p.outliers > p.inliers
-        })
-        .map(|(i, _)| i)
-        .collect();
-    for &p in &doomed {
-        map.retire(p);
-    }
-    doomed.len()
+    let all: Vec<usize> = (0..map.points.len()).collect();
+    map.retire_condemned(&all, options.retire_min_outliers)
 }
 
 /// The keyframes a local bundle adjustment moves: the new one and its nearest.

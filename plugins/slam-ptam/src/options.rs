@@ -110,9 +110,23 @@ pub struct Options {
     /// After each keyframe's local adjustment, adjust the whole map, as PTAM's mapper does
     /// whenever it is idle.
     pub global_ba_when_idle: bool,
-    /// Points are retired once searched and missed more than this many times, and more
-    /// often than found (PTAM's rule).
+    /// Points are retired once missed or rejected by the tracker more than this many times,
+    /// and more often than found. PTAM's rule counts only the pose estimator's rejections
+    /// of points found; counting the searches that found nothing as well retires the
+    /// points that can no longer be found. On fr1_rpy's 30 start frames (30 ms rolling
+    /// shutter), rejections alone give a mean ATE of 3.45 cm and rotation error of 2.02°
+    /// against 2.59 cm and 1.46°; with a global shutter, 4.08 cm and 2.64° against 3.44 cm
+    /// and 1.95°.
     pub retire_min_outliers: u32,
+    /// Apply that rule at every tracked frame to the points it missed, as PTAM's mapper
+    /// does on every pass of its loop, rather than when the next keyframe joins the map.
+    /// On fr1_rpy's 30 start frames, means: with a 30 ms rolling shutter, ATE 2.59 → 2.39
+    /// cm (better on 19 of 30), rotation error 1.46° → 1.37° (21 of 30), keyframe ATE
+    /// 2.20 → 1.83 cm;
+    /// with a global shutter (the default), ATE 3.44 → 3.43 cm and rotation 1.95° →
+    /// 2.00°, no gain; synthetic default: ATE 2.60 → 2.66 mm, 2,804 → 2,416 points. Off,
+    /// as the gain holds with the rectified shutter only.
+    pub retire_each_frame: bool,
     /// Relocalisation: a lost frame is tracked from the keyframe whose small blurry image
     /// differs least (mean squared, zero mean, grey levels²), and only when it differs by
     /// at most this much. PTAM sets no limit, and on real video none works: blur and
@@ -170,6 +184,7 @@ impl Default for Options {
             ba_iterations: 10,
             global_ba_when_idle: true,
             retire_min_outliers: 20,
+            retire_each_frame: false,
             relocalise_max_sbi_difference: None,
             deterministic: true,
             seed: 1,
