@@ -102,10 +102,15 @@ pub struct Options {
     /// 3.79° (1.30–11.12); 0.4: 161.9 (70–186), 2.69°; 0.5: 174.5 (161–186), 2.84°
     /// (1.79–3.90); 0.6: 170.8 (132–186), 4.60°; 0.7: 143.0 (73–177), 2.46°.
     pub init_handover_usage: f64,
-    /// The first keyframe's random depth is refined on the first pyramid level at most
-    /// this wide (pixels) until it converges, then at full resolution: coarse stereo
-    /// tolerates the poses that tracking against a random map gives (a deviation from the
-    /// paper, which starts at full resolution).
+    /// While the first keyframe's random depth converges, it is refined twice over: on the
+    /// first pyramid level at most this wide (pixels) and at full resolution, and the map
+    /// that has converged further decides (a deviation from the paper, which has the
+    /// full-resolution one only). The coarse map was meant to tolerate the poses that
+    /// tracking against a random map gives, but at 80 px each of its matches has a
+    /// variance above `max_var` and is dropped: on fr1_rpy (seed 1, frames 1–16) and on the
+    /// synthetic default (frames 1–7) it took none, and initialisation came from the
+    /// full-resolution map alone. Allowing it 16 times `max_var` lets it take some, but most
+    /// of its searches fail and seed 1 still initialised at frame 16 (64 times: frame 25).
     pub init_width_px: u32,
     /// Then this many rounds of re-tracking the frames seen so far and redoing the first
     /// keyframe's full-resolution depth from them.
