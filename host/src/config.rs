@@ -119,7 +119,7 @@ struct RawInstructions {
 struct RawOutput {
     dir: Option<PathBuf>,
     /// Write the tracker's features per frame: `features.csv` and `features/NNNNNN.png`.
-    features: Option<bool>,
+    features: Option<Spanned<bool>>,
 }
 
 /// A stage's plugin and its config table as TOML text.
@@ -307,6 +307,12 @@ pub fn resolve(
             .as_ref()
             .map(|l| ("pipeline.load_map", l.span())),
     ];
+    let features_key = raw
+        .output
+        .as_ref()
+        .and_then(|o| o.features.as_ref())
+        .filter(|f| *f.get_ref())
+        .map(|f| f.span());
     let save_map = pipeline.save_map.as_ref().is_some_and(|s| *s.get_ref());
     let load_map = pipeline.load_map.as_ref().map(|file| {
         let path = file.get_ref();
@@ -363,16 +369,28 @@ pub fn resolve(
         );
     }
 
-    // Saving or loading a map needs a SLAM plugin that can.
-    for (key, span) in map_keys.into_iter().flatten() {
+    // Saving or loading a map, and writing the tracked features, need a SLAM plugin that can.
+    let needs = map_keys
+        .into_iter()
+        .flatten()
+        .map(|(key, span)| (key, span, "map-save", "cannot save or load maps"))
+        .chain(features_key.clone().map(|span| {
+            (
+                "output.features",
+                span,
+                "tracked-features",
+                "gives no tracked features",
+            )
+        }));
+    for (key, span, capability, cannot) in needs {
         let message = match stages.get(&Role::Slam) {
             None => Some("needs a SLAM plugin (pipeline.slam)".to_string()),
             Some(choice) => registry
                 .find(&choice.plugin)
-                .filter(|p| !p.capabilities.iter().any(|c| c == "map-save"))
+                .filter(|p| !p.capabilities.iter().any(|c| c == capability))
                 .map(|_| {
                     format!(
-                        "SLAM plugin `{}` cannot save or load maps (it lacks the `map-save` capability)",
+                        "SLAM plugin `{}` {cannot} (it lacks the `{capability}` capability)",
                         choice.plugin
                     )
                 }),
@@ -402,7 +420,7 @@ pub fn resolve(
             source.base_dir.join(path)
         }
     });
-    let write_features = raw.output.as_ref().and_then(|o| o.features) == Some(true);
+    let write_features = features_key.is_some();
     let output_dir = raw
         .output
         .and_then(|o| o.dir)

@@ -499,18 +499,23 @@ fn plugins(registry: &Registry, defaults: Option<&str>) -> anyhow::Result<ExitCo
         println!("[{}.{}]\n{}", plugin.role, plugin.id, text.trim_end());
         return Ok(ExitCode::SUCCESS);
     }
+    let capabilities: Vec<String> = registry
+        .plugins
+        .iter()
+        .map(|p| match p.capabilities.is_empty() {
+            true => "-".to_string(),
+            false => p.capabilities.join(","),
+        })
+        .collect();
+    // The column as wide as its longest entry, so that the paths line up.
+    let width = capabilities.iter().map(String::len).fold(24, usize::max);
     println!(
-        "{:<16} {:<15} {:<9} {:<6} {:<24} path",
+        "{:<16} {:<15} {:<9} {:<6} {:<width$} path",
         "id", "role", "version", "abi", "capabilities"
     );
-    for p in &registry.plugins {
-        let caps = if p.capabilities.is_empty() {
-            "-".to_string()
-        } else {
-            p.capabilities.join(",")
-        };
+    for (p, caps) in registry.plugins.iter().zip(&capabilities) {
         println!(
-            "{:<16} {:<15} {:<9} {:<6} {:<24} {}",
+            "{:<16} {:<15} {:<9} {:<6} {:<width$} {}",
             p.id,
             p.role.key(),
             p.version,

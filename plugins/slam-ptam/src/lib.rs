@@ -90,7 +90,8 @@ pub struct Ptam {
 impl Describe for Ptam {
     const ID: &'static str = "ptam";
     const VERSION: &'static str = env!("CARGO_PKG_VERSION");
-    const CAPABILITIES: &'static [&'static str] = &["relocalise", "manual-init", "map-save"];
+    const CAPABILITIES: &'static [&'static str] =
+        &["relocalise", "manual-init", "map-save", "tracked-features"];
 }
 
 impl Plugin for Ptam {
