@@ -284,6 +284,33 @@ fn tum_fr1_rpy_runs_to_the_end_with_an_honest_report() {
     );
 }
 
+/// On fr1_rpy with seed 16 the tracker loses the camera at frame 101, in a fast turn, and
+/// from frame 105 the frames align well (over 75 % of the residuals fitting) with the first
+/// keyframe, truly 5–8° away. Both other keyframes keep the frame within 2° of where that
+/// puts it; one fits 57 % of its residuals, which tracking takes (over 50 %) but the check
+/// used to refuse (under 60 %), so the camera stayed lost to the end.
+#[test]
+fn on_fr1_rpy_a_lost_camera_relocalises_when_its_first_keyframe_comes_back_into_view() {
+    let path = support::shared_dataset("tum_fr1_rpy_330_529");
+    let report = run(&format!(
+        "[dataset]\nkind = \"tum\"\npath = {:?}\nrange = [0, 130]\n[slam.direct]\nseed = 16\n",
+        path.display().to_string()
+    ));
+    let slam = report.slam.unwrap();
+    eprintln!(
+        "fr1_rpy seed 16, frames 0-129: initialised at {:?}, {} tracked, {} relocalisations",
+        slam.initialised_at_frame, slam.frames_tracked, slam.relocalisations
+    );
+    // Measured: initialised at frame 27, lost at 101; before, 74 frames tracked and none
+    // relocalised.
+    assert!(slam.relocalisations >= 1, "{slam:?}");
+    assert!(
+        slam.frames_tracked >= 90,
+        "{} frames tracked",
+        slam.frames_tracked
+    );
+}
+
 /// On fr1_rpy with seed 2 the camera turns away from the first keyframe before its depth
 /// converges. Handing the depth on to the frame that leaves it keeps the map going; without
 /// it the map started again from random depth at frame 25 and initialised only at frame 59.

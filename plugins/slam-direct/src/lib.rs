@@ -669,9 +669,13 @@ impl Direct {
 
     /// LSD-SLAM's check of a relocalisation found against keyframe `found_in`: placed where
     /// that alignment puts it, the frame must also track against most of the keyframes
-    /// nearest that one, and (our addition) stay near that placement. A wrong minimum of
-    /// one alignment from the identity (fast rotation, blur) can fit a neighbour too, from
-    /// where the neighbour's own alignment moves it 10–35° away (TUM fr1_rpy).
+    /// nearest that one (fit as tracking must, the paper's code's `trackingWasGood`), and
+    /// (our addition) stay near that placement. A wrong minimum of one alignment from the
+    /// identity (fast rotation, blur) can fit a neighbour too, from where the neighbour's
+    /// own alignment moves it 10–35° away (TUM fr1_rpy). A stricter fit for neighbours
+    /// (0.6 of the residuals inside Huber, where tracking needs 0.5) kept fr1_rpy's seed 16
+    /// lost from frame 101 to the end: its right relocalisation at frame 105 had a
+    /// neighbour fit 0.57 and move the frame under 1°.
     fn neighbours_confirm(&self, found_in: usize, found: &Alignment, frame: &DirectFrame) -> bool {
         let keyframe = &self.keyframes[found_in];
         let frame_from_world =
@@ -697,7 +701,6 @@ impl Direct {
                 // the frame elsewhere contradicts the relocalisation.
                 let moved = a.target_from_source * predicted.inverse();
                 self.tracking_fits(&a)
-                    && a.good_share >= 0.8 * self.options.quality_good
                     && moved.rotation.angle() <= RELOCALISE_MAX_TURN_RAD
                     && moved.translation.norm() <= RELOCALISE_MAX_SHIFT
             });
