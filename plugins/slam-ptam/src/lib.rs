@@ -609,7 +609,10 @@ impl SlamBackend for Ptam {
         self.last_features = features(&map, tracked.found.iter().map(|(p, m)| (p, m)));
         map.count_searches(tracked.found.iter().map(|(p, _)| *p), &tracked.missed);
         let retired = if self.options.retire_each_frame {
-            map.retire_condemned(&tracked.missed, self.options.retire_min_outliers)
+            map.retire_condemned(
+                tracked.missed.iter().copied(),
+                self.options.retire_min_outliers,
+            )
         } else {
             0
         };

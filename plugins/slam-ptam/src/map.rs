@@ -135,9 +135,13 @@ impl Map {
     }
 
     /// Retires those of `points` that the retirement rule condemns; returns how many.
-    pub fn retire_condemned(&mut self, points: &[usize], min_outliers: u32) -> usize {
+    pub fn retire_condemned(
+        &mut self,
+        points: impl IntoIterator<Item = usize>,
+        min_outliers: u32,
+    ) -> usize {
         let mut retired = 0;
-        for &p in points {
+        for p in points {
             if !self.points[p].bad && self.points[p].missed_too_often(min_outliers) {
                 self.retire(p);
                 retired += 1;
@@ -244,21 +248,21 @@ mod tests {
             ..Map::default()
         };
         let all = [0, 1, 2];
-        assert_eq!(map.retire_condemned(&all, min_outliers), 0);
+        assert_eq!(map.retire_condemned(all, min_outliers), 0);
         // Found: counted, not condemned.
         map.count_searches([0], &[1, 2]);
         assert_eq!((map.points[0].inliers, map.points[0].outliers), (4, 20));
         assert_eq!((map.points[1].inliers, map.points[1].outliers), (30, 21));
-        assert_eq!(map.retire_condemned(&all, min_outliers), 0);
+        assert_eq!(map.retire_condemned(all, min_outliers), 0);
         // Point 0's miss number 21, with 4 finds, condemns it.
         map.count_searches([], &all);
-        assert_eq!(map.retire_condemned(&all, min_outliers), 1);
+        assert_eq!(map.retire_condemned(all, min_outliers), 1);
         assert!(map.points[0].bad && !map.points[1].bad && !map.points[2].bad);
         assert_eq!(map.removed.len(), 1);
         assert_eq!(map.removed[0].id, 10);
         // It is not retired twice.
         map.count_searches([], &[0]);
-        assert_eq!(map.retire_condemned(&all, min_outliers), 0);
+        assert_eq!(map.retire_condemned(all, min_outliers), 0);
         assert_eq!(map.removed.len(), 1);
     }
 }

@@ -540,8 +540,7 @@ impl BundleJob {
 
 /// The retirement rule on the tracker's counts, over the whole map.
 pub fn retire_missed_points(map: &mut Map, options: &Options) -> usize {
-    let all: Vec<usize> = (0..map.points.len()).collect();
-    map.retire_condemned(&all, options.retire_min_outliers)
+    map.retire_condemned(0..map.points.len(), options.retire_min_outliers)
 }
 
 /// The keyframes a local bundle adjustment moves: the new one and its nearest.
