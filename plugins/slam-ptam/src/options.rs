@@ -23,7 +23,11 @@ pub struct Options {
     /// …and accepts it when the median angle between the two rays of a point reaches this
     /// (degrees; ORB-SLAM's initialiser asks for 1°). On fr1_rpy over 30 start frames, 1°
     /// against 1.5° gave a mean rotation error of 1.95° against 2.28° (rolling shutter not
-    /// rectified), 1.46° against 1.65° (rectified).
+    /// rectified), 1.46° against 1.65° (rectified). 0.5° initialises sooner: rectified,
+    /// 96.3 % of the frames tracked against 94.5 %, ATE 2.23 cm against 2.59 and rotation
+    /// 1.40° against 1.46°; not rectified, 96.1 % against 93.6 %, but 3.69 cm against 3.44
+    /// and 2.02° against 1.95°. It is not the default: the two-view fit then depends on the
+    /// RANSAC seed, and the run from frame 1 tracks 58 % of its frames (93.5 % with 1°).
     pub init_min_parallax_deg: f64,
     /// …and when the chosen model explains at least this share of the trails (a weak fit,
     /// as from a nearly pure rotation, makes a map that is lost within frames).
