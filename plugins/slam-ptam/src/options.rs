@@ -24,10 +24,11 @@ pub struct Options {
     /// (degrees; ORB-SLAM's initialiser asks for 1°). On fr1_rpy over 30 start frames, 1°
     /// against 1.5° gave a mean rotation error of 1.95° against 2.28° (rolling shutter not
     /// rectified), 1.46° against 1.65° (rectified). 0.5° initialises sooner: rectified,
-    /// 96.3 % of the frames tracked against 94.5 %, ATE 2.23 cm against 2.59 and rotation
-    /// 1.40° against 1.46°; not rectified, 96.1 % against 93.6 %, but 3.69 cm against 3.44
-    /// and 2.02° against 1.95°. It is not the default: the two-view fit then depends on the
-    /// RANSAC seed, and the run from frame 1 tracks 58 % of its frames (93.5 % with 1°).
+    /// 96.3 % of the frames tracked against 94.6 %, ATE 2.52 cm against 2.53 and rotation
+    /// 1.48° against 1.45°; not rectified, 95.9 % against 93.2 %, but 3.77 cm against 3.51
+    /// and 2.07° against 1.99°. It is not the default: the run from frame 1 tracks 58 % of
+    /// its frames (93.5 % with 1°), as it initialises from the 46 trails left at its ninth
+    /// frame and that map of 217 points loses the camera at frame 24.
     pub init_min_parallax_deg: f64,
     /// …and when the chosen model explains at least this share of the trails (a weak fit,
     /// as from a nearly pure rotation, makes a map that is lost within frames).
@@ -126,10 +127,9 @@ pub struct Options {
     /// does on every pass of its loop, rather than when the next keyframe joins the map.
     /// On fr1_rpy's 30 start frames, means: with a 30 ms rolling shutter, ATE 2.59 → 2.39
     /// cm (better on 19 of 30), rotation error 1.46° → 1.37° (21 of 30), keyframe ATE
-    /// 2.20 → 1.83 cm;
-    /// with a global shutter (the default), ATE 3.44 → 3.43 cm and rotation 1.95° →
-    /// 2.00°, no gain; synthetic default: ATE 2.60 → 2.66 mm, 2,804 → 2,416 points. Off,
-    /// as the gain holds with the rectified shutter only.
+    /// 2.20 → 1.83 cm; with a global shutter (the default), ATE 3.44 → 3.43 cm and rotation
+    /// 1.95° → 2.00°, no gain; synthetic default: ATE 2.60 → 2.66 mm, 2,804 → 2,416 points.
+    /// Off, as the gain holds with the rectified shutter only.
     pub retire_each_frame: bool,
     /// Relocalisation: a lost frame is tracked from the keyframe whose small blurry image
     /// differs least (mean squared, zero mean, grey levels²), and only when it differs by

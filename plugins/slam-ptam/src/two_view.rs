@@ -1,6 +1,6 @@
 //! Relative pose of two views from matched normalised coordinates: a homography (DLT,
 //! decomposed after Faugeras & Lustman 1988) and an essential matrix (five-point), each
-//! by RANSAC, the essential matrix refined on its inliers (LO-RANSAC); the model that
+//! by RANSAC and refined on its inliers (LO-RANSAC); the model that
 //! explains the matches better gives the pose, and the pose with the most points
 //! triangulated in front of both cameras at a small reprojection error wins.
 use remar_core::{
@@ -422,6 +422,39 @@ pub fn estimate(
         }
         (score, e)
     };
+    let homography_score = |h: &Matrix3<f64>| -> f64 {
+        h.try_inverse().map_or(0.0, |h_inverse| {
+            (0..n).map(|i| h_score(h, &h_inverse, i)).sum()
+        })
+    };
+    // The homography's sample lands in several basins as well (its four matches fix it no
+    // better than the essential matrix's five), so it is refitted to its inliers alike:
+    // otherwise the model chosen, and whether the parallax suffices, change with the seed.
+    let optimised_homography = |mut score: f64, mut h: Matrix3<f64>| -> (f64, Matrix3<f64>) {
+        for _ in 0..3 {
+            let Some(h_inverse) = h.try_inverse() else {
+                break;
+            };
+            let inliers: Vec<usize> = (0..n)
+                .filter(|&i| h_score(&h, &h_inverse, i) > 0.0)
+                .collect();
+            if inliers.len() <= 4 {
+                break;
+            }
+            let Some(refined) = homography(
+                &inliers.iter().map(|&i| q1[i]).collect::<Vec<_>>(),
+                &inliers.iter().map(|&i| q2[i]).collect::<Vec<_>>(),
+            ) else {
+                break;
+            };
+            let refined_score = homography_score(&refined);
+            if refined_score <= score {
+                break;
+            }
+            (score, h) = (refined_score, refined);
+        }
+        (score, h)
+    };
     let mut rng = Pcg32::new(options.seed, 0x2f1e);
     let mut best_e: Option<(f64, Matrix3<f64>)> = None;
     let mut best_h: Option<(f64, Matrix3<f64>)> = None;
@@ -442,8 +475,12 @@ pub fn estimate(
             }
         }
         if let Some(h) = homography(&a[..4], &b[..4]) {
-            if let Some(h_inverse) = h.try_inverse() {
-                let score: f64 = (0..n).map(|i| h_score(&h, &h_inverse, i)).sum();
+            let score = homography_score(&h);
+            if best_h
+                .as_ref()
+                .is_none_or(|(s, _)| score > LOCAL_OPTIMISATION_SHARE * *s)
+            {
+                let (score, h) = optimised_homography(score, h);
                 if best_h.as_ref().is_none_or(|(s, _)| score > *s) {
                     best_h = Some((score, h));
                 }
@@ -709,5 +746,47 @@ mod tests {
             direction < 15.0,
             "translation direction off by {direction}°"
         );
+    }
+
+    /// A plane seen over a small turn, as the initialiser meets it at low parallax: the
+    /// homography's four-match samples scatter with the noise, and the best raw one differs
+    /// with the seed: here some seeds found no unambiguous motion, and on fr1_rpy at 0.5° of
+    /// parallax two of eight seeds initialised a frame earlier than the others, each on a
+    /// different map. Refitted to their inliers, every seed gives the same homography, model
+    /// and motion.
+    #[test]
+    fn a_plane_with_outliers_gives_one_homography_whatever_the_seed() {
+        let mut rng = Pcg32::new(13, 2);
+        let plane: Vec<Point3<f64>> = (0..60)
+            .map(|_| {
+                let (x, y) = (rng.range(-1.0, 1.0), rng.range(-0.8, 0.8));
+                Point3::new(x, y, 2.0 + 0.3 * x - 0.2 * y)
+            })
+            .collect();
+        let (mut q1, q2) = views(&plane, &motion(), 0.5 / 500.0);
+        for q in q1.iter_mut().step_by(3) {
+            *q += Vector2::new(rng.range(-0.05, 0.05), rng.range(-0.05, 0.05));
+        }
+        let poses: Vec<TwoViewPose> = (1..=8)
+            .map(|seed| {
+                let options = TwoViewOptions {
+                    threshold: 2.0 / 500.0,
+                    iterations: 300,
+                    seed,
+                };
+                estimate(&q1, &q2, &options).expect("a pose")
+            })
+            .collect();
+        assert_eq!(poses[0].model, Model::Homography);
+        for pose in &poses[1..] {
+            assert_eq!(pose.model, poses[0].model);
+            assert_eq!(pose.homography_inliers, poses[0].homography_inliers);
+            let (a, b) = (&poses[0].camera2_from_camera1, &pose.camera2_from_camera1);
+            assert!(a.rotation.angle_to(&b.rotation) < 1e-6, "{a} vs {b}");
+            assert!(
+                a.translation.vector.angle(&b.translation.vector) < 1e-4,
+                "{a} vs {b}"
+            );
+        }
     }
 }
