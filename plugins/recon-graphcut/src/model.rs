@@ -436,7 +436,10 @@ impl RayWalk<'_> {
                 i += 1;
                 continue;
             }
-            let start = Start::In(front[i - 1] & SLOT);
+            let start = Start::In {
+                tet: front[i - 1] & SLOT,
+                from: (i >= 2 && front[i - 2] & HULL == 0).then(|| front[i - 2] & SLOT),
+            };
             caster.front(start, vertex, centre, cell, tally, out);
             while i < front.len() && is_destroyed(&front[i]) {
                 i += 1;

@@ -411,7 +411,8 @@ enum Met {
 }
 
 /// Walks the segment from `p` to `target` (in `cell`) from `start` (a tetrahedron the
-/// segment crosses; `p`'s own where it starts at `p`), reporting each tetrahedron and facet
+/// segment crosses; `p`'s own where it starts at `p`; entered through face `start_entry`
+/// where that is known), reporting each tetrahedron and facet
 /// crossed, until the tetrahedron holding `target`, the hull, or, with `stay_in`, the first
 /// tetrahedron it does not mark. Distances only matter within `near`; beyond, they are not
 /// computed and read as `near`.
@@ -421,6 +422,7 @@ fn walk_line(
     points: &[[f64; 3]],
     vertex: u32,
     start: u32,
+    start_entry: Option<usize>,
     target: &[f64; 3],
     cell: TargetCell,
     near: f64,
@@ -437,7 +439,7 @@ fn walk_line(
     let direction = to_target.map(|c| c / length);
     let line = Line::new(p, target, extent);
     let mut current = start;
-    let mut entry: Option<usize> = None;
+    let mut entry = start_entry;
     let mut entered_at = 0.0;
     // A segment crosses each tetrahedron once; the bound only guards against a broken mesh.
     for _ in 0..tets.len() {
@@ -626,8 +628,9 @@ fn left_at_point(tets: &[Tet], star: &[u32], flag: u32, path: &mut Vec<u32>) {
 pub enum Start<'a> {
     /// At the ray's point, whose tetrahedra are these (its star).
     AtPoint(&'a [u32]),
-    /// In this tetrahedron, which the ray crosses.
-    In(u32),
+    /// In tetrahedron `tet`, which the ray crosses, entering it from its neighbour `from`
+    /// where that is known (so the walk leaves `tet` by the edge test, not face by face).
+    In { tet: u32, from: Option<u32> },
 }
 
 /// Casts camera-to-point rays: "free" votes along each ray, softened within `sigma` of its
@@ -710,6 +713,7 @@ impl<'a> Caster<'a> {
             points,
             vertex,
             cone,
+            None,
             &behind,
             cell,
             0.0,
@@ -753,7 +757,17 @@ impl<'a> Caster<'a> {
                 };
                 cone
             }
-            Start::In(tet) => tet,
+            Start::In { tet, .. } => tet,
+        };
+        let entry = match start {
+            Start::In {
+                tet,
+                from: Some(from),
+            } => tets[tet as usize]
+                .neighbours
+                .iter()
+                .position(|&n| n == from),
+            _ => None,
         };
         let sigma = self.sigma;
         let near = FULL_VOTE_SIGMAS * sigma;
@@ -762,6 +776,7 @@ impl<'a> Caster<'a> {
             points,
             vertex,
             first,
+            entry,
             centre,
             centre_cell,
             near,
