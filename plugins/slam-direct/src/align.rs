@@ -85,15 +85,51 @@ impl Normal {
     }
 }
 
+/// One residual's linearisation: its derivative by the warped point (`a`), the warped point
+/// `y`, its weight and its value. Kept from the evaluation of a step, so that the normal
+/// equations are formed only for a step that is accepted (LSD-SLAM buffers its warped points
+/// alike): on the synthetic default a third of the steps on the finer levels are not.
+#[derive(Clone, Copy)]
+struct Term {
+    a: Vector3<f64>,
+    y: Vector3<f64>,
+    weight: f64,
+    residual: f64,
+}
+
+/// The residuals of the points at one pose.
 #[derive(Default)]
-struct Accumulated {
-    normal: Normal,
-    gradient: Vector7,
+struct Evaluated {
+    terms: Vec<Term>,
     error: f64,
-    count: usize,
     good: usize,
     inside: usize,
     residual_sum: f64,
+}
+
+impl Evaluated {
+    fn mean_error(&self) -> f64 {
+        if self.terms.is_empty() {
+            f64::INFINITY
+        } else {
+            self.error / self.terms.len() as f64
+        }
+    }
+
+    /// The Gauss-Newton normal equations over the first `DOF` parameters: matrix and
+    /// gradient.
+    fn normal_equations<const DOF: usize>(&self) -> (Normal, Vector7) {
+        let mut normal = Normal::default();
+        let mut gradient = Vector7::zeros();
+        for term in &self.terms {
+            let j = chain(&term.a, &term.y);
+            normal.add::<DOF>(&j, term.weight);
+            for (g, jk) in gradient.iter_mut().zip(j).take(DOF) {
+                *g += jk * term.weight * term.residual;
+            }
+        }
+        (normal, gradient)
+    }
 }
 
 /// A residual `r` of variance `var` under a Huber threshold `k` on `r/σ`: its weight, and
@@ -117,14 +153,19 @@ fn chain(a: &Vector3<f64>, y: &Vector3<f64>) -> [f64; 7] {
     [a.x, a.y, a.z, r.x, r.y, r.z, a.dot(y)]
 }
 
-fn accumulate<const DOF: usize>(
+/// Warps `points` by `pose` into `target` (and its depth, for the depth residual), writing
+/// their residuals to `out` (its buffer reused).
+fn evaluate(
     points: &[RefPoint],
     target: &Level,
     target_depth: Option<&LevelDepth>,
     pose: &Sim3,
     options: &Options,
-) -> Accumulated {
-    let mut acc = Accumulated::default();
+    out: &mut Evaluated,
+) {
+    let mut terms = std::mem::take(&mut out.terms);
+    terms.clear();
+    *out = Evaluated::default();
     let k = target.intrinsics;
     let noise = 2.0 * options.image_noise_var;
     let rotation = pose.rotation.to_rotation_matrix();
@@ -139,7 +180,7 @@ fn accumulate<const DOF: usize>(
         let Some([intensity, gx, gy]) = target.sample(u, v) else {
             continue;
         };
-        acc.inside += 1;
+        out.inside += 1;
         let (gx, gy) = (f64::from(gx), f64::from(gy));
         // ∂I/∂Y through the projection.
         let d_intensity = Vector3::new(
@@ -154,17 +195,16 @@ fn accumulate<const DOF: usize>(
         let var = noise + d_residual_d_idepth * d_residual_d_idepth * f64::from(point.var);
         let (weight, error, fits) = huber(residual, var, options.huber);
         if fits {
-            acc.good += 1;
-            acc.residual_sum += residual.abs();
+            out.good += 1;
+            out.residual_sum += residual.abs();
         }
-        let j = chain(&d_intensity, &y);
-        let w = weight / var;
-        acc.normal.add::<DOF>(&j, w);
-        for (g, jk) in acc.gradient.iter_mut().zip(j).take(DOF) {
-            *g += jk * w * residual;
-        }
-        acc.error += error;
-        acc.count += 1;
+        terms.push(Term {
+            a: d_intensity,
+            y,
+            weight: weight / var,
+            residual,
+        });
+        out.error += error;
         let Some(depth) = target_depth else {
             continue;
         };
@@ -180,24 +220,15 @@ fn accumulate<const DOF: usize>(
         let depth_var = f64::from(depth.var[index])
             + d_inv_z_d_idepth * d_inv_z_d_idepth * f64::from(point.var);
         let (depth_weight, depth_error, _) = huber(depth_residual, depth_var, options.huber);
-        let jd = chain(&d_inv_z_d_y, &y);
-        let wd = depth_weight / depth_var;
-        acc.normal.add::<DOF>(&jd, wd);
-        for (g, jk) in acc.gradient.iter_mut().zip(jd).take(DOF) {
-            *g += jk * wd * depth_residual;
-        }
-        acc.error += depth_error;
-        acc.count += 1;
+        terms.push(Term {
+            a: d_inv_z_d_y,
+            y,
+            weight: depth_weight / depth_var,
+            residual: depth_residual,
+        });
+        out.error += depth_error;
     }
-    acc
-}
-
-fn mean_error(acc: &Accumulated) -> f64 {
-    if acc.count == 0 {
-        f64::INFINITY
-    } else {
-        acc.error / acc.count as f64
-    }
+    out.terms = terms;
 }
 
 /// Aligns `source` points (per level) into `target`, starting from `initial`
@@ -216,7 +247,14 @@ pub fn align(
         .min(source.len().saturating_sub(1))
         .min(target.levels.len().saturating_sub(1));
     let mut pose = initial;
-    let mut last = None;
+    let normal_equations = |evaluated: &Evaluated| match mode {
+        // No scale: its row, column and gradient entry stay zero.
+        Mode::Rigid => evaluated.normal_equations::<6>(),
+        Mode::Similarity => evaluated.normal_equations::<7>(),
+    };
+    let (mut current, mut next) = (Evaluated::default(), Evaluated::default());
+    // The points of the last level aligned.
+    let mut total = None;
     for level in (finest..=coarsest).rev() {
         let points = &source[level].points;
         if points.len() < 10 {
@@ -227,38 +265,37 @@ pub fn align(
             Mode::Rigid => None,
             Mode::Similarity => target_depth.and_then(|d| d.get(level)),
         };
-        let evaluate = |pose: &Sim3| match mode {
-            Mode::Rigid => accumulate::<6>(points, image, depth, pose, options),
-            Mode::Similarity => accumulate::<7>(points, image, depth, pose, options),
-        };
-        let mut acc = evaluate(&pose);
-        let mut error = mean_error(&acc);
+        evaluate(points, image, depth, &pose, options, &mut current);
+        let mut error = current.mean_error();
         let mut lambda = 0.0f64;
+        // The normal equations at `current`, formed when a step is to be taken from it.
+        let mut system: Option<(Normal, Vector7)> = None;
         for _ in 0..options.track_iterations {
-            if acc.count < 6 {
+            if current.terms.len() < 6 {
                 break;
             }
-            let mut h = acc.normal.matrix();
+            let (normal, g) = *system.get_or_insert_with(|| normal_equations(&current));
+            let mut h = normal.matrix();
             for d in 0..7 {
                 h[(d, d)] *= 1.0 + lambda;
             }
             if mode == Mode::Rigid {
-                // No scale: `accumulate::<6>` left its row, column and gradient entry zero,
-                // so its step solves to zero.
+                // Its zero scale row and column would make the matrix singular; the step
+                // solves to zero there.
                 h[(6, 6)] = 1.0;
             }
-            let g = acc.gradient;
             let Some(step) = h.cholesky().map(|c| c.solve(&(-g))) else {
                 break;
             };
             let delta: [f64; 7] = std::array::from_fn(|i| step[i]);
             let candidate = Sim3::from_chart(&delta) * pose;
-            let next = evaluate(&candidate);
-            let next_error = mean_error(&next);
+            evaluate(points, image, depth, &candidate, options, &mut next);
+            let next_error = next.mean_error();
             if next_error < error {
                 let improvement = next_error / error;
                 pose = candidate;
-                acc = next;
+                std::mem::swap(&mut current, &mut next);
+                system = None;
                 error = next_error;
                 lambda = if lambda <= 0.0 { 0.0 } else { lambda * 0.5 };
                 if improvement > options.track_convergence || step.norm() < 1e-8 {
@@ -271,19 +308,20 @@ pub fn align(
                 lambda = if lambda <= 0.0 { 0.2 } else { lambda * 2.0 };
             }
         }
-        last = Some((acc, points.len()));
+        total = Some(points.len());
     }
-    let (acc, total) = last?;
-    if acc.inside == 0 || !pose.is_finite() {
+    let total = total?;
+    if current.inside == 0 || !pose.is_finite() {
         return None;
     }
+    let (normal, _) = normal_equations(&current);
     Some(Alignment {
         target_from_source: pose,
-        hessian: acc.normal.matrix(),
-        good_share: acc.good as f64 / acc.inside as f64,
-        usage: acc.inside as f64 / total as f64,
-        residual: if acc.good > 0 {
-            acc.residual_sum / acc.good as f64
+        hessian: normal.matrix(),
+        good_share: current.good as f64 / current.inside as f64,
+        usage: current.inside as f64 / total as f64,
+        residual: if current.good > 0 {
+            current.residual_sum / current.good as f64
         } else {
             f64::INFINITY
         },
