@@ -502,9 +502,12 @@ fn plugins(registry: &Registry, defaults: Option<&str>) -> anyhow::Result<ExitCo
     let capabilities: Vec<String> = registry
         .plugins
         .iter()
-        .map(|p| match p.capabilities.is_empty() {
-            true => "-".to_string(),
-            false => p.capabilities.join(","),
+        .map(|p| {
+            if p.capabilities.is_empty() {
+                "-".to_string()
+            } else {
+                p.capabilities.join(",")
+            }
         })
         .collect();
     // The column as wide as its longest entry, so that the paths line up.

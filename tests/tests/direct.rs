@@ -301,8 +301,8 @@ fn on_fr1_rpy_a_lost_camera_relocalises_when_its_first_keyframe_comes_back_into_
         "fr1_rpy seed 16, frames 0-129: initialised at {:?}, {} tracked, {} relocalisations",
         slam.initialised_at_frame, slam.frames_tracked, slam.relocalisations
     );
-    // Measured: initialised at frame 27, lost at 101; before, 74 frames tracked and none
-    // relocalised.
+    // Measured: initialised at frame 27, lost at 101, relocalised at 105: 99 frames tracked,
+    // one relocalisation; before, 74 frames tracked and none relocalised.
     assert!(slam.relocalisations >= 1, "{slam:?}");
     assert!(
         slam.frames_tracked >= 90,
