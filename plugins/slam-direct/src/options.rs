@@ -89,7 +89,10 @@ pub struct Options {
     /// (relative inverse depth).
     pub init_min_converged_share: f64,
     /// …or once converged pixels cover this share of the image (real sequences, where
-    /// much of the gradient never meets a useful baseline while the map is young).
+    /// much of the gradient never meets a useful baseline while the map is young). Sooner is
+    /// worse on fr1_rpy, seeds 1–16 (means): 0.02 tracks 88.2 % of the frames, ATE 3.02 cm,
+    /// rotation error 2.72°; 0.01, 86.3 %, 3.32 cm, 4.25° (seed 1 tracks 45 %); 0.005,
+    /// 87.5 %, 3.72 cm, 6.48° (one seed 30.6°).
     pub init_min_converged_area: f64,
     pub init_min_observations: u32,
     pub init_max_std: f64,
