@@ -713,6 +713,32 @@ mod tests {
         assert!(after <= at_truth, "refined {after}, truth {at_truth}");
     }
 
+    /// The two-view fit of the matches under RANSAC seeds 1 to 8.
+    fn poses_for_seeds_1_to_8(q1: &[Vector2<f64>], q2: &[Vector2<f64>]) -> Vec<TwoViewPose> {
+        (1..=8)
+            .map(|seed| {
+                let options = TwoViewOptions {
+                    threshold: 2.0 / 500.0,
+                    iterations: 300,
+                    seed,
+                };
+                estimate(q1, q2, &options).expect("a pose")
+            })
+            .collect()
+    }
+
+    /// Every pose the first's, up to rounding.
+    fn assert_one_motion(poses: &[TwoViewPose]) {
+        for pose in &poses[1..] {
+            let (a, b) = (&poses[0].camera2_from_camera1, &pose.camera2_from_camera1);
+            assert!(a.rotation.angle_to(&b.rotation) < 1e-6, "{a} vs {b}");
+            assert!(
+                a.translation.vector.angle(&b.translation.vector) < 1e-4,
+                "{a} vs {b}"
+            );
+        }
+    }
+
     #[test]
     fn a_turn_with_outliers_gives_one_motion_whatever_the_seed() {
         let truth = turn();
@@ -722,24 +748,8 @@ mod tests {
         for q in q1.iter_mut().step_by(3) {
             *q += Vector2::new(rng.range(-0.05, 0.05), rng.range(-0.05, 0.05));
         }
-        let poses: Vec<TwoViewPose> = (1..=8)
-            .map(|seed| {
-                let options = TwoViewOptions {
-                    threshold: 2.0 / 500.0,
-                    iterations: 300,
-                    seed,
-                };
-                estimate(&q1, &q2, &options).expect("a pose")
-            })
-            .collect();
-        for pose in &poses[1..] {
-            let (a, b) = (&poses[0].camera2_from_camera1, &pose.camera2_from_camera1);
-            assert!(a.rotation.angle_to(&b.rotation) < 1e-6, "{a} vs {b}");
-            assert!(
-                a.translation.vector.angle(&b.translation.vector) < 1e-4,
-                "{a} vs {b}"
-            );
-        }
+        let poses = poses_for_seeds_1_to_8(&q1, &q2);
+        assert_one_motion(&poses);
         // 8.7° measured: 40 matches at 1.5–4 m fix 10 cm of translation only roughly.
         let direction = direction_error_deg(&poses[0], &truth);
         assert!(
@@ -767,26 +777,12 @@ mod tests {
         for q in q1.iter_mut().step_by(3) {
             *q += Vector2::new(rng.range(-0.05, 0.05), rng.range(-0.05, 0.05));
         }
-        let poses: Vec<TwoViewPose> = (1..=8)
-            .map(|seed| {
-                let options = TwoViewOptions {
-                    threshold: 2.0 / 500.0,
-                    iterations: 300,
-                    seed,
-                };
-                estimate(&q1, &q2, &options).expect("a pose")
-            })
-            .collect();
+        let poses = poses_for_seeds_1_to_8(&q1, &q2);
         assert_eq!(poses[0].model, Model::Homography);
         for pose in &poses[1..] {
             assert_eq!(pose.model, poses[0].model);
             assert_eq!(pose.homography_inliers, poses[0].homography_inliers);
-            let (a, b) = (&poses[0].camera2_from_camera1, &pose.camera2_from_camera1);
-            assert!(a.rotation.angle_to(&b.rotation) < 1e-6, "{a} vs {b}");
-            assert!(
-                a.translation.vector.angle(&b.translation.vector) < 1e-4,
-                "{a} vs {b}"
-            );
         }
+        assert_one_motion(&poses);
     }
 }
