@@ -422,6 +422,14 @@ pub fn estimate(
         }
         (score, e)
     };
+    // A homography without an inverse explains nothing.
+    let homography_inliers = |h: &Matrix3<f64>| -> Vec<usize> {
+        h.try_inverse().map_or_else(Vec::new, |h_inverse| {
+            (0..n)
+                .filter(|&i| h_score(h, &h_inverse, i) > 0.0)
+                .collect()
+        })
+    };
     let homography_score = |h: &Matrix3<f64>| -> f64 {
         h.try_inverse().map_or(0.0, |h_inverse| {
             (0..n).map(|i| h_score(h, &h_inverse, i)).sum()
@@ -432,12 +440,7 @@ pub fn estimate(
     // otherwise the model chosen, and whether the parallax suffices, change with the seed.
     let optimised_homography = |mut score: f64, mut h: Matrix3<f64>| -> (f64, Matrix3<f64>) {
         for _ in 0..3 {
-            let Some(h_inverse) = h.try_inverse() else {
-                break;
-            };
-            let inliers: Vec<usize> = (0..n)
-                .filter(|&i| h_score(&h, &h_inverse, i) > 0.0)
-                .collect();
+            let inliers = homography_inliers(&h);
             if inliers.len() <= 4 {
                 break;
             }
@@ -493,8 +496,7 @@ pub fn estimate(
         .unwrap_or_default();
     let h_inliers: Vec<usize> = best_h
         .as_ref()
-        .and_then(|(_, h)| h.try_inverse().map(|hi| (h, hi)))
-        .map(|(h, hi)| (0..n).filter(|&i| h_score(h, &hi, i) > 0.0).collect())
+        .map(|(_, h)| homography_inliers(h))
         .unwrap_or_default();
     let (s_h, s_e) = (
         best_h.as_ref().map_or(0.0, |b| b.0),
