@@ -412,10 +412,10 @@ enum Met {
 
 /// Walks the segment from `p` to `target` (in `cell`) from `start` (a tetrahedron the
 /// segment crosses; `p`'s own where it starts at `p`; entered through face `start_entry`
-/// where that is known), reporting each tetrahedron and facet
-/// crossed, until the tetrahedron holding `target`, the hull, or, with `stay_in`, the first
-/// tetrahedron it does not mark. Distances only matter within `near`; beyond, they are not
-/// computed and read as `near`.
+/// where that is known), reporting each tetrahedron and facet crossed, until the
+/// tetrahedron holding `target`, the hull, or, with `stay_in`, the first tetrahedron it does
+/// not mark. Distances only matter within `near`; beyond, they are not computed and read as
+/// `near`.
 #[allow(clippy::too_many_arguments)]
 fn walk_line(
     tets: &[Tet],
