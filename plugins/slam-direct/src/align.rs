@@ -165,7 +165,10 @@ fn evaluate(
 ) {
     let mut terms = std::mem::take(&mut out.terms);
     terms.clear();
-    *out = Evaluated::default();
+    *out = Evaluated {
+        terms,
+        ..Evaluated::default()
+    };
     let k = target.intrinsics;
     let noise = 2.0 * options.image_noise_var;
     let rotation = pose.rotation.to_rotation_matrix();
@@ -198,7 +201,7 @@ fn evaluate(
             out.good += 1;
             out.residual_sum += residual.abs();
         }
-        terms.push(Term {
+        out.terms.push(Term {
             a: d_intensity,
             y,
             weight: weight / var,
@@ -220,7 +223,7 @@ fn evaluate(
         let depth_var = f64::from(depth.var[index])
             + d_inv_z_d_idepth * d_inv_z_d_idepth * f64::from(point.var);
         let (depth_weight, depth_error, _) = huber(depth_residual, depth_var, options.huber);
-        terms.push(Term {
+        out.terms.push(Term {
             a: d_inv_z_d_y,
             y,
             weight: depth_weight / depth_var,
@@ -228,7 +231,6 @@ fn evaluate(
         });
         out.error += depth_error;
     }
-    out.terms = terms;
 }
 
 /// Aligns `source` points (per level) into `target`, starting from `initial`
